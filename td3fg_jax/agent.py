@@ -1,0 +1,142 @@
+"""The TrainState (the one scan carry), its initialisation, acting, and the TD3/TD3fG update.
+
+Everything here works on one seed; train.py vmaps it over seeds.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from td3fg_jax import buffer, losses, networks, noise, schedules
+from td3fg_jax.config import Config, Hparams
+from td3fg_jax.envs import EnvState
+
+
+@flax.struct.dataclass
+class TrainState:
+    actor: Any
+    critic: Any  # twin critics, stacked on a leading axis of 2
+    actor_target: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    generator: Any  # frozen BC policy; no optimizer ever touches it (None when unused)
+    buffer: buffer.BufferState
+    env: EnvState  # one row per env
+    ou: jnp.ndarray  # OU noise, one row per env
+    episode_return: jnp.ndarray  # running return of each env's current episode
+    hparams: Hparams  # traced hyperparameters, as float32 arrays
+    key: jnp.ndarray
+    env_steps: jnp.ndarray  # the clock the schedules read
+    updates: jnp.ndarray  # critic updates so far
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+    """The static apply functions, built once from the config."""
+
+    actor: Callable
+    critic: Callable
+    generator: Callable
+
+    @classmethod
+    def from_config(cls, config: Config, action_size: int) -> "Networks":
+        return cls(actor=networks.actor_apply(config.actor_hidden, action_size),
+                   critic=networks.critic_apply(config.critic_hidden),
+                   generator=networks.actor_apply(config.generator_hidden, action_size))
+
+
+def make_optimizer(learning_rate, weight_decay):
+    """Adam with coupled L2 (PyTorch's Adam(weight_decay=...)), as the paper's code uses.
+    Built inside the traced update so the rates can be traced values."""
+    return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(learning_rate))
+
+
+def hparams_as_arrays(hparams: Hparams) -> Hparams:
+    return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), hparams)
+
+
+def init_state(config: Config, hparams: Hparams, key, env_state: EnvState, obs_size: int, action_size: int,
+               generator_params=None, demo_region: buffer.Transition | None = None, demo_size=0) -> TrainState:
+    actor_key, critic_key, run_key = jax.random.split(key, 3)
+    if config.actor_init == "generator":
+        actor = jax.tree.map(jnp.array, generator_params)  # BC + fine-tune: start from the generator
+    else:
+        actor = networks.init_actor(actor_key, config.actor_hidden, obs_size, action_size)
+    critic = networks.init_critic(critic_key, config.critic_hidden, obs_size, action_size)
+    optimizer = make_optimizer(1e-3, 0.0)  # the state's structure does not depend on the rates
+    demo_capacity = config.replay_demo_transitions if config.demos_in_replay else 0
+    replay = buffer.init(config.buffer_size, obs_size, action_size, demo=demo_region, demo_size=demo_size,
+                         demo_capacity=demo_capacity)
+    return TrainState(
+        actor=actor, critic=critic, actor_target=actor, critic_target=critic,
+        actor_opt=optimizer.init(actor), critic_opt=optimizer.init(critic),
+        generator=generator_params,
+        buffer=replay, env=env_state, ou=noise.ou_init(config.num_envs, action_size),
+        episode_return=jnp.zeros((config.num_envs,), jnp.float32),
+        hparams=hparams_as_arrays(hparams), key=run_key,
+        env_steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32))
+
+
+def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_noise, weights):
+    """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1)."""
+    hp = state.hparams
+    exploration = weights.alpha * ou_noise
+    if config.generator_noise:
+        exploration = exploration + weights.beta * nets.generator(state.generator, obs)
+    exploration = jnp.clip(exploration, -hp.explore_noise_clip, hp.explore_noise_clip)
+    return jnp.clip(nets.actor(state.actor, obs) + exploration, -1.0, 1.0)
+
+
+def soft_update(target, online, tau):
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+def _apply_gradients(params, grads, opt_state, learning_rate, weight_decay):
+    updates, opt_state = make_optimizer(learning_rate, weight_decay).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state
+
+
+def update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+    """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0.
+
+    `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
+    so the delay is a real `lax.cond` even under vmap, and skipped actor steps cost nothing.
+    """
+    hp = state.hparams
+    sample_key, smoothing_key = jax.random.split(key)
+    # 1. Sample a minibatch (online ring, plus the demo region if there is one)
+    batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio)
+    weights = schedules.weights_at(state.env_steps, hp)
+    # 2. Clipped double-Q target with target policy smoothing
+    target = losses.td3_target(state.critic_target, state.actor_target, batch, smoothing_key, hp,
+                               nets.actor, nets.critic)
+    # 3. Critic step on both twins
+    critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch, nets.critic)
+    critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)
+    state = state.replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1)
+
+    # 4. Delayed actor step (TD3 / TD3fG / Q-filter loss), then soft target updates
+    def actor_step(state):
+        actor_grads, actor_metrics = jax.grad(losses.actor_loss, has_aux=True)(
+            state.actor, state.critic, state.generator, batch, weights, hp, config.bc_loss,
+            nets.actor, nets.critic, nets.generator)
+        actor, actor_opt = _apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr, hp.weight_decay)
+        state = state.replace(actor=actor, actor_opt=actor_opt,
+                              actor_target=soft_update(state.actor_target, actor, hp.tau),
+                              critic_target=soft_update(state.critic_target, state.critic, hp.tau))
+        return state, actor_metrics
+
+    def skip_actor(state):
+        zeros = jax.eval_shape(lambda: actor_step(state)[1])
+        return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
+
+    do_actor = (update_index + 1) % config.policy_delay == 0
+    state, actor_metrics = jax.lax.cond(do_actor, actor_step, skip_actor, state)
+    actor_metrics = {k: v for k, v in actor_metrics.items()}
+    return state, {**critic_metrics, **actor_metrics, "actor_updated": do_actor.astype(jnp.float32)}

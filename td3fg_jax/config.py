@@ -1,0 +1,263 @@
+"""Typed configuration: static `Config`, traced `Hparams`, method presets and the `key=value` parser.
+
+`Config` holds everything that fixes shapes, counts or program structure (a change recompiles).
+`Hparams` holds rates, noise scales and schedule endpoints; it travels inside the TrainState as
+arrays, so a sweep can vmap over it without recompiling. The CLI has one flat namespace over both.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+from typing import Any
+
+import flax.struct
+
+ENV_NAMES = ("ant", "walker2d", "halfcheetah", "pointmass")
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+
+class ConfigError(ValueError):
+    """A bad key or value on the command line or in a stored config."""
+
+
+def _field(default, help: str, choices: tuple | None = None):
+    return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static settings: changing one of these changes the compiled program."""
+
+    # What to train on
+    env: str = _field("ant", "environment", ENV_NAMES)
+    backend: str = _field("mjx", "Brax physics backend", BACKENDS)
+    episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
+    method: str = _field("td3", "method preset; sets the switches below (explicit switches win)")
+    # Component switches (method presets set these)
+    actor_init: str = _field("random", "initial actor weights: random, or a copy of the generator (BC + fine-tune)", ("random", "generator"))
+    generator_noise: bool = _field(False, "add beta(t) * generator(s) to the exploration noise")
+    bc_loss: str = _field("none", "actor BC term toward the generator: none, decay (TD3fG), qfilter", ("none", "decay", "qfilter"))
+    demos_in_replay: bool = _field(False, "keep demo transitions in a permanent replay region")
+    replay_demo_select: str = _field("best", "which demo trajectories fill the replay region", ("best", "random"))
+    replay_demo_trajectories: int = _field(10, "trajectories chosen for the replay region")
+    replay_demo_transitions: int = _field(10_000, "size of the permanent demo region (transitions)")
+    # Demonstrations and generator pretraining
+    demos: str = _field("", "path to a demo dataset (.npz, see README); empty = the shipped one for env, if any")
+    gen_select: str = _field("random", "which demo trajectories train the generator", ("random", "best"))
+    gen_trajectories: int = _field(10, "trajectories that train the generator (0 = all)")
+    gen_transitions: int = _field(640, "transitions drawn from them (0 = all of them)")
+    bc_steps: int = _field(50_000, "generator pretraining steps")
+    bc_batch_size: int = _field(64, "generator pretraining minibatch size")
+    bc_chunk: int = _field(1000, "BC steps per jitted scan call (progress granularity)")
+    # Networks
+    actor_hidden: tuple = _field((256, 512, 256), "actor hidden sizes (tanh)")
+    critic_hidden: tuple = _field((256, 512, 256), "critic hidden sizes (ReLU)")
+    generator_hidden: tuple = _field((256, 512, 256), "generator hidden sizes (tanh)")
+    # Training loop
+    seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
+    seeds: int = _field(1, "independent seeds, vmapped in one compiled program")
+    num_envs: int = _field(1, "parallel environments per seed")
+    total_steps: int = _field(750_000, "env steps per seed")
+    warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
+    updates_per_step: int = _field(1, "gradient updates per env step of one env (update-to-data ratio)")
+    policy_delay: int = _field(2, "critic updates per actor and target update")
+    batch_size: int = _field(256, "minibatch size")
+    buffer_size: int = _field(50_000, "online replay capacity (transitions per seed)")
+    eval_every: int = _field(5000, "env steps per chunk; evaluation runs after each chunk")
+    eval_episodes: int = _field(10, "deterministic evaluation episodes per seed")
+    checkpoint_every: int = _field(50_000, "env steps between checkpoints (a multiple of eval_every)")
+    # Output
+    run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
+    resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
+    quiet: bool = _field(False, "print nothing but errors")
+
+    @property
+    def uses_generator(self) -> bool:
+        return self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none"
+
+    @property
+    def uses_demos(self) -> bool:
+        return self.uses_generator or self.demos_in_replay
+
+    @property
+    def iters_per_chunk(self) -> int:
+        return self.eval_every // self.num_envs
+
+
+@flax.struct.dataclass
+class Hparams:
+    """Traced settings: stored as arrays in the TrainState, so they can be vmapped over."""
+
+    actor_lr: float = _field(1e-4, "actor Adam learning rate")
+    critic_lr: float = _field(1e-4, "critic Adam learning rate")
+    weight_decay: float = _field(1e-4, "L2 coefficient added to gradients (PyTorch Adam weight_decay)")
+    discount: float = _field(0.99, "discount factor")
+    tau: float = _field(0.001, "soft target update rate")
+    target_noise: float = _field(0.3, "std of target policy smoothing noise")
+    target_noise_clip: float = _field(0.3, "clip of target policy smoothing noise")
+    ou_theta: float = _field(0.15, "OU mean reversion (the paper's theta in the OU process)")
+    ou_sigma: float = _field(0.2, "OU noise scale")
+    explore_noise_clip: float = _field(0.6, "clip of the summed exploration noise (alpha*OU + beta*generator)")
+    T1: float = _field(6e5, "alpha(t) = max(1 - t/T1, 0): OU-noise weight")
+    T2: float = _field(3e5, "beta(t) = max(1 - t/T2, 0): generator-noise weight")
+    T3: float = _field(3e5, "gamma(t) = max(1 - t/T3, 0): BC-loss decay")
+    c_bc: float = _field(3.0, "BC-loss weight at t=0 (weight is c_bc * gamma(t))")
+    theta: float = _field(0.2, "delta(t) = min(1 + theta - gamma(t), 1): Q-loss weight")
+    qfilter_bc_weight: float = _field(1.0, "BC weight on the samples the Q-filter keeps")
+    demo_ratio: float = _field(-1.0, "fraction of each batch from the demo region; -1 = uniform over all stored")
+    bc_lr: float = _field(1e-4, "generator pretraining learning rate")
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "td3": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False),
+    "bc_finetune": dict(actor_init="generator", generator_noise=False, bc_loss="none", demos_in_replay=False),
+    "ddpgfd": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=True,
+                   replay_demo_select="best"),
+    "td3fg": dict(actor_init="random", generator_noise=False, bc_loss="decay", demos_in_replay=False),
+    "td3fg_noise": dict(actor_init="random", generator_noise=True, bc_loss="decay", demos_in_replay=False),
+    "generator_noise": dict(actor_init="random", generator_noise=True, bc_loss="none", demos_in_replay=False),
+    "qfilter": dict(actor_init="random", generator_noise=False, bc_loss="qfilter", demos_in_replay=False),
+    "td3fg_replay": dict(actor_init="random", generator_noise=False, bc_loss="decay", demos_in_replay=True,
+                         replay_demo_select="random"),
+}
+SWITCHES = ("actor_init", "generator_noise", "bc_loss", "demos_in_replay", "replay_demo_select")
+
+_CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+_HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}
+ALL_KEYS = {**_CONFIG_FIELDS, **_HPARAM_FIELDS}
+
+
+def _suggest(word: str, options) -> str:
+    close = difflib.get_close_matches(word, list(options), n=3, cutoff=0.5)
+    return f" Did you mean: {', '.join(close)}?" if close else ""
+
+
+def _parse_value(name: str, text: str, default: Any, choices) -> Any:
+    kind = type(default)
+    try:
+        if kind is bool:
+            low = text.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError("expected true or false")
+        if kind is int:
+            number = float(text)
+            if not number.is_integer():
+                raise ValueError("expected a whole number")
+            return int(number)
+        if kind is float:
+            value = float(text)
+            if math.isnan(value):
+                raise ValueError("NaN is not a valid setting")
+            return value
+        if kind is tuple:
+            parts = [p for p in text.replace("-", ",").replace("x", ",").split(",") if p.strip()]
+            sizes = tuple(int(p) for p in parts)
+            if not sizes or min(sizes) <= 0:
+                raise ValueError("expected positive layer sizes like 256,512,256")
+            return sizes
+        value = text
+    except ValueError as err:
+        raise ConfigError(f"bad value for {name}={text!r}: {err} (default is {default!r})") from None
+    if choices is not None and value not in choices:
+        raise ConfigError(f"bad value for {name}={value!r}: choose one of {', '.join(choices)}.{_suggest(value, choices)}")
+    return value
+
+
+def parse_overrides(argv: list[str]) -> dict[str, Any]:
+    """Turn ['env=ant', 'seeds=8', ...] into a typed dict, refusing unknown keys and bad values."""
+    overrides: dict[str, Any] = {}
+    for arg in argv:
+        if "=" not in arg:
+            raise ConfigError(f"expected key=value, got {arg!r}.{_suggest(arg, ALL_KEYS)} Run with 'help' for every key.")
+        key, text = arg.split("=", 1)
+        key = key.strip().lstrip("-")
+        if key not in ALL_KEYS:
+            raise ConfigError(f"unknown config key {key!r}.{_suggest(key, ALL_KEYS)} Run with 'help' for every key.")
+        spec = ALL_KEYS[key]
+        choices = spec.metadata["choices"]
+        if key == "method":
+            choices = tuple(PRESETS)
+        overrides[key] = _parse_value(key, text, spec.default, choices)
+    return overrides
+
+
+def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
+    """Defaults, then the method preset, then explicit overrides; then validate."""
+    config_kwargs = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
+    hparam_kwargs = {k: v for k, v in overrides.items() if k in _HPARAM_FIELDS}
+    method = config_kwargs.get("method", Config.method)
+    if method not in PRESETS:
+        raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
+    merged = {**PRESETS[method], **config_kwargs}
+    config, hparams = Config(**merged), Hparams(**hparam_kwargs)
+    validate(config, hparams)
+    return config, hparams
+
+
+def validate(config: Config, hparams: Hparams) -> None:
+    problems = []
+    positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
+                "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
+                "bc_chunk")
+    for name in positive:
+        if getattr(config, name) <= 0:
+            problems.append(f"{name} must be positive, got {getattr(config, name)}")
+    if config.eval_every % config.num_envs:
+        problems.append(f"eval_every={config.eval_every} must be a multiple of num_envs={config.num_envs}")
+    if config.total_steps % config.eval_every:
+        problems.append(f"total_steps={config.total_steps} must be a multiple of eval_every={config.eval_every} "
+                        f"(try total_steps={math.ceil(config.total_steps / config.eval_every) * config.eval_every})")
+    if config.checkpoint_every % config.eval_every:
+        problems.append(f"checkpoint_every={config.checkpoint_every} must be a multiple of eval_every={config.eval_every}")
+    if config.bc_steps % config.bc_chunk:
+        problems.append(f"bc_steps={config.bc_steps} must be a multiple of bc_chunk={config.bc_chunk}")
+    if config.warmup_steps < 0:
+        problems.append("warmup_steps must be >= 0")
+    if config.demos_in_replay and config.replay_demo_transitions <= 0:
+        problems.append("replay_demo_transitions must be positive when demos_in_replay=true")
+    if not 0.0 < hparams.discount <= 1.0:
+        problems.append(f"discount must be in (0, 1], got {hparams.discount}")
+    if not 0.0 <= hparams.tau <= 1.0:
+        problems.append(f"tau must be in [0, 1], got {hparams.tau}")
+    if hparams.demo_ratio > 1.0 or (hparams.demo_ratio < 0 and hparams.demo_ratio != -1.0):
+        problems.append(f"demo_ratio must be -1 (proportional) or in [0, 1], got {hparams.demo_ratio}")
+    for name in ("T1", "T2", "T3"):
+        if getattr(hparams, name) < 0:
+            problems.append(f"{name} must be >= 0")
+    if problems:
+        raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
+
+
+def to_json(config: Config, hparams: Hparams) -> dict:
+    return {"config": dataclasses.asdict(config), "hparams": dataclasses.asdict(hparams)}
+
+
+def from_json(blob: dict) -> tuple[Config, Hparams]:
+    config_dict = dict(blob["config"])
+    for name, spec in _CONFIG_FIELDS.items():
+        if isinstance(spec.default, tuple) and name in config_dict:
+            config_dict[name] = tuple(config_dict[name])
+    unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(blob["hparams"]) - set(_HPARAM_FIELDS))
+    if unknown:
+        raise ConfigError(f"stored config has keys this version does not know: {sorted(unknown)}")
+    return Config(**config_dict), Hparams(**blob["hparams"])
+
+
+def help_text() -> str:
+    lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), ""]
+    for title, fields in (("Static settings (recompile when changed)", _CONFIG_FIELDS),
+                          ("Traced hyperparameters (vmappable)", _HPARAM_FIELDS)):
+        lines.append(title + ":")
+        for name, spec in fields.items():
+            default = spec.default
+            shown = ",".join(map(str, default)) if isinstance(default, tuple) else json.dumps(default)
+            choices = spec.metadata["choices"] or (tuple(PRESETS) if name == "method" else None)
+            extra = f" [{'|'.join(choices)}]" if choices else ""
+            lines.append(f"  {name:<26} {shown:<14} {spec.metadata['help']}{extra}")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,115 @@
+"""Environments behind one small interface, plus a time-limit/auto-reset layer that keeps
+termination and truncation apart and hands back the true (pre-reset) next observation.
+
+`Env` is what an environment provides (Brax ones through `BraxEnv`, cheap pure-JAX ones
+directly): reset(key) -> (physics, obs) and step(physics, action) -> (physics, obs, reward,
+terminated). `reset`/`step` below add the episode clock and the auto-reset.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from td3fg_jax.config import BACKENDS, ENV_NAMES, ConfigError
+
+
+def _strong(tree):
+    """Drop weak types: a weakly typed reset state would re-trace a jitted step fed a stepped one."""
+    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
+
+
+class BraxEnv:
+    """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
+
+    def __init__(self, name: str, backend: str):
+        from brax import envs as brax_envs  # imported lazily: loading Brax costs seconds
+
+        self.name = name
+        self._env = brax_envs.get_environment(name, backend=backend)
+        self.observation_size = int(self._env.observation_size)
+        self.action_size = int(self._env.action_size)
+
+    def reset(self, key):
+        state = _strong(self._env.reset(key))
+        return state, state.obs
+
+    def step(self, physics, action):
+        state = _strong(self._env.step(physics, action))
+        return state, state.obs, state.reward, state.done
+
+
+class PointMass:
+    """A cheap 2-D point mass for smoke tests: drive the point to the origin; leaving the box terminates."""
+
+    name = "pointmass"
+    observation_size = 4
+    action_size = 2
+
+    def reset(self, key):
+        position = jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0)
+        physics = jnp.concatenate([position, jnp.zeros(2)])
+        return physics, physics
+
+    def step(self, physics, action):
+        position, velocity = physics[:2], physics[2:]
+        velocity = 0.9 * velocity + 0.1 * jnp.clip(action, -1.0, 1.0)
+        position = position + 0.1 * velocity
+        physics = jnp.concatenate([position, velocity])
+        distance = jnp.linalg.norm(position)
+        reward = -distance - 0.01 * jnp.sum(action**2)
+        terminated = (jnp.max(jnp.abs(position)) > 2.0).astype(jnp.float32)
+        return physics, physics, reward, terminated
+
+
+def make(name: str, backend: str = "mjx"):
+    if name not in ENV_NAMES:
+        close = difflib.get_close_matches(name, ENV_NAMES, n=3, cutoff=0.4)
+        hint = f" Did you mean: {', '.join(close)}?" if close else ""
+        raise ConfigError(f"unknown env {name!r}: choose one of {', '.join(ENV_NAMES)}.{hint}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
+    if name == "pointmass":
+        return PointMass()
+    return BraxEnv(name, backend)
+
+
+@flax.struct.dataclass
+class EnvState:
+    physics: Any
+    obs: jnp.ndarray
+    steps: jnp.ndarray  # steps taken in the current episode
+    key: jnp.ndarray  # for the next auto-reset
+
+
+@flax.struct.dataclass
+class StepResult:
+    next_obs: jnp.ndarray  # observation reached by this step, before any reset
+    reward: jnp.ndarray
+    terminated: jnp.ndarray  # the MDP ended: do not bootstrap
+    truncated: jnp.ndarray  # the time limit cut the episode: bootstrap from next_obs
+
+
+def reset(env, key) -> EnvState:
+    reset_key, next_key = jax.random.split(key)
+    physics, obs = env.reset(reset_key)
+    return EnvState(physics=physics, obs=obs.astype(jnp.float32), steps=jnp.zeros((), jnp.int32), key=next_key)
+
+
+def step(env, state: EnvState, action, episode_length: int) -> tuple[EnvState, StepResult]:
+    """One env step with auto-reset. Works on one env; vmap it for many."""
+    physics, next_obs, reward, terminated = env.step(state.physics, action)
+    steps = state.steps + 1
+    terminated = terminated.astype(jnp.float32)
+    truncated = jnp.logical_and(steps >= episode_length, terminated == 0).astype(jnp.float32)
+    result = StepResult(next_obs=next_obs.astype(jnp.float32), reward=reward.astype(jnp.float32),
+                        terminated=terminated, truncated=truncated)
+    episode_over = jnp.maximum(terminated, truncated) > 0
+    fresh = reset(env, state.key)
+    carried = EnvState(physics=physics, obs=result.next_obs, steps=steps, key=fresh.key)
+    new_state = jax.tree.map(lambda a, b: jnp.where(episode_over, a, b), fresh, carried)
+    return new_state, result

@@ -1,0 +1,61 @@
+"""Losses: TD3 critic, and the actor losses of TD3, TD3fG (decaying BC) and the Q-filter; plus BC.
+
+Pure functions, batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
+loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by delta(t).
+"""
+import jax
+import jax.numpy as jnp
+
+
+def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_fn, critic_fn):
+    """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise))."""
+    next_action = actor_fn(actor_target_params, batch.next_obs)
+    smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
+                         -hp.target_noise_clip, hp.target_noise_clip)
+    next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
+    next_q = jnp.min(critic_fn(critic_target_params, batch.next_obs, next_action), axis=0)
+    # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
+    return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+
+
+def critic_loss(critic_params, target, batch, critic_fn):
+    """Sum over the twins of each one's MSE to the shared target (as in the reference TD3)."""
+    q = critic_fn(critic_params, batch.obs, batch.action)  # (2, B)
+    loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(target)[None]) ** 2, axis=1))
+    return loss, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
+
+
+def actor_loss(actor_params, critic_params, generator_params, batch, weights, hp, bc_mode, actor_fn, critic_fn,
+               generator_fn):
+    """TD3: -mean Q1(s, pi(s)). TD3fG ('decay'): c_bc gamma(t) MSE(pi, pi_BC) - delta(t) mean Q1.
+    Q-filter: per-sample BC where Q1(s, pi_BC(s)) > Q1(s, pi(s)), plus -mean Q1, no decaying weights."""
+    action = actor_fn(actor_params, batch.obs)
+    q1 = critic_fn(critic_params, batch.obs, action)[0]
+    metrics = {"q_pi": jnp.mean(q1)}
+    if bc_mode == "none":
+        loss = -jnp.mean(q1)
+        metrics["bc_mse"] = jnp.zeros(())
+    else:
+        reference = jax.lax.stop_gradient(generator_fn(generator_params, batch.obs))  # the generator is frozen
+        per_sample_mse = jnp.mean((action - reference) ** 2, axis=-1)
+        metrics["bc_mse"] = jnp.mean(per_sample_mse)
+        if bc_mode == "decay":
+            loss = hp.c_bc * weights.gamma * jnp.mean(per_sample_mse) - weights.delta * jnp.mean(q1)
+        elif bc_mode == "qfilter":
+            q_reference = critic_fn(critic_params, batch.obs, reference)[0]
+            keep = jax.lax.stop_gradient((q_reference > q1).astype(jnp.float32))
+            loss = hp.qfilter_bc_weight * jnp.mean(keep * per_sample_mse) - jnp.mean(q1)
+            metrics["qfilter_keep"] = jnp.mean(keep)
+        else:
+            raise ValueError(f"unknown bc_loss mode {bc_mode!r}")
+    metrics["actor_loss"] = loss
+    metrics.setdefault("qfilter_keep", jnp.zeros(()))
+    return loss, metrics
+
+
+def bc_loss(params, obs, demo_action, actor_fn, mask=None):
+    """MSE between the policy and demonstrated actions, averaged over valid samples and action dims."""
+    per_sample = jnp.mean((actor_fn(params, obs) - demo_action) ** 2, axis=-1)
+    if mask is None:
+        return jnp.mean(per_sample)
+    return jnp.sum(per_sample * mask) / jnp.maximum(jnp.sum(mask), 1.0)

@@ -1,0 +1,35 @@
+"""Command line: `python -m td3fg_jax.run env=ant method=td3fg seeds=8 ...`; `help` lists every key."""
+from __future__ import annotations
+
+import sys
+
+from td3fg_jax.config import ConfigError, help_text, parse_overrides, resolve
+
+
+def main(argv: list[str]) -> int:
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print(help_text())
+        return 0
+    try:
+        config, hparams = resolve(parse_overrides(argv))
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from td3fg_jax import train  # heavy imports only after the arguments are known to be good
+    from td3fg_jax.checkpoint import CheckpointError
+    from td3fg_jax.demos import DemoError
+
+    try:
+        trainer, rows = train.train(config, hparams)
+    except (ConfigError, DemoError, CheckpointError, train.TrainingDiverged) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted: rerun the same command with resume=true run_dir=... to continue from the last "
+              "checkpoint", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

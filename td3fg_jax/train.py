@@ -1,0 +1,493 @@
+"""Build the jitted training chunk and evaluation, and run the impure outer loop.
+
+chunk = jit(vmap over seeds(lax.scan over env steps: act, step, store, update)). Between chunks,
+Python evaluates deterministically, logs per-seed metrics, plots, and checkpoints.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, schedules
+from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
+
+# Incremented each time a function body is traced; the tests use it to catch re-compilation.
+TRACE_COUNTS: collections.Counter = collections.Counter()
+SHIPPED_DEMOS = os.path.join(os.path.dirname(__file__), "data")
+
+
+class TrainingDiverged(RuntimeError):
+    """NaN or inf appeared during training; the last checkpoint on disk is untouched."""
+
+
+def enable_compilation_cache(path: str | None = None) -> None:
+    path = path or os.environ.get("TD3FG_JAX_CACHE", os.path.expanduser("~/.cache/td3fg_jax/xla"))
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def seed_keys(config: Config) -> jnp.ndarray:
+    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.seeds)])
+
+
+# --------------------------------------------------------------------------------------------
+# The compiled parts
+
+
+def make_chunk(config: Config, env, nets: agent.Networks):
+    """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds."""
+    iters, num_envs = config.iters_per_chunk, config.num_envs
+    updates_per_iter = config.updates_per_step * num_envs
+    warmup_iters = math.ceil(config.warmup_steps / num_envs)
+    env_step = jax.vmap(lambda s, a: envs.step(env, s, a, config.episode_length))
+
+    def one_seed(state: agent.TrainState, chunk_index):
+        TRACE_COUNTS["chunk"] += 1
+        hp = state.hparams
+
+        def iteration(state: agent.TrainState, i):
+            global_iter = chunk_index * iters + i  # not batched over seeds: the conds stay conds
+            warm = global_iter < warmup_iters
+            key, action_key, ou_key, update_key = jax.random.split(state.key, 4)
+            weights = schedules.weights_at(state.env_steps, hp)
+            ou = noise.ou_step(state.ou, ou_key, hp.ou_theta, hp.ou_sigma)
+            # 1. Act: uniform random during warm-up, then policy + scheduled noise
+            action = jax.lax.cond(
+                warm,
+                lambda: jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0),
+                lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights))
+            # 2. Step every env (auto-reset inside; next_obs is the pre-reset observation)
+            env_state, result = env_step(state.env, action)
+            # 3. Store
+            stored = buffer.Transition(obs=state.env.obs, action=action, reward=result.reward,
+                                       next_obs=result.next_obs, terminated=result.terminated,
+                                       truncated=result.truncated)
+            episode_over = jnp.maximum(result.terminated, result.truncated) > 0
+            episode_return = state.episode_return + result.reward
+            state = state.replace(
+                env=env_state, buffer=buffer.add(state.buffer, stored), ou=noise.ou_reset_where(ou, episode_over),
+                episode_return=jnp.where(episode_over, 0.0, episode_return), key=key,
+                env_steps=state.env_steps + num_envs)
+
+            # 4. Update, updates_per_iter times, once warm-up is over
+            def run_updates(state):
+                def one_update(state, j):
+                    update_index = (global_iter - warmup_iters) * updates_per_iter + j
+                    return agent.update(config, nets, state, jax.random.fold_in(update_key, j), update_index)
+
+                state, metrics = jax.lax.scan(one_update, state, jnp.arange(updates_per_iter))
+                actor_steps = metrics.pop("actor_updated")
+                actor_keys = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep")
+                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in actor_keys
+                           else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
+                return state, summary
+
+            def skip_updates(state):
+                shapes = jax.eval_shape(run_updates, state)[1]
+                return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+            state, update_summary = jax.lax.cond(warm, skip_updates, run_updates, state)
+            finite = jnp.all(jnp.isfinite(result.reward)) & jnp.all(jnp.isfinite(result.next_obs))
+            step_record = {"updates": update_summary,
+                           "episode_return_sum": jnp.sum(jnp.where(episode_over, episode_return, 0.0)),
+                           "episodes": jnp.sum(episode_over.astype(jnp.float32)),
+                           "nonfinite": 1.0 - finite.astype(jnp.float32)}
+            return state, step_record
+
+        state, record = jax.lax.scan(iteration, state, jnp.arange(iters))
+        totals = jax.tree.map(lambda x: jnp.sum(x, axis=0), record)
+        metrics = {name: total / jnp.maximum(count, 1.0) for name, (total, count) in totals["updates"].items()}
+        weights = schedules.weights_at(state.env_steps, hp)
+        metrics.update(
+            train_return=jnp.where(totals["episodes"] > 0,
+                                   totals["episode_return_sum"] / jnp.maximum(totals["episodes"], 1.0), jnp.nan),
+            train_episodes=totals["episodes"], nonfinite_steps=totals["nonfinite"],
+            alpha=weights.alpha, beta=weights.beta, gamma=weights.gamma, delta=weights.delta,
+            bc_weight=hp.c_bc * weights.gamma if config.bc_loss == "decay" else jnp.zeros(()),
+            env_steps=state.env_steps.astype(jnp.float32), updates=state.updates.astype(jnp.float32),
+            buffer_size=state.buffer.size.astype(jnp.float32))
+        # A NaN in a loss or a parameter shows here even when the env stayed finite.
+        metrics["nonfinite_params"] = 1.0 - jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in
+                                                               jax.tree.leaves((state.actor, state.critic))]
+                                                              )).astype(jnp.float32)
+        return state, metrics
+
+    return jax.jit(jax.vmap(one_seed, in_axes=(0, None)), donate_argnums=(0,))
+
+
+def make_evaluate(config: Config, env, nets: agent.Networks):
+    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]."""
+
+    def one_seed(actor_params, key):
+        TRACE_COUNTS["evaluate"] += 1
+
+        def episode(key):
+            physics, obs = env.reset(key)
+
+            def step(carry, _):
+                physics, obs, alive, total = carry
+                physics, obs, reward, terminated = env.step(physics, nets.actor(actor_params, obs))
+                total = total + jnp.where(alive, reward, 0.0)
+                return (physics, obs, alive & (terminated == 0), total), None
+
+            (_, _, _, total), _ = jax.lax.scan(step, (physics, obs, jnp.array(True), jnp.zeros(())), None,
+                                               length=config.episode_length)
+            return total
+
+        return jax.vmap(episode)(jax.random.split(key, config.eval_episodes))
+
+    return jax.jit(jax.vmap(one_seed))
+
+
+# --------------------------------------------------------------------------------------------
+# Setup: demos, generators, initial states
+
+
+def find_demos(config: Config) -> str:
+    if config.demos:
+        return config.demos
+    shipped = os.path.join(SHIPPED_DEMOS, f"{config.env}.npz")
+    if os.path.isfile(shipped):
+        return shipped
+    raise demo_io.DemoError(
+        f"method={config.method} needs demonstrations, and no dataset for env={config.env} ships with this version. "
+        f"Make one with `python -m td3fg_jax.demos env={config.env} out=demos_{config.env}.npz` and pass "
+        f"demos=demos_{config.env}.npz, or use method=td3.")
+
+
+def generator_datasets(config: Config, demos: demo_io.Demos):
+    """Each seed's BC data (padded to a common size) and real counts."""
+    obs, actions, counts = [], [], []
+    for i in range(config.seeds):
+        rng = np.random.default_rng(config.seed + i)
+        episodes = demo_io.choose_episodes(demos, config.gen_trajectories, config.gen_select, rng)
+        index = demos.episode_indices(episodes)
+        if 0 < config.gen_transitions < len(index):
+            index = np.sort(rng.choice(index, size=config.gen_transitions, replace=False))
+        obs.append(demos.observations[index].astype(np.float32))
+        actions.append(demos.actions[index].astype(np.float32))
+        counts.append(len(index))
+    size = max(counts)
+    pad = lambda a: a[np.arange(size) % len(a)]
+    return np.stack([pad(o) for o in obs]), np.stack([pad(a) for a in actions]), np.asarray(counts, np.int32)
+
+
+def demo_regions(config: Config, demos: demo_io.Demos):
+    """Each seed's permanent replay region: transitions of the chosen trajectories, up to capacity."""
+    regions, counts = [], []
+    for i in range(config.seeds):
+        rng = np.random.default_rng(config.seed + i + 1_000_003)
+        episodes = demo_io.choose_episodes(demos, config.replay_demo_trajectories, config.replay_demo_select, rng)
+        index = demos.episode_indices(episodes)
+        if len(index) > config.replay_demo_transitions:
+            index = np.sort(rng.choice(index, size=config.replay_demo_transitions, replace=False))
+        region, count = demo_io.pad_transitions(demo_io.as_transitions(demos, index), config.replay_demo_transitions)
+        regions.append(region)
+        counts.append(count)
+    return jax.tree.map(lambda *x: np.stack(x), *regions), np.asarray(counts, np.int32)
+
+
+def pretrain_generators(config: Config, hparams: Hparams, env, demos, keys, log=print):
+    obs, actions, counts = generator_datasets(config, demos)
+    states = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size, env.action_size))(keys)
+    train_chunk = bc.make_train_chunk(config.generator_hidden, env.action_size, config.bc_batch_size,
+                                      config.bc_chunk)
+    seeds = config.seeds
+    rate = jnp.full((seeds,), hparams.bc_lr, jnp.float32)
+    decay = jnp.full((seeds,), hparams.weight_decay, jnp.float32)
+    start = time.time()
+    for done in range(config.bc_chunk, config.bc_steps + 1, config.bc_chunk):
+        states, loss = train_chunk(states, obs, actions, counts, rate, decay)
+        if done == config.bc_steps or done % max(config.bc_steps // 10, config.bc_chunk) == 0:
+            log(f"[bc] step {done:,}/{config.bc_steps:,}  mse {np.mean(np.asarray(loss)):.4f}  "
+                f"({time.time() - start:.0f}s)")
+    final_mse = np.asarray(bc.evaluate_mse(states.params, config.generator_hidden, env.action_size, obs, actions,
+                                           counts))
+    return states.params, {"bc_mse_per_seed": final_mse.tolist(), "bc_transitions_per_seed": counts.tolist()}
+
+
+def initial_states(config: Config, hparams: Hparams, env, keys, generator_params=None, regions=None,
+                   region_counts=None):
+    def one_seed(key, generator, region, region_count):
+        init_key, env_key = jax.random.split(key)
+        env_state = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(env_key, config.num_envs))
+        return agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
+                                generator, region, region_count)
+
+    if region_counts is None:
+        region_counts = np.zeros((config.seeds,), np.int32)
+    return jax.jit(jax.vmap(one_seed))(keys, generator_params, regions, region_counts)
+
+
+@dataclasses.dataclass
+class Trainer:
+    """Everything a run needs, built once from a config; `train` drives it."""
+
+    config: Config
+    hparams: Hparams
+    env: object
+    nets: agent.Networks
+    state: agent.TrainState
+    chunk: object
+    evaluate: object
+    generator_info: dict
+
+    @classmethod
+    def build(cls, config: Config, hparams: Hparams, env=None, demos: demo_io.Demos | None = None,
+              generator_params=None, log=print) -> "Trainer":
+        env = env if env is not None else envs.make(config.env, config.backend)
+        if config.actor_init == "generator" and tuple(config.actor_hidden) != tuple(config.generator_hidden):
+            raise ConfigError("actor_init=generator copies the generator's weights, so actor_hidden must equal "
+                              f"generator_hidden (got {config.actor_hidden} and {config.generator_hidden})")
+        nets = agent.Networks.from_config(config, env.action_size)
+        keys = seed_keys(config)
+        bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+        info, regions, region_counts = {}, None, None
+        if config.uses_demos and demos is None:
+            demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
+        if config.uses_generator and generator_params is None:
+            generator_params, info = pretrain_generators(config, hparams, env, demos, bc_keys, log)
+        if config.demos_in_replay:
+            regions, region_counts = demo_regions(config, demos)
+        if not config.uses_generator:
+            generator_params = None
+        state = initial_states(config, hparams, env, run_keys, generator_params, regions, region_counts)
+        return cls(config=config, hparams=hparams, env=env, nets=nets, state=state,
+                   chunk=make_chunk(config, env, nets), evaluate=make_evaluate(config, env, nets),
+                   generator_info=info)
+
+    def run_chunk(self, chunk_index: int):
+        self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
+        return jax.device_get(metrics)
+
+    def eval_returns(self, eval_index: int) -> np.ndarray:
+        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(seed_keys(self.config))
+        return np.asarray(self.evaluate(self.state.actor, keys))
+
+
+# --------------------------------------------------------------------------------------------
+# The outer loop: run folder, logging, checkpoints
+
+METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "train_return", "train_episodes",
+                  "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
+                  "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
+
+
+def default_run_dir(config: Config) -> str:
+    return os.path.join("runs", f"{config.env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def prepare_run_dir(config: Config, hparams: Hparams) -> tuple[Config, Hparams, str, bool]:
+    """Create or reopen the run folder; never overwrite a run that has not asked to resume."""
+    run_dir = config.run_dir or default_run_dir(config)
+    stored_path = os.path.join(run_dir, "config.json")
+    if os.path.exists(stored_path):
+        if not config.resume:
+            raise ConfigError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
+                              f"or choose another run_dir.")
+        try:
+            with open(stored_path) as f:
+                stored_config, stored_hparams = from_json(json.load(f))
+        except (json.JSONDecodeError, KeyError, TypeError) as err:
+            raise ConfigError(f"{stored_path} is unreadable ({err}); cannot resume") from None
+        ignore = {"resume", "quiet", "run_dir"}
+        changed = [f"{k}: stored {v!r}, given {getattr(config, k)!r}"
+                   for k, v in dataclasses.asdict(stored_config).items()
+                   if k not in ignore and getattr(config, k) != v and getattr(config, k) != getattr(Config(), k)]
+        changed += [f"{k}: stored {v!r}, given {getattr(hparams, k)!r}"
+                    for k, v in dataclasses.asdict(stored_hparams).items()
+                    if getattr(hparams, k) != v and getattr(hparams, k) != getattr(Hparams(), k)]
+        if changed:
+            raise ConfigError("resume=true continues the stored config; these overrides differ from it:\n  - "
+                              + "\n  - ".join(changed))
+        return dataclasses.replace(stored_config, resume=True, quiet=config.quiet, run_dir=run_dir), \
+            stored_hparams, run_dir, True
+    if config.resume:
+        raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume")
+    os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
+    config = dataclasses.replace(config, run_dir=run_dir)
+    with open(stored_path + ".tmp", "w") as f:
+        json.dump({**to_json(config, hparams), "command": " ".join(sys.argv), "jax": jax.__version__}, f, indent=2)
+    os.replace(stored_path + ".tmp", stored_path)
+    return config, hparams, run_dir, False
+
+
+def save_generator(run_dir: str, params, info: dict) -> None:
+    import orbax.checkpoint as ocp
+
+    path = os.path.abspath(os.path.join(run_dir, "generator"))
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(path, params, force=True)
+    with open(os.path.join(run_dir, "generator.json"), "w") as f:
+        json.dump(info, f, indent=2)
+
+
+def load_generator(run_dir: str, like):
+    import orbax.checkpoint as ocp
+
+    path = os.path.abspath(os.path.join(run_dir, "generator"))
+    if not os.path.isdir(path):
+        return None
+    with ocp.StandardCheckpointer() as checkpointer:
+        try:
+            return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+        except Exception as err:
+            raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
+
+
+def write_metrics(run_dir: str, config: Config, rows: list[dict]) -> None:
+    """Per-seed CSVs, rewritten whole from the in-memory history (so a resume never duplicates rows)."""
+    for s in range(config.seeds):
+        path = os.path.join(run_dir, "metrics", f"seed_{config.seed + s}.csv")
+        with open(path + ".tmp", "w") as f:
+            f.write(",".join(METRIC_COLUMNS) + "\n")
+            for row in rows:
+                f.write(",".join(f"{float(np.asarray(row[c])[s] if np.ndim(row[c]) else row[c]):.6g}"
+                                 for c in METRIC_COLUMNS) + "\n")
+        os.replace(path + ".tmp", path)
+
+
+def read_metrics(run_dir: str, config: Config, up_to_step: int) -> list[dict]:
+    per_seed = []
+    for s in range(config.seeds):
+        path = os.path.join(run_dir, "metrics", f"seed_{config.seed + s}.csv")
+        if not os.path.exists(path):
+            return []
+        table = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
+        per_seed.append(table[table["env_steps"] <= up_to_step])
+    return [{c: np.array([t[c][r] for t in per_seed]) for c in METRIC_COLUMNS} for r in range(len(per_seed[0]))]
+
+
+def plot_curve(run_dir: str, config: Config, rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([np.mean(r["env_steps"]) for r in rows])
+    returns = np.array([r["eval_return"] for r in rows])  # [evals, seeds]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for s in range(returns.shape[1]):
+        ax.plot(steps, returns[:, s], lw=0.7, alpha=0.35, color="C0")
+    mean, std = returns.mean(axis=1), returns.std(axis=1)
+    ax.plot(steps, mean, color="C0", lw=2, label=f"{config.method} (mean of {returns.shape[1]} seeds)")
+    ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("deterministic evaluation return")
+    ax.set_title(f"{config.env} / {config.method}")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(os.path.join(run_dir, "curve.png.tmp.png"), dpi=110)
+    plt.close(fig)
+    os.replace(os.path.join(run_dir, "curve.png.tmp.png"), os.path.join(run_dir, "curve.png"))
+
+
+def _format_time(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chunks: int | None = None):
+    """Run (or resume) a training run; returns (trainer, metric rows). `stop_after_chunks` simulates
+    an interruption for tests."""
+    enable_compilation_cache()
+    config, hparams, run_dir, resuming = prepare_run_dir(config, hparams)
+    log_file = open(os.path.join(run_dir, "log.txt"), "a")
+
+    def log(message: str):
+        log_file.write(message + "\n")
+        log_file.flush()
+        if not config.quiet:
+            print(message, flush=True)
+
+    log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
+        f"({'resuming' if resuming else 'new run'})")
+    generator = None
+    if resuming and config.uses_generator:
+        env_probe = env if env is not None else envs.make(config.env, config.backend)
+        like = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env_probe.observation_size,
+                                          env_probe.action_size))(seed_keys(config)).params
+        generator = load_generator(run_dir, like)
+        env = env_probe
+    trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log)
+    if config.uses_generator and generator is None:
+        save_generator(run_dir, trainer.state.generator, trainer.generator_info)
+
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    rows: list[dict] = []
+    start_chunk = 0
+    if resuming:
+        step = checkpoint.latest_step(ckpt_dir)
+        if step is not None:
+            trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state)
+            start_chunk = step // config.eval_every
+            rows = read_metrics(run_dir, config, step)
+            log(f"[run] restored checkpoint at env step {step:,}")
+    total_chunks = config.total_steps // config.eval_every
+    chunks_per_checkpoint = config.checkpoint_every // config.eval_every
+    chunk_times = []
+    for chunk_index in range(start_chunk, total_chunks):
+        if stop_after_chunks is not None and chunk_index - start_chunk >= stop_after_chunks:
+            break
+        started = time.time()
+        metrics = trainer.run_chunk(chunk_index)
+        chunk_seconds = time.time() - started
+        step = (chunk_index + 1) * config.eval_every
+        bad_seeds = np.nonzero((metrics["nonfinite_steps"] > 0) | (metrics["nonfinite_params"] > 0)
+                               | ~np.isfinite(metrics["critic_loss"]))[0]
+        if len(bad_seeds):
+            raise TrainingDiverged(
+                f"NaN/inf during training at env steps {step - config.eval_every:,}-{step:,} in seeds "
+                f"{[config.seed + int(s) for s in bad_seeds]} (env produced non-finite values in "
+                f"{metrics['nonfinite_steps'][bad_seeds].tolist()} steps). The last checkpoint in {ckpt_dir} is "
+                f"intact; lower the learning rates or check the env, then resume=true.")
+        returns = trainer.eval_returns(chunk_index)
+        row = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
+        row.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
+                   wall_s=np.full(config.seeds, chunk_seconds))
+        rows.append(row)
+        chunk_times.append(chunk_seconds)
+        steady = chunk_times[1:] or chunk_times
+        seconds_per_chunk = float(np.median(steady))
+        rate = config.eval_every * config.seeds / seconds_per_chunk
+        log(f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({config.seeds} seeds) | "
+            f"ETA {_format_time(seconds_per_chunk * (total_chunks - chunk_index - 1))} | "
+            f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
+            f"critic {np.mean(metrics['critic_loss']):.3g} | alpha {np.mean(metrics['alpha']):.2f} "
+            f"beta {np.mean(metrics['beta']):.2f} gamma {np.mean(metrics['gamma']):.2f} "
+            f"delta {np.mean(metrics['delta']):.2f}")
+        write_metrics(run_dir, config, rows)
+        plot_curve(run_dir, config, rows)
+        if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
+            checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, "config": to_json(config, hparams)})
+    log_file.close()
+    return trainer, rows
+
+
+def load_actor(run_dir: str, seed_index: int = 0):
+    """The actor params of one seed from a run's latest checkpoint, and its apply function."""
+    import orbax.checkpoint as ocp
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        config, _ = from_json(json.load(f))
+    ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
+    step = checkpoint.latest_step(ckpt_dir)
+    if step is None:
+        raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
+    with ocp.CheckpointManager(ckpt_dir) as manager:
+        restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+    actor = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), restored["state"]["actor"])
+    action_size = int(jax.tree.leaves(actor)[-1].shape[-1])
+    from td3fg_jax import networks
+
+    return actor, networks.actor_apply(config.actor_hidden, action_size)
