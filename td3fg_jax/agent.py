@@ -136,7 +136,6 @@ def update(config: Config, nets: Networks, state: TrainState, key, update_index)
         zeros = jax.eval_shape(lambda: actor_step(state)[1])
         return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
 
-    do_actor = (update_index + 1) % config.policy_delay == 0
+    do_actor = (jnp.asarray(update_index) + 1) % config.policy_delay == 0
     state, actor_metrics = jax.lax.cond(do_actor, actor_step, skip_actor, state)
-    actor_metrics = {k: v for k, v in actor_metrics.items()}
     return state, {**critic_metrics, **actor_metrics, "actor_updated": do_actor.astype(jnp.float32)}

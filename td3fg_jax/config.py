@@ -187,7 +187,10 @@ def parse_overrides(argv: list[str]) -> dict[str, Any]:
 
 
 def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
-    """Defaults, then the method preset, then explicit overrides; then validate."""
+    """Defaults, then the method preset, then explicit overrides; then validate.
+    With resume=true the stored config of run_dir replaces the defaults and the preset."""
+    if overrides.get("resume"):
+        return resolve_resume(overrides)
     config_kwargs = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     hparam_kwargs = {k: v for k, v in overrides.items() if k in _HPARAM_FIELDS}
     method = config_kwargs.get("method", Config.method)
@@ -195,6 +198,35 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
     merged = {**PRESETS[method], **config_kwargs}
     config, hparams = Config(**merged), Hparams(**hparam_kwargs)
+    validate(config, hparams)
+    return config, hparams
+
+
+RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir")
+
+
+def resolve_resume(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
+    """For resume=true: the stored config of run_dir, with only RESUME_MAY_CHANGE keys overridable."""
+    run_dir = overrides.get("run_dir", "")
+    stored_path = f"{run_dir}/config.json"
+    if not run_dir:
+        raise ConfigError("resume=true needs run_dir=<the run folder to continue>")
+    try:
+        with open(stored_path) as f:
+            stored_config, stored_hparams = from_json(json.load(f))
+    except FileNotFoundError:
+        raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ConfigError(f"{stored_path} is unreadable ({err}); cannot resume") from None
+    stored = {**dataclasses.asdict(stored_config), **dataclasses.asdict(stored_hparams)}
+    changed = [f"{k}: stored {stored[k]!r}, given {v!r}" for k, v in overrides.items()
+               if k not in RESUME_MAY_CHANGE and stored[k] != v]
+    if changed:
+        raise ConfigError("resume=true continues the stored config; only " + ", ".join(RESUME_MAY_CHANGE)
+                          + " may change, but these differ:\n  - " + "\n  - ".join(changed))
+    merged = {**stored, **overrides, "resume": True, "run_dir": run_dir}
+    config = Config(**{k: v for k, v in merged.items() if k in _CONFIG_FIELDS})
+    hparams = Hparams(**{k: v for k, v in merged.items() if k in _HPARAM_FIELDS})
     validate(config, hparams)
     return config, hparams
 

@@ -291,35 +291,25 @@ def prepare_run_dir(config: Config, hparams: Hparams) -> tuple[Config, Hparams, 
     """Create or reopen the run folder; never overwrite a run that has not asked to resume."""
     run_dir = config.run_dir or default_run_dir(config)
     stored_path = os.path.join(run_dir, "config.json")
-    if os.path.exists(stored_path):
-        if not config.resume:
-            raise ConfigError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
-                              f"or choose another run_dir.")
-        try:
-            with open(stored_path) as f:
-                stored_config, stored_hparams = from_json(json.load(f))
-        except (json.JSONDecodeError, KeyError, TypeError) as err:
-            raise ConfigError(f"{stored_path} is unreadable ({err}); cannot resume") from None
-        ignore = {"resume", "quiet", "run_dir"}
-        changed = [f"{k}: stored {v!r}, given {getattr(config, k)!r}"
-                   for k, v in dataclasses.asdict(stored_config).items()
-                   if k not in ignore and getattr(config, k) != v and getattr(config, k) != getattr(Config(), k)]
-        changed += [f"{k}: stored {v!r}, given {getattr(hparams, k)!r}"
-                    for k, v in dataclasses.asdict(stored_hparams).items()
-                    if getattr(hparams, k) != v and getattr(hparams, k) != getattr(Hparams(), k)]
-        if changed:
-            raise ConfigError("resume=true continues the stored config; these overrides differ from it:\n  - "
-                              + "\n  - ".join(changed))
-        return dataclasses.replace(stored_config, resume=True, quiet=config.quiet, run_dir=run_dir), \
-            stored_hparams, run_dir, True
     if config.resume:
-        raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume")
+        if not os.path.exists(stored_path):
+            raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume")
+        _write_config(stored_path, config, hparams)  # records an extended total_steps
+        return config, hparams, run_dir, True
+    if os.path.exists(stored_path):
+        raise ConfigError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
+                          f"or choose another run_dir.")
     os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
     config = dataclasses.replace(config, run_dir=run_dir)
-    with open(stored_path + ".tmp", "w") as f:
-        json.dump({**to_json(config, hparams), "command": " ".join(sys.argv), "jax": jax.__version__}, f, indent=2)
-    os.replace(stored_path + ".tmp", stored_path)
+    _write_config(stored_path, config, hparams)
     return config, hparams, run_dir, False
+
+
+def _write_config(path: str, config: Config, hparams: Hparams) -> None:
+    with open(path + ".tmp", "w") as f:
+        json.dump({**to_json(dataclasses.replace(config, resume=False), hparams), "command": " ".join(sys.argv),
+                   "jax": jax.__version__}, f, indent=2)
+    os.replace(path + ".tmp", path)
 
 
 def save_generator(run_dir: str, params, info: dict) -> None:

@@ -1,0 +1,72 @@
+"""Tiny known-answer environments (the env interface of td3fg_jax.envs) and a small-config helper."""
+import jax.numpy as jnp
+
+from td3fg_jax import config as C
+
+
+class ConstantReward:
+    """One step, reward 1, then termination: Q(s, a) = 1 for every action."""
+    name, observation_size, action_size = "constant", 1, 1
+
+    def reset(self, key):
+        return jnp.zeros(()), jnp.zeros(1)
+
+    def step(self, physics, action):
+        return physics, jnp.zeros(1), jnp.ones(()), jnp.ones(())
+
+
+class TwoStep:
+    """Two steps: reward 0 then 1, then termination. Q(s0) = discount, Q(s1) = 1."""
+    name, observation_size, action_size = "twostep", 1, 1
+
+    def reset(self, key):
+        return jnp.zeros(()), jnp.zeros(1)
+
+    def step(self, physics, action):
+        t = physics + 1.0
+        return t, jnp.reshape(t, (1,)), (physics == 1.0).astype(jnp.float32), (physics == 1.0).astype(jnp.float32)
+
+
+class ActionReward:
+    """One step; reward 1 - |a - a*|^2, maximised by a* = (0.5, -0.3)."""
+    name, observation_size, action_size = "action", 1, 2
+    best = jnp.array([0.5, -0.3])
+
+    def reset(self, key):
+        return jnp.zeros(()), jnp.zeros(1)
+
+    def step(self, physics, action):
+        return physics, jnp.zeros(1), 1.0 - jnp.sum((action - self.best) ** 2), jnp.ones(())
+
+
+class NeverEnding:
+    """Reward 1 forever, never terminates; only the time limit cuts it. Q = 1 / (1 - discount)."""
+    name, observation_size, action_size = "never", 1, 1
+
+    def reset(self, key):
+        return jnp.zeros(()), jnp.zeros(1)
+
+    def step(self, physics, action):
+        return physics + 1.0, jnp.zeros(1), jnp.ones(()), jnp.zeros(())
+
+
+class Counter:
+    """Observation = steps taken so far (never terminates): shows which obs was stored as next_obs."""
+    name, observation_size, action_size = "counter", 1, 1
+
+    def reset(self, key):
+        return jnp.zeros(()), jnp.zeros(1)
+
+    def step(self, physics, action):
+        t = physics + 1.0
+        return t, jnp.reshape(t, (1,)), jnp.zeros(()), jnp.zeros(())
+
+
+SMALL = ("env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=16,16 batch_size=32 "
+         "episode_length=50 eval_every=200 total_steps=600 checkpoint_every=200 warmup_steps=100 eval_episodes=2 "
+         "buffer_size=1000 bc_steps=200 bc_chunk=100 quiet=true").split()
+
+
+def small(*overrides: str, **kw):
+    """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
+    return C.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())]))

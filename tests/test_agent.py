@@ -1,0 +1,65 @@
+"""Policy delay, frozen generator, and the exploration action."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from probes import small
+from td3fg_jax import agent, buffer, envs, networks
+from td3fg_jax.schedules import weights_at
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def make_state(*overrides):
+    config, hparams = small(*overrides)
+    env = envs.make("pointmass")
+    generator = networks.init_actor(jax.random.PRNGKey(9), config.generator_hidden, 4, 2)
+    env_state = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), config.num_envs))
+    state = agent.init_state(config, hparams, jax.random.PRNGKey(0), env_state, 4, 2, generator)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    filler = buffer.Transition(obs=jax.random.normal(keys[0], (200, 4)),
+                               action=jax.random.uniform(keys[1], (200, 2), minval=-1, maxval=1),
+                               reward=jax.random.normal(keys[2], (200,)), next_obs=jax.random.normal(keys[3], (200, 4)),
+                               terminated=jnp.zeros(200), truncated=jnp.zeros(200))
+    state = state.replace(buffer=buffer.add(state.buffer, filler))
+    return config, agent.Networks.from_config(config, 2), state
+
+
+def test_actor_and_targets_unchanged_on_non_delay_steps():
+    config, nets, state = make_state("method=td3fg", "policy_delay=3")
+    step = jax.jit(lambda s, k, i: agent.update(config, nets, s, k, i))
+    for index in range(6):
+        new, metrics = step(state, jax.random.PRNGKey(index), index)
+        assert not leaves_equal(new.critic, state.critic)
+        actor_step = (index + 1) % 3 == 0
+        assert float(metrics["actor_updated"]) == float(actor_step)
+        for name in ("actor", "actor_target", "critic_target", "actor_opt"):
+            assert leaves_equal(getattr(new, name), getattr(state, name)) != actor_step, (index, name)
+        assert leaves_equal(new.generator, state.generator)  # the generator stays frozen, bitwise
+        state = new
+    assert int(state.updates) == 6
+
+
+def test_soft_target_update_uses_tau():
+    config, nets, state = make_state("method=td3", "policy_delay=1", "tau=0.25")
+    new, _ = agent.update(config, nets, state, jax.random.PRNGKey(0), 0)
+    for target, old_target, online in zip(jax.tree.leaves(new.actor_target), jax.tree.leaves(state.actor_target),
+                                          jax.tree.leaves(new.actor)):
+        np.testing.assert_allclose(target, 0.75 * old_target + 0.25 * online, rtol=1e-6, atol=1e-7)
+
+
+def test_exploration_action_mixes_scheduled_noise():
+    config, nets, state = make_state("method=td3fg_noise", "explore_noise_clip=10")
+    obs = jnp.ones((1, 4)) * 0.3
+    ou = jnp.full((1, 2), 0.1)
+    weights = weights_at(0, state.hparams).replace(alpha=jnp.asarray(0.5), beta=jnp.asarray(0.25))
+    action = agent.explore_action(config, nets, state, obs, ou, weights)
+    expected = np.clip(nets.actor(state.actor, obs) + 0.5 * 0.1 + 0.25 * nets.generator(state.generator, obs), -1, 1)
+    np.testing.assert_allclose(action, expected, rtol=1e-6)
+    # without generator noise the generator term is absent; the summed noise is clipped
+    config_plain, _ = small("method=td3fg")
+    clipped = state.replace(hparams=state.hparams.replace(explore_noise_clip=jnp.asarray(0.02)))
+    action = agent.explore_action(config_plain, nets, clipped, obs, ou, weights)
+    np.testing.assert_allclose(action, np.clip(nets.actor(state.actor, obs) + 0.02, -1, 1), rtol=1e-6)

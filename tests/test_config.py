@@ -1,0 +1,56 @@
+import pytest
+
+from td3fg_jax import config as C
+
+
+def test_unknown_key_suggests_nearest():
+    with pytest.raises(C.ConfigError, match="Did you mean: seeds"):
+        C.parse_overrides(["sedes=8"])
+
+
+def test_bad_values_are_refused_with_choices():
+    with pytest.raises(C.ConfigError, match="Did you mean: td3fg"):
+        C.resolve(C.parse_overrides(["method=td3gf"]))
+    with pytest.raises(C.ConfigError, match="choose one of"):
+        C.parse_overrides(["env=humanoid"])
+    with pytest.raises(C.ConfigError, match="whole number"):
+        C.parse_overrides(["seeds=2.5"])
+    with pytest.raises(C.ConfigError, match="true or false"):
+        C.parse_overrides(["generator_noise=maybe"])
+    with pytest.raises(C.ConfigError, match="key=value"):
+        C.parse_overrides(["ant"])
+
+
+def test_typed_values():
+    overrides = C.parse_overrides(["T2=3e5", "total_steps=1e6", "actor_hidden=64-64", "generator_noise=true"])
+    assert overrides == {"T2": 3e5, "total_steps": 1_000_000, "actor_hidden": (64, 64), "generator_noise": True}
+
+
+def test_presets_set_switches_and_explicit_switches_win():
+    config, _ = C.resolve(C.parse_overrides(["method=td3fg_noise"]))
+    assert (config.bc_loss, config.generator_noise, config.demos_in_replay) == ("decay", True, False)
+    config, _ = C.resolve(C.parse_overrides(["generator_noise=false", "method=td3fg_noise"]))
+    assert config.generator_noise is False and config.bc_loss == "decay"
+    config, _ = C.resolve(C.parse_overrides(["method=ddpgfd"]))
+    assert config.demos_in_replay and config.replay_demo_select == "best" and config.replay_demo_transitions == 10_000
+    config, _ = C.resolve(C.parse_overrides(["method=bc_finetune"]))
+    assert config.actor_init == "generator" and config.uses_generator
+    assert not C.resolve(C.parse_overrides(["method=td3"]))[0].uses_demos
+
+
+def test_invalid_combinations_are_explained():
+    with pytest.raises(C.ConfigError, match="multiple of eval_every"):
+        C.resolve(C.parse_overrides(["total_steps=1234"]))
+
+
+def test_help_lists_every_key():
+    text = C.help_text()
+    for key in C.ALL_KEYS:
+        assert f"  {key} " in text
+    for method in C.PRESETS:
+        assert method in text
+
+
+def test_json_round_trip():
+    config, hparams = C.resolve(C.parse_overrides(["method=qfilter", "T1=123"]))
+    assert C.from_json(C.to_json(config, hparams)) == (config, hparams)

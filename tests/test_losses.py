@@ -1,0 +1,115 @@
+"""TD3 / TD3fG / Q-filter losses against an independent float64 numpy implementation."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from td3fg_jax import buffer, losses, networks
+from td3fg_jax.config import Hparams
+from td3fg_jax.schedules import weights_at
+
+OBS, ACT, B = 3, 2, 7
+
+
+def np_mlp(layers, x, hidden_act):
+    x = np.asarray(x, np.float64)
+    names = sorted(layers, key=lambda n: int(n.split("_")[1]))
+    for i, name in enumerate(names):
+        x = x @ np.asarray(layers[name]["kernel"], np.float64) + np.asarray(layers[name]["bias"], np.float64)
+        if i < len(names) - 1:
+            x = hidden_act(x)
+    return x
+
+
+def np_actor(params, obs):
+    return np.tanh(np_mlp(params, obs, np.tanh))
+
+
+def np_critic(params, obs, action, twin):
+    layers = jax.tree.map(lambda x: np.asarray(x)[twin], params["VmapCritic_0"])
+    return np_mlp(layers, np.concatenate([obs, action], -1), lambda v: np.maximum(v, 0))[:, 0]
+
+
+@pytest.fixture(scope="module")
+def setup():
+    keys = jax.random.split(jax.random.PRNGKey(42), 8)
+    actor = networks.init_actor(keys[0], (5, 4), OBS, ACT)
+    generator = networks.init_actor(keys[1], (5, 4), OBS, ACT)
+    critic = networks.init_critic(keys[2], (6, 5), OBS, ACT)
+    critic_target = networks.init_critic(keys[3], (6, 5), OBS, ACT)
+    actor_target = networks.init_actor(keys[4], (5, 4), OBS, ACT)
+    batch = buffer.Transition(
+        obs=jax.random.normal(keys[5], (B, OBS)), action=jax.random.uniform(keys[6], (B, ACT), minval=-1, maxval=1),
+        reward=jnp.linspace(-1, 2, B), next_obs=jax.random.normal(keys[7], (B, OBS)),
+        terminated=jnp.array([0, 1, 0, 0, 1, 0, 0], jnp.float32), truncated=jnp.array([0, 0, 1, 0, 0, 0, 0], jnp.float32))
+    fns = dict(actor_fn=networks.actor_apply((5, 4), ACT), critic_fn=networks.critic_apply((6, 5)))
+    return dict(actor=actor, generator=generator, critic=critic, critic_target=critic_target,
+                actor_target=actor_target, batch=batch, **fns)
+
+
+def test_td3_target_and_critic_loss(setup):
+    s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
+    target = losses.td3_target(s["critic_target"], s["actor_target"], s["batch"], key, hp, s["actor_fn"], s["critic_fn"])
+    b = jax.tree.map(np.asarray, s["batch"])
+    noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
+    next_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)
+    q_next = np.minimum(np_critic(s["critic_target"], b.next_obs, next_action, 0),
+                        np_critic(s["critic_target"], b.next_obs, next_action, 1))
+    expected = b.reward + 0.9 * (1 - b.terminated) * q_next  # the truncated row (2) still bootstraps
+    np.testing.assert_allclose(target, expected, rtol=1e-5, atol=1e-5)
+    loss, _ = losses.critic_loss(s["critic"], target, s["batch"], s["critic_fn"])
+    expected_loss = sum(np.mean((np_critic(s["critic"], b.obs, b.action, i) - expected) ** 2) for i in (0, 1))
+    np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
+
+
+@pytest.mark.parametrize("step", [0.0, 150.0, 400.0])
+def test_td3fg_actor_loss(setup, step):
+    s, hp = setup, Hparams(T3=300.0, c_bc=3.0, theta=0.2)
+    weights = weights_at(step, hp)
+    loss, metrics = losses.actor_loss(s["actor"], s["critic"], s["generator"], s["batch"], weights, hp, "decay",
+                                      s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    obs = np.asarray(s["batch"].obs)
+    pi, ref = np_actor(s["actor"], obs), np_actor(s["generator"], obs)
+    gamma = max(1 - step / 300.0, 0.0)
+    delta = min(1.2 - gamma, 1.0)
+    expected = 3.0 * gamma * np.mean((pi - ref) ** 2) - delta * np.mean(np_critic(s["critic"], obs, pi, 0))
+    np.testing.assert_allclose(loss, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_td3_actor_loss(setup):
+    s, hp = setup, Hparams()
+    loss, _ = losses.actor_loss(s["actor"], s["critic"], None, s["batch"], weights_at(0, hp), hp, "none",
+                                s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    obs = np.asarray(s["batch"].obs)
+    np.testing.assert_allclose(loss, -np.mean(np_critic(s["critic"], obs, np_actor(s["actor"], obs), 0)), rtol=1e-5)
+
+
+def test_qfilter_filters_per_sample(setup):
+    s, hp = setup, Hparams(qfilter_bc_weight=1.0)
+    loss, metrics = losses.actor_loss(s["actor"], s["critic"], s["generator"], s["batch"], weights_at(0, hp), hp,
+                                      "qfilter", s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    obs = np.asarray(s["batch"].obs)
+    pi, ref = np_actor(s["actor"], obs), np_actor(s["generator"], obs)
+    q_pi, q_ref = np_critic(s["critic"], obs, pi, 0), np_critic(s["critic"], obs, ref, 0)
+    keep = (q_ref > q_pi).astype(np.float64)
+    assert 0 < keep.sum() < B, "the fixture should keep some samples and drop others"
+    expected = np.mean(keep * np.mean((pi - ref) ** 2, axis=1)) - np.mean(q_pi)
+    np.testing.assert_allclose(loss, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["qfilter_keep"], keep.mean(), rtol=1e-6)
+
+
+def test_bc_term_gradient_does_not_reach_generator(setup):
+    s, hp = setup, Hparams()
+    grad = jax.grad(lambda g: losses.actor_loss(s["actor"], s["critic"], g, s["batch"], weights_at(0, hp), hp,
+                                                "decay", s["actor_fn"], s["critic_fn"], s["actor_fn"])[0])(s["generator"])
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(grad))
+
+
+def test_bc_loss_masked(setup):
+    s = setup
+    obs = np.asarray(s["batch"].obs)
+    target = np.zeros((B, ACT))
+    mask = np.array([1, 1, 0, 0, 1, 0, 1], np.float32)
+    value = losses.bc_loss(s["actor"], obs, target, s["actor_fn"], mask)
+    per = np.mean(np_actor(s["actor"], obs) ** 2, axis=1)
+    np.testing.assert_allclose(value, np.sum(per * mask) / mask.sum(), rtol=1e-5)
