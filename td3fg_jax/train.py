@@ -342,7 +342,7 @@ def write_metrics(run_dir: str, config: Config, rows: list[dict]) -> None:
         with open(path + ".tmp", "w") as f:
             f.write(",".join(METRIC_COLUMNS) + "\n")
             for row in rows:
-                f.write(",".join(f"{float(np.asarray(row[c])[s] if np.ndim(row[c]) else row[c]):.6g}"
+                f.write(",".join(f"{float(np.asarray(row[c])[s] if np.ndim(row[c]) else row[c]):.9g}"
                                  for c in METRIC_COLUMNS) + "\n")
         os.replace(path + ".tmp", path)
 
@@ -355,7 +355,9 @@ def read_metrics(run_dir: str, config: Config, up_to_step: int) -> list[dict]:
             return []
         table = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
         per_seed.append(table[table["env_steps"] <= up_to_step])
-    return [{c: np.array([t[c][r] for t in per_seed]) for c in METRIC_COLUMNS} for r in range(len(per_seed[0]))]
+    # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
+    return [{c: np.array([t[c][r] for t in per_seed], np.float32) for c in METRIC_COLUMNS}
+            for r in range(len(per_seed[0]))]
 
 
 def plot_curve(run_dir: str, config: Config, rows: list[dict]) -> None:

@@ -1,0 +1,174 @@
+"""The training loop: determinism, seeds under vmap, no re-compilation, resume, NaN, the CLI."""
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from probes import small
+from td3fg_jax import checkpoint, demos as demo_io, envs, train
+from td3fg_jax.config import ConfigError
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+
+
+def seed_slice(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+@pytest.fixture(scope="module")
+def pointmass_demos(tmp_path_factory):
+    env = envs.make("pointmass")
+    policy = lambda obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)  # a decent hand-made controller
+    arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+    data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass"})
+    path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
+    demo_io.save(path, data)
+    return path
+
+
+def run_chunks(config, hparams, chunks, **kw):
+    trainer = train.Trainer.build(config, hparams, **kw)
+    for i in range(chunks):
+        trainer.run_chunk(i)
+    return trainer
+
+
+def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
+    config, hparams = small("seeds=2")
+    a, b = run_chunks(config, hparams, 2), run_chunks(config, hparams, 2)
+    assert same(a.state, b.state)
+    assert not np.array_equal(leaves(seed_slice(a.state.actor, 0))[0], leaves(seed_slice(a.state.actor, 1))[0])
+    assert not np.array_equal(a.eval_returns(0)[0], a.eval_returns(0)[1])
+
+
+def test_vmapped_seed_equals_single_run(pointmass_demos):
+    config, hparams = small("seeds=3", "method=td3fg_noise", f"demos={pointmass_demos}")
+    batched = run_chunks(config, hparams, 2)
+    config_single, _ = small("seeds=1", "seed=2", "method=td3fg_noise", f"demos={pointmass_demos}")
+    single = run_chunks(config_single, hparams, 2)
+    for x, y in zip(leaves(seed_slice(batched.state, 2)), leaves(seed_slice(single.state, 0))):
+        np.testing.assert_allclose(x, y, rtol=2e-5, atol=2e-6)
+    np.testing.assert_allclose(batched.eval_returns(1)[2], single.eval_returns(1)[0], rtol=1e-4)
+
+
+def test_no_recompilation_between_chunks():
+    config, hparams = small("seeds=2", "warmup_steps=300")  # chunk 0 and part of chunk 1 are warm-up
+    trainer = train.Trainer.build(config, hparams)
+    before = dict(train.TRACE_COUNTS)
+    for i in range(3):
+        trainer.run_chunk(i)
+        trainer.eval_returns(i)
+    assert train.TRACE_COUNTS["chunk"] - before.get("chunk", 0) == 1
+    assert train.TRACE_COUNTS["evaluate"] - before.get("evaluate", 0) == 1
+
+
+def test_generator_frozen_and_clock_advances(pointmass_demos):
+    config, hparams = small("seeds=2", "method=td3fg", f"demos={pointmass_demos}")
+    trainer = train.Trainer.build(config, hparams)
+    generator = leaves(trainer.state.generator)
+    for i in range(2):
+        metrics = trainer.run_chunk(i)
+    assert all(np.array_equal(x, y) for x, y in zip(generator, leaves(trainer.state.generator)))
+    assert np.all(np.asarray(trainer.state.env_steps) == 400)
+    # 300 post-warm-up env steps, one update each; actor on every second one
+    assert np.all(np.asarray(trainer.state.updates) == 300)
+    np.testing.assert_allclose(metrics["gamma"], 1 - 400 / 3e5, rtol=1e-6)
+
+
+def test_bc_finetune_starts_from_generator(pointmass_demos):
+    config, hparams = small("method=bc_finetune", f"demos={pointmass_demos}", "bc_steps=1000", "bc_chunk=500")
+    trainer = train.Trainer.build(config, hparams)
+    assert same(trainer.state.actor, trainer.state.generator)
+    assert trainer.generator_info["bc_mse_per_seed"][0] < 0.2  # the generator fit its demos
+
+
+def test_ddpgfd_fills_permanent_demo_region(pointmass_demos):
+    config, hparams = small("method=ddpgfd", f"demos={pointmass_demos}", "replay_demo_trajectories=3",
+                            "replay_demo_transitions=120")
+    trainer = run_chunks(config, hparams, 1)
+    data = demo_io.load(pointmass_demos)
+    best = np.argsort(-data.episode_returns)[:3]
+    expected = data.rewards[data.episode_indices(np.sort(best))]
+    region = np.asarray(trainer.state.buffer.demo.reward[0])
+    count = int(trainer.state.buffer.demo_size[0])
+    assert count == min(120, len(expected))
+    assert set(np.round(region[:count], 5)) <= set(np.round(expected, 5))
+
+
+def test_resume_equals_uninterrupted_run(tmp_path, pointmass_demos):
+    common = ["seeds=2", "method=td3fg", f"demos={pointmass_demos}", "total_steps=800", "checkpoint_every=400"]
+    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
+    straight, rows = train.train(config, hparams)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
+    train.train(config, hparams, stop_after_chunks=3)  # stops after chunk 3; the checkpoint is at chunk 2
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
+    resumed, resumed_rows = train.train(config, hparams)
+    assert same(straight.state, resumed.state)
+    assert len(resumed_rows) == len(rows) == 4
+    for name in ("eval_return", "critic_loss"):
+        np.testing.assert_array_equal([r[name] for r in rows], [r[name] for r in resumed_rows])
+    lines = open(tmp_path / "interrupted" / "metrics" / "seed_1.csv").read().splitlines()
+    assert len(lines) == 5  # header + 4 rows, none duplicated by the resume
+    for name in ("config.json", "curve.png", "log.txt", "generator.json"):
+        assert (tmp_path / "straight" / name).exists()
+
+
+def test_existing_run_is_not_overwritten(tmp_path):
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=200")
+    train.train(config, hparams)
+    before = open(tmp_path / "metrics" / "seed_0.csv").read()
+    with pytest.raises(ConfigError, match="resume=true"):
+        train.train(config, hparams)
+    assert open(tmp_path / "metrics" / "seed_0.csv").read() == before
+
+
+def test_incompatible_checkpoint_is_refused(tmp_path):
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=200")
+    trainer, _ = train.train(config, hparams)
+    other, hp = small("critic_hidden=8")
+    like = train.Trainer.build(other, hp).state
+    with pytest.raises(checkpoint.CheckpointError, match="does not fit"):
+        checkpoint.restore(str(tmp_path / "checkpoints"), 200, like)
+
+
+def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "critic_lr=1e30", "actor_lr=1e30")
+    with pytest.raises(train.TrainingDiverged, match="last checkpoint"):
+        train.train(config, hparams)
+    assert checkpoint.latest_step(str(tmp_path / "checkpoints")) in (None, 200, 400)
+
+
+def test_missing_demos_gives_actionable_error(tmp_path):
+    config, hparams = small("method=td3fg", f"demos={tmp_path / 'nope.npz'}")
+    with pytest.raises(demo_io.DemoError, match="python -m td3fg_jax.demos"):
+        train.Trainer.build(config, hparams)
+
+
+def test_cli_smoke_run_and_errors(tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    args = [sys.executable, "-m", "td3fg_jax.run", *[a for a in
+            "env=pointmass actor_hidden=16 critic_hidden=16 batch_size=32 episode_length=50 eval_every=200 "
+            "total_steps=400 checkpoint_every=400 warmup_steps=100 eval_episodes=2".split()],
+            f"run_dir={tmp_path / 'cli'}"]
+    done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "step 400/400" in done.stdout and "ETA" in done.stdout and "eval" in done.stdout
+    stored = json.load(open(tmp_path / "cli" / "config.json"))
+    assert stored["config"]["total_steps"] == 400 and stored["config"]["method"] == "td3"
+    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "envv=ant"], capture_output=True, text=True, env=env)
+    assert bad.returncode == 2 and "Did you mean: env" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=hopper"], capture_output=True, text=True, env=env)
+    assert bad.returncode == 2 and "choose one of" in bad.stderr
+    shown = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "help"], capture_output=True, text=True, env=env)
+    assert shown.returncode == 0 and "policy_delay" in shown.stdout and "td3fg_replay" in shown.stdout
