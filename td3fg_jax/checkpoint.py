@@ -1,7 +1,9 @@
 """Orbax save/restore of the whole TrainState plus a JSON record of config, clock and layout.
 
 Orbax writes each step into a temporary folder and renames it when complete, so a crash
-mid-save leaves the previous checkpoint intact. Before restoring, the stored array layout is
+mid-save leaves the previous checkpoint intact. The state is stored as its flat list of array
+leaves (orbax refuses zero-size arrays, which MJX states contain; those are rebuilt from the
+layout on restore). Before restoring, the stored array layout is
 compared with the one this config builds, so an incompatible checkpoint fails with a clear
 message instead of a shape error deep inside orbax.
 """
@@ -31,10 +33,14 @@ def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
                                  options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
 
 
+def _stored_leaves(tree) -> dict:
+    return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if np.size(leaf) > 0}
+
+
 def save(directory: str, step: int, state, meta: dict) -> None:
     meta = {**meta, "layout": layout(state)}
     with _manager(directory) as manager:
-        manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+        manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_stored_leaves(state)),
                                                    meta=ocp.args.JsonSave(meta)))
         manager.wait_until_finished()
 
@@ -63,10 +69,23 @@ def restore(directory: str, step: int, like):
         diff = [row for row in stored if row not in expected][:3] + [row for row in expected if row not in stored][:3]
         raise CheckpointError(f"checkpoint {directory}/{step} does not fit this configuration "
                               f"(first differences: {diff}). Use the config it was written with, or a new run_dir.")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _stored_leaves(like))
     with _manager(directory) as manager:
         try:
             restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
         except Exception as err:
             raise CheckpointError(f"checkpoint {directory}/{step} could not be restored: {err}") from None
-    return restored["state"], meta
+    stored = restored["state"]
+    leaves, treedef = jax.tree.flatten(like)
+    filled = [stored.get(f"leaf_{i:05d}", leaf) for i, leaf in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, filled), meta
+
+
+def restore_leaf(directory: str, step: int, path_prefix: str):
+    """Read the arrays under one top-level field (e.g. '.actor') without building a full state."""
+    meta = read_meta(directory, step)
+    wanted = {f"leaf_{i:05d}": row.split(" ")[0] for i, row in enumerate(meta["layout"])
+              if row.startswith(path_prefix)}
+    with _manager(directory) as manager:
+        restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+    return {path: restored[key] for key, path in wanted.items() if key in restored}

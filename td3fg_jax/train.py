@@ -262,6 +262,8 @@ class Trainer:
         if not config.uses_generator:
             generator_params = None
         state = initial_states(config, hparams, env, run_keys, generator_params, regions, region_counts)
+        # Commit to a device, as a restored checkpoint is: committed and uncommitted inputs compile separately.
+        state = jax.device_put(state, jax.devices()[0])
         return cls(config=config, hparams=hparams, env=env, nets=nets, state=state,
                    chunk=make_chunk(config, env, nets), evaluate=make_evaluate(config, env, nets),
                    generator_info=info)
@@ -468,18 +470,18 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
 
 def load_actor(run_dir: str, seed_index: int = 0):
     """The actor params of one seed from a run's latest checkpoint, and its apply function."""
-    import orbax.checkpoint as ocp
+    from td3fg_jax import networks
 
     with open(os.path.join(run_dir, "config.json")) as f:
         config, _ = from_json(json.load(f))
-    ckpt_dir = os.path.abspath(os.path.join(run_dir, "checkpoints"))
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
-    with ocp.CheckpointManager(ckpt_dir) as manager:
-        restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
-    actor = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), restored["state"]["actor"])
-    action_size = int(jax.tree.leaves(actor)[-1].shape[-1])
-    from td3fg_jax import networks
-
-    return actor, networks.actor_apply(config.actor_hidden, action_size)
+    env = envs.make(config.env, config.backend)
+    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size)
+    stored = checkpoint.restore_leaf(ckpt_dir, step, ".actor[")
+    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+    leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
+    return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
+                                                                                      env.action_size)

@@ -30,12 +30,14 @@ def test_pretrainer_fits_and_round_trips(tmp_path):
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(reloaded)))
 
 
-def test_padding_rows_are_never_sampled():
-    env, data = make_demos()
-    config, hparams = small("seeds=2", "gen_trajectories=2", "gen_transitions=0")
+def test_unequal_subsets_pad_with_real_rows():
+    env = envs.make("pointmass")
+    o, a, r, no, term, timeouts, _ = demo_io.rollout(env, lambda obs, key: jnp.zeros(2), jax.random.PRNGKey(0), 8, 30)
+    data = demo_io.from_episodes(o, a, r, no, term, timeouts, [30, 5, 17, 9, 30, 2, 11, 23], metadata={})
+    config, _ = small("seeds=3", "gen_trajectories=2", "gen_transitions=0", "gen_select=random")
     obs, actions, counts = train.generator_datasets(config, data)
-    assert obs.shape[1] == max(counts)
-    mask_value = bc.evaluate_mse(jax.vmap(lambda k: bc.init(k, (8,), 4, 2))(jnp.stack([jax.random.PRNGKey(0)] * 2)
-                                                                           ).params, (8,), 2,
-                                 obs, actions, counts)
-    assert np.all(np.isfinite(np.asarray(mask_value)))
+    assert obs.shape[1] == max(counts) and len(set(counts.tolist())) > 1
+    for seed in range(3):
+        n = counts[seed]
+        np.testing.assert_array_equal(obs[seed, n:], obs[seed, np.arange(n, obs.shape[1]) % n])
+        np.testing.assert_array_equal(actions[seed, n:], actions[seed, np.arange(n, obs.shape[1]) % n])

@@ -73,6 +73,21 @@ def test_no_recompilation_between_chunks():
     assert train.TRACE_COUNTS["evaluate"] - before.get("evaluate", 0) == 1
 
 
+def test_restored_state_reuses_the_compiled_chunk(tmp_path):
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, seconds, **kw: compiles.append(event) if event == "/jax/core/compile/backend_compile_duration"
+        else None)
+    config, hparams = small("seeds=2")
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)
+    checkpoint.save(str(tmp_path), 200, trainer.state, {})
+    trainer.state, _ = checkpoint.restore(str(tmp_path), 200, trainer.state)
+    compiles.clear()
+    trainer.run_chunk(1)
+    assert compiles == []
+
+
 def test_generator_frozen_and_clock_advances(pointmass_demos):
     config, hparams = small("seeds=2", "method=td3fg", f"demos={pointmass_demos}")
     trainer = train.Trainer.build(config, hparams)
