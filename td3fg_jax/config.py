@@ -49,7 +49,7 @@ class Config:
     gen_trajectories: int = _field(10, "trajectories that train the generator (0 = all)")
     gen_transitions: int = _field(640, "transitions drawn from them (0 = all of them)")
     bc_steps: int = _field(50_000, "generator pretraining steps")
-    bc_batch_size: int = _field(64, "generator pretraining minibatch size")
+    bc_batch_size: int = _field(640, "generator pretraining minibatch size (the code: 64 windows x 10 steps)")
     bc_chunk: int = _field(1000, "BC steps per jitted scan call (progress granularity)")
     # Networks
     actor_hidden: tuple = _field((256, 512, 256), "actor hidden sizes (tanh)")
