@@ -27,10 +27,20 @@ class BraxEnv:
     """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
 
     def __init__(self, name: str, backend: str):
-        from brax import envs as brax_envs  # imported lazily: loading Brax costs seconds
+        import contextlib
+        import io
+        import warnings
+
+        # Imported lazily (loading Brax costs seconds). MJX prints "Failed to import warp" on
+        # machines without the GPU-only warp package, and Brax warns that it is in maintenance
+        # mode; neither concerns a user of this trainer.
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            from brax import envs as brax_envs
+
+            self._env = brax_envs.get_environment(name, backend=backend)
 
         self.name = name
-        self._env = brax_envs.get_environment(name, backend=backend)
         self.observation_size = int(self._env.observation_size)
         self.action_size = int(self._env.action_size)
 

@@ -101,6 +101,27 @@ def test_generator_frozen_and_clock_advances(pointmass_demos):
     np.testing.assert_allclose(metrics["gamma"], 1 - 400 / 3e5, rtol=1e-6)
 
 
+def test_parallel_envs_and_update_to_data_ratio():
+    config, hparams = small("num_envs=2", "updates_per_step=2", "warmup_steps=100")
+    trainer = run_chunks(config, hparams, 1)
+    # 200 env steps per chunk = 100 iterations of 2 envs; warm-up covers 50 of them;
+    # each later iteration does 2 envs x 2 updates
+    assert int(trainer.state.env_steps[0]) == 200 and int(trainer.state.updates[0]) == 50 * 4
+    assert int(trainer.state.buffer.size[0]) == 200
+
+
+def test_traced_hyperparameters_vary_per_seed_without_recompiling():
+    config, hparams = small("seeds=2")
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)
+    before = train.TRACE_COUNTS["chunk"]
+    trainer.state = trainer.state.replace(hparams=trainer.state.hparams.replace(
+        T3=jnp.array([400.0, 800.0]), actor_lr=jnp.array([1e-4, 1e-3])))
+    metrics = trainer.run_chunk(1)
+    assert train.TRACE_COUNTS["chunk"] == before
+    np.testing.assert_allclose(metrics["gamma"], [0.0, 0.5], atol=1e-6)
+
+
 def test_bc_finetune_starts_from_generator(pointmass_demos):
     config, hparams = small("method=bc_finetune", f"demos={pointmass_demos}", "bc_steps=1000", "bc_chunk=500")
     trainer = train.Trainer.build(config, hparams)
@@ -137,6 +158,17 @@ def test_resume_equals_uninterrupted_run(tmp_path, pointmass_demos):
     assert len(lines) == 5  # header + 4 rows, none duplicated by the resume
     for name in ("config.json", "curve.png", "log.txt", "generator.json"):
         assert (tmp_path / "straight" / name).exists()
+
+
+def test_unfinished_checkpoint_write_is_ignored(tmp_path):
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=400", "checkpoint_every=200")
+    train.train(config, hparams)
+    # what a crash during the next save leaves behind: orbax's temporary folder
+    (tmp_path / "checkpoints" / "600.orbax-checkpoint-tmp-1234").mkdir()
+    assert checkpoint.latest_step(str(tmp_path / "checkpoints")) == 400
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "resume=true")
+    trainer, rows = train.train(config, hparams)
+    assert int(trainer.state.env_steps[0]) == 600 and len(rows) == 3
 
 
 def test_existing_run_is_not_overwritten(tmp_path):
