@@ -168,22 +168,35 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
     return value
 
 
-def parse_overrides(argv: list[str]) -> dict[str, Any]:
-    """Turn ['env=ant', 'seeds=8', ...] into a typed dict, refusing unknown keys and bad values."""
+def parse_overrides(argv: list[str], fields: dict | None = None) -> dict[str, Any]:
+    """Turn ['env=ant', 'seeds=8', ...] into a typed dict, refusing unknown keys and bad values.
+    `fields` (name -> dataclass field made with `_field`) defaults to the trainer's keys."""
+    fields = ALL_KEYS if fields is None else fields
     overrides: dict[str, Any] = {}
     for arg in argv:
         if "=" not in arg:
-            raise ConfigError(f"expected key=value, got {arg!r}.{_suggest(arg, ALL_KEYS)} Run with 'help' for every key.")
+            raise ConfigError(f"expected key=value, got {arg!r}.{_suggest(arg, fields)} Run with 'help' for every key.")
         key, text = arg.split("=", 1)
         key = key.strip().lstrip("-")
-        if key not in ALL_KEYS:
-            raise ConfigError(f"unknown config key {key!r}.{_suggest(key, ALL_KEYS)} Run with 'help' for every key.")
-        spec = ALL_KEYS[key]
+        if key not in fields:
+            raise ConfigError(f"unknown config key {key!r}.{_suggest(key, fields)} Run with 'help' for every key.")
+        spec = fields[key]
         choices = spec.metadata["choices"]
-        if key == "method":
+        if key == "method" and fields is ALL_KEYS:
             choices = tuple(PRESETS)
         overrides[key] = _parse_value(key, text, spec.default, choices)
     return overrides
+
+
+def fields_help(fields: dict) -> list[str]:
+    lines = []
+    for name, spec in fields.items():
+        default = spec.default
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else json.dumps(default)
+        choices = spec.metadata["choices"] or (tuple(PRESETS) if name == "method" else None)
+        extra = f" [{'|'.join(choices)}]" if choices else ""
+        lines.append(f"  {name:<26} {shown:<14} {spec.metadata['help']}{extra}")
+    return lines
 
 
 def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
@@ -284,12 +297,5 @@ def help_text() -> str:
     lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), ""]
     for title, fields in (("Static settings (recompile when changed)", _CONFIG_FIELDS),
                           ("Traced hyperparameters (vmappable)", _HPARAM_FIELDS)):
-        lines.append(title + ":")
-        for name, spec in fields.items():
-            default = spec.default
-            shown = ",".join(map(str, default)) if isinstance(default, tuple) else json.dumps(default)
-            choices = spec.metadata["choices"] or (tuple(PRESETS) if name == "method" else None)
-            extra = f" [{'|'.join(choices)}]" if choices else ""
-            lines.append(f"  {name:<26} {shown:<14} {spec.metadata['help']}{extra}")
-        lines.append("")
+        lines += [title + ":", *fields_help(fields), ""]
     return "\n".join(lines)

@@ -11,13 +11,22 @@ Format (one `.npz` file, arrays indexed by transition unless noted):
   episode_lengths    int64   [E]
   episode_returns    float32 [E]             (sum of that episode's rewards)
   metadata           str                     (JSON: env, backend, source, seeds, versions, command)
+A compact file (`save(..., compact=True)`, used for the shipped datasets) stores observations and
+actions as float16 and replaces next_observations by final_observations [E, obs_size], the last
+next state of each episode (inside an episode next_observations[t] == observations[t + 1]).
+Rewards stay float32, so returns are exact.
 
-`python -m td3fg_jax.demos env=ant source=random episodes=100 out=FILE` writes one from a
-random policy, or from a trained run's seed-0 actor with `source=RUN_DIR` (plus optional noise).
+Also read: D4RL-style HDF5 (`observations`, `actions`, `rewards`, `terminals`, `timeouts`, optional
+`next_observations`), and Minari-style datasets (a folder with `main_data.hdf5`, or that file,
+holding `episode_<i>` groups with `observations` [T+1], `actions`, `rewards`, `terminations`,
+`truncations`). `load` picks the reader from the path. `save_d4rl` writes the D4RL layout.
+
+`python -m td3fg_jax.demos env=ant ...` makes datasets; see td3fg_jax/demo_pipeline.py.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -31,6 +40,7 @@ from td3fg_jax import buffer, envs
 
 REQUIRED = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts",
             "episode_starts", "episode_lengths", "episode_returns")
+COMPACT_DROPS = ("next_observations",)
 
 
 class DemoError(ValueError):
@@ -60,33 +70,182 @@ class Demos:
                                for e in episodes]).astype(np.int64)
 
 
-def save(path: str, demos: Demos) -> None:
+def save(path: str, demos: Demos, compact: bool = False) -> None:
     """Write atomically: a crash mid-write leaves any earlier file intact."""
     tmp = f"{path}.tmp-{os.getpid()}.npz"
     arrays = {name: getattr(demos, name) for name in REQUIRED}
-    np.savez_compressed(tmp, metadata=np.array(json.dumps(demos.metadata)), **arrays)
-    os.replace(tmp, path)
+    if compact:
+        last = demos.episode_starts + demos.episode_lengths - 1
+        arrays["final_observations"] = demos.next_observations[last].astype(np.float16)
+        for name in COMPACT_DROPS:
+            del arrays[name]
+        arrays["observations"] = demos.observations.astype(np.float16)
+        arrays["actions"] = demos.actions.astype(np.float16)
+    try:
+        np.savez_compressed(tmp, metadata=np.array(json.dumps(demos.metadata)), **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _expand_compact(arrays: dict) -> None:
+    """Rebuild next_observations from observations and each episode's final observation."""
+    obs = arrays["observations"].astype(np.float32)
+    next_obs = np.empty_like(obs)
+    next_obs[:-1] = obs[1:]
+    last = arrays["episode_starts"].astype(np.int64) + arrays["episode_lengths"].astype(np.int64) - 1
+    next_obs[last] = arrays["final_observations"].astype(np.float32)
+    arrays["next_observations"] = next_obs
 
 
 def load(path: str, obs_size: int | None = None, action_size: int | None = None) -> Demos:
-    """Read and validate; every problem names the file and what is wrong."""
-    if not path or not os.path.isfile(path):
+    """Read (ours, D4RL or Minari, by the path) and validate; every problem names the file."""
+    if not path or not os.path.exists(path):
         raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.demos env=ENV out=FILE` "
                         f"and pass demos=FILE.")
-    try:
-        with np.load(path, allow_pickle=False) as blob:
-            missing = [k for k in REQUIRED if k not in blob.files]
-            if missing:
-                raise DemoError(f"{path}: missing arrays {missing}; the format is described in td3fg_jax/demos.py")
-            arrays = {k: blob[k] for k in REQUIRED}
-            metadata = json.loads(str(blob["metadata"])) if "metadata" in blob.files else {}
-    except DemoError:
-        raise
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as err:
-        raise DemoError(f"{path}: not a readable demo .npz file ({type(err).__name__}: {err})") from None
-    demos = Demos(metadata=metadata, **arrays)
+    if os.path.isdir(path) or path.endswith((".hdf5", ".h5")):
+        demos = _load_hdf5(path)
+    else:
+        demos = _load_npz(path)
     validate(demos, path, obs_size, action_size)
     return demos
+
+
+def _load_npz(path: str) -> Demos:
+    try:
+        with np.load(path, allow_pickle=False) as blob:
+            names = set(blob.files)
+            if "next_observations" not in names and "final_observations" in names:
+                names.add("next_observations")
+            missing = [k for k in REQUIRED if k not in names]
+            if missing:
+                raise DemoError(f"{path}: missing arrays {missing}; the format is described in td3fg_jax/demos.py")
+            arrays = {k: blob[k] for k in blob.files if k != "metadata"}
+            metadata = json.loads(str(blob["metadata"])) if "metadata" in blob.files else {}
+        if "next_observations" not in arrays:
+            _expand_compact(arrays)
+        arrays.pop("final_observations", None)
+    except DemoError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, IndexError) as err:
+        raise DemoError(f"{path}: not a readable demo .npz file ({type(err).__name__}: {err})") from None
+    return Demos(metadata=metadata, **{k: arrays[k] for k in REQUIRED})
+
+
+def _from_flat(path, obs, actions, rewards, next_obs, terminals, timeouts, metadata) -> Demos:
+    """Episodes from per-transition flags; a trailing unflagged episode counts as truncated."""
+    terminals, timeouts = np.asarray(terminals).astype(bool), np.asarray(timeouts).astype(bool)
+    n = len(rewards)
+    ends = np.nonzero(terminals | timeouts)[0]
+    if len(ends) == 0 or ends[-1] != n - 1:
+        ends = np.append(ends, n - 1)
+        timeouts = timeouts.copy()
+        timeouts[n - 1] = not terminals[n - 1]
+    starts = np.concatenate([[0], ends[:-1] + 1]).astype(np.int64)
+    lengths = (ends - starts + 1).astype(np.int64)
+    rewards = np.asarray(rewards, np.float32)
+    return Demos(observations=np.asarray(obs), actions=np.asarray(actions), rewards=rewards,
+                 next_observations=np.asarray(next_obs), terminals=terminals, timeouts=timeouts,
+                 episode_starts=starts, episode_lengths=lengths,
+                 episode_returns=np.add.reduceat(rewards.astype(np.float64), starts).astype(np.float32),
+                 metadata=metadata)
+
+
+def _load_hdf5(path: str) -> Demos:
+    import h5py
+
+    file_path = os.path.join(path, "main_data.hdf5") if os.path.isdir(path) else path
+    if not os.path.isfile(file_path):
+        raise DemoError(f"{path}: a Minari dataset folder must hold main_data.hdf5")
+    try:
+        with h5py.File(file_path, "r") as f:
+            if "observations" in f:
+                return _read_d4rl(path, f)
+            episodes = sorted((k for k in f.keys() if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
+            if not episodes:
+                raise DemoError(f"{path}: neither D4RL arrays (observations, actions, ...) nor Minari episode_<i> groups")
+            return _read_minari(path, f, episodes)
+    except DemoError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as err:
+        raise DemoError(f"{path}: not a readable HDF5 demo file ({type(err).__name__}: {err})") from None
+
+
+def _read_d4rl(path, f) -> Demos:
+    missing = [k for k in ("observations", "actions", "rewards", "terminals", "timeouts") if k not in f]
+    if missing:
+        raise DemoError(f"{path}: D4RL file lacks {missing}")
+    obs, actions = f["observations"][()], f["actions"][()]
+    rewards, terminals, timeouts = f["rewards"][()], f["terminals"][()], f["timeouts"][()]
+    if "next_observations" in f:
+        next_obs = f["next_observations"][()]
+    else:
+        # D4RL files without next_observations: the next row is the next state, except after a
+        # time-out (the next row is a reset state) or at the file's end. Those transitions are dropped,
+        # as D4RL's own qlearning_dataset does; the transition before each becomes a truncated end.
+        if len(obs) != len(rewards):
+            raise DemoError(f"{path}: observations has {len(obs)} rows but rewards has {len(rewards)}")
+        terminals, timeouts = np.asarray(terminals, bool), np.asarray(timeouts, bool).copy()
+        n = len(obs)
+        next_obs = np.concatenate([obs[1:], obs[-1:]])
+        next_obs[terminals] = obs[terminals]  # never bootstrapped from
+        unknown = (timeouts | (np.arange(n) == n - 1)) & ~terminals
+        before = np.nonzero(unknown)[0] - 1
+        before = before[(before >= 0) & ~unknown[np.maximum(before, 0)]]
+        before = before[~terminals[before] & ~timeouts[before]]
+        timeouts[before] = True
+        keep = ~unknown
+        obs, actions, rewards, next_obs = obs[keep], actions[keep], rewards[keep], next_obs[keep]
+        terminals, timeouts = terminals[keep], timeouts[keep]
+    metadata = {k: (v.decode() if isinstance(v, bytes) else v.tolist() if hasattr(v, "tolist") else v)
+                for k, v in f.attrs.items()}
+    return _from_flat(path, obs, actions, rewards, next_obs, terminals, timeouts, {"format": "d4rl", **metadata})
+
+
+def _read_minari(path, f, episodes) -> Demos:
+    parts = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminals", "timeouts")}
+    for name in episodes:
+        group = f[name]
+        for key in ("observations", "actions", "rewards", "terminations", "truncations"):
+            if key not in group:
+                raise DemoError(f"{path}: Minari episode {name} lacks {key!r}")
+        observations = group["observations"][()]
+        steps = len(group["rewards"])
+        if len(observations) != steps + 1 or len(group["actions"]) != steps:
+            raise DemoError(f"{path}: Minari episode {name} has {len(observations)} observations for {steps} steps "
+                            f"(expected {steps + 1})")
+        parts["obs"].append(observations[:-1])
+        parts["next_obs"].append(observations[1:])
+        parts["actions"].append(group["actions"][()])
+        parts["rewards"].append(group["rewards"][()])
+        terminations, truncations = group["terminations"][()].astype(bool), group["truncations"][()].astype(bool)
+        truncations[-1] |= not terminations[-1]  # every episode ends with one or the other
+        parts["terminals"].append(terminations)
+        parts["timeouts"].append(truncations & ~terminations)
+    joined = {k: np.concatenate(v) for k, v in parts.items()}
+    return _from_flat(path, joined["obs"], joined["actions"], joined["rewards"], joined["next_obs"],
+                      joined["terminals"], joined["timeouts"], {"format": "minari", "episodes": len(episodes)})
+
+
+def save_d4rl(path: str, demos: Demos) -> None:
+    """Write the D4RL HDF5 layout (with next_observations), atomically."""
+    import h5py
+
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with h5py.File(tmp, "w") as f:
+            f["observations"] = demos.observations.astype(np.float32)
+            f["actions"] = demos.actions.astype(np.float32)
+            f["rewards"] = demos.rewards.astype(np.float32)
+            f["next_observations"] = demos.next_observations.astype(np.float32)
+            f["terminals"] = demos.terminals.astype(bool)
+            f["timeouts"] = demos.timeouts.astype(bool)
+            f.attrs["td3fg_metadata"] = json.dumps(demos.metadata)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | None) -> None:
@@ -166,19 +325,16 @@ def from_episodes(obs, actions, rewards, next_obs, terminals, timeouts, lengths,
                  metadata=metadata)
 
 
-def rollout(env, policy, key, episodes: int, episode_length: int, action_noise: float = 0.0):
-    """Run `episodes` episodes of `policy(obs, key) -> action` in parallel, one each; jitted.
-
-    Returns per-episode arrays [E, T, ...] and valid lengths (up to the first termination)."""
-
-    def one_episode(key):
+@functools.lru_cache(maxsize=16)
+def _rollout_program(env, policy, episode_length: int):
+    def one_episode(key, params, action_noise):
         reset_key, run_key = jax.random.split(key)
         physics, obs = env.reset(reset_key)
 
         def step(carry, step_key):
             physics, obs, alive = carry
             policy_key, noise_key = jax.random.split(step_key)
-            action = policy(obs, policy_key)
+            action = policy(params, obs, policy_key)
             action = jnp.clip(action + action_noise * jax.random.normal(noise_key, action.shape), -1.0, 1.0)
             physics, next_obs, reward, terminated = env.step(physics, action)
             record = (obs, action, reward, next_obs, terminated > 0, alive)
@@ -188,46 +344,37 @@ def rollout(env, policy, key, episodes: int, episode_length: int, action_noise: 
                                                        jax.random.split(run_key, episode_length))
         return o, a, r, no, term, jnp.sum(alive)
 
-    o, a, r, no, term, lengths = jax.jit(jax.vmap(one_episode))(jax.random.split(key, episodes))
-    o, a, r, no, term, lengths = map(np.asarray, (o, a, r, no, term, lengths))
+    return jax.jit(jax.vmap(one_episode))
+
+
+def rollout(env, policy, key, episodes: int, episode_length: int, action_noise=0.0, params=None):
+    """Run `episodes` episodes of `policy(params, obs, key) -> action` in parallel; jitted once per policy.
+
+    `params` (leading axis = episodes) and `action_noise` (scalar or per episode) may differ per
+    episode. Returns per-episode arrays [E, T, ...], terminals, timeouts and valid lengths (up to
+    the first termination or the time limit)."""
+    noise = jnp.broadcast_to(jnp.asarray(action_noise, jnp.float32), (episodes,))
+    program = _rollout_program(env, policy, episode_length)
+    outputs = program(jax.random.split(key, episodes), params, noise)
+    o, a, r, no, term, lengths = map(np.asarray, outputs)
     timeouts = np.zeros_like(term)
     for e, length in enumerate(lengths):
         timeouts[e, length - 1] = not term[e, length - 1]
     return o, a, r, no, term, timeouts, lengths
 
 
-def main(argv: list[str]) -> int:
-    """Make a dataset from a random policy or a trained run's actor."""
-    options = {"env": "ant", "backend": "mjx", "source": "random", "episodes": "100", "episode_length": "1000",
-               "action_noise": "0.0", "seed": "0", "out": ""}
-    for arg in argv:
-        key, _, value = arg.partition("=")
-        if key not in options or not _:
-            print(f"error: unknown or malformed argument {arg!r}; keys: {', '.join(options)}", file=sys.stderr)
-            return 2
-        options[key] = value
-    env = envs.make(options["env"], options["backend"])
-    episodes, length = int(options["episodes"]), int(options["episode_length"])
-    if options["source"] == "random":
-        policy = lambda obs, key: jax.random.uniform(key, (env.action_size,), minval=-1.0, maxval=1.0)
-    else:
-        from td3fg_jax import train
+def random_policy(action_size: int):
+    return _random_policies.setdefault(action_size, lambda params, obs, key: jax.random.uniform(
+        key, (action_size,), minval=-1.0, maxval=1.0))
 
-        actor_params, actor_fn = train.load_actor(options["source"], seed_index=0)
-        policy = lambda obs, key: actor_fn(actor_params, obs)
-    o, a, r, no, term, timeouts, lengths = rollout(env, policy, jax.random.PRNGKey(int(options["seed"])), episodes,
-                                                   length, float(options["action_noise"]))
-    metadata = {"env": env.name, "backend": options["backend"], "episode_length": length,
-                "source": options["source"], "action_noise": float(options["action_noise"]),
-                "seed": int(options["seed"]), "command": " ".join(["python -m td3fg_jax.demos", *argv]),
-                "versions": {"jax": jax.__version__, "numpy": np.__version__}}
-    demos = from_episodes(o, a, r, no, term, timeouts, lengths, metadata)
-    out = options["out"] or f"demos_{env.name}_{options['source'].strip('/').split('/')[-1]}.npz"
-    save(out, demos)
-    print(f"wrote {out}: {demos.num_episodes} episodes, {len(demos.rewards)} transitions, returns "
-          f"min {demos.episode_returns.min():.1f} mean {demos.episode_returns.mean():.1f} "
-          f"max {demos.episode_returns.max():.1f}")
-    return 0
+
+_random_policies: dict = {}
+
+
+def main(argv: list[str]) -> int:
+    from td3fg_jax import demo_pipeline
+
+    return demo_pipeline.main(argv)
 
 
 if __name__ == "__main__":

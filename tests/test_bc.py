@@ -9,7 +9,7 @@ from td3fg_jax import bc, demos as demo_io, envs, train
 
 def make_demos():
     env = envs.make("pointmass")
-    policy = lambda obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
+    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
     arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(0), 8, 30)
     return env, demo_io.from_episodes(*arrays, metadata={})
 
@@ -32,7 +32,7 @@ def test_pretrainer_fits_and_round_trips(tmp_path):
 
 def test_unequal_subsets_pad_with_real_rows():
     env = envs.make("pointmass")
-    o, a, r, no, term, timeouts, _ = demo_io.rollout(env, lambda obs, key: jnp.zeros(2), jax.random.PRNGKey(0), 8, 30)
+    o, a, r, no, term, timeouts, _ = demo_io.rollout(env, lambda params, obs, key: jnp.zeros(2), jax.random.PRNGKey(0), 8, 30)
     data = demo_io.from_episodes(o, a, r, no, term, timeouts, [30, 5, 17, 9, 30, 2, 11, 23], metadata={})
     config, _ = small("seeds=3", "gen_trajectories=2", "gen_transitions=0", "gen_select=random")
     obs, actions, counts = train.generator_datasets(config, data)

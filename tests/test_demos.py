@@ -10,7 +10,7 @@ from td3fg_jax import demos as demo_io, envs
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     env = envs.make("pointmass")
-    policy = lambda obs, key: jax.random.uniform(key, (2,), minval=-1, maxval=1)
+    policy = lambda params, obs, key: jax.random.uniform(key, (2,), minval=-1, maxval=1)
     arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(3), 6, 40)
     data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass", "source": "random"})
     path = str(tmp_path_factory.mktemp("d") / "demos.npz")
@@ -100,3 +100,89 @@ def test_atomic_save_keeps_old_file_on_failure(dataset, tmp_path, monkeypatch):
     with pytest.raises(OSError):
         demo_io.save(target, data)
     assert open(target, "rb").read() == before
+
+
+def test_compact_save_round_trips_exactly_enough(dataset, tmp_path):
+    _, data = dataset
+    target = str(tmp_path / "compact.npz")
+    demo_io.save(target, data, compact=True)
+    loaded = demo_io.load(target, 4, 2)
+    np.testing.assert_array_equal(loaded.rewards, data.rewards)  # returns stay exact
+    np.testing.assert_array_equal(loaded.episode_returns, data.episode_returns)
+    np.testing.assert_allclose(loaded.observations, data.observations, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(loaded.next_observations, data.next_observations, rtol=1e-3, atol=1e-3)
+
+
+def test_d4rl_hdf5_write_and_read(dataset, tmp_path):
+    _, data = dataset
+    target = str(tmp_path / "d4rl.hdf5")
+    demo_io.save_d4rl(target, data)
+    loaded = demo_io.load(target, 4, 2)
+    np.testing.assert_array_equal(loaded.episode_lengths, data.episode_lengths)
+    np.testing.assert_allclose(loaded.episode_returns, data.episode_returns, rtol=1e-6)
+    np.testing.assert_array_equal(loaded.terminals, data.terminals)
+
+
+def test_hand_made_d4rl_file_without_next_observations(tmp_path):
+    import h5py
+
+    # two episodes: rows 0-2 end in a time-out, rows 3-4 end in termination; row 5 starts a third, cut off
+    obs = np.arange(6, dtype=np.float32)[:, None] * np.ones((1, 4), np.float32)
+    with h5py.File(tmp_path / "hand.hdf5", "w") as f:
+        f["observations"] = obs
+        f["actions"] = np.zeros((6, 2), np.float32)
+        f["rewards"] = np.array([1, 2, 3, 4, 5, 6], np.float32)
+        f["terminals"] = np.array([0, 0, 0, 0, 1, 0], bool)
+        f["timeouts"] = np.array([0, 0, 1, 0, 0, 0], bool)
+    loaded = demo_io.load(str(tmp_path / "hand.hdf5"), 4, 2)
+    # the time-out row (2) and the last row (5) have no known next state and are dropped
+    np.testing.assert_array_equal(loaded.rewards, [1, 2, 4, 5])
+    np.testing.assert_array_equal(loaded.episode_lengths, [2, 2])
+    np.testing.assert_array_equal(loaded.next_observations[:, 0], [1, 2, 4, 4])  # last: terminal, a placeholder
+    np.testing.assert_array_equal(loaded.timeouts, [0, 1, 0, 0])
+    np.testing.assert_array_equal(loaded.terminals, [0, 0, 0, 1])
+
+
+def test_hand_made_minari_dataset(tmp_path):
+    import h5py
+
+    folder = tmp_path / "minari"
+    folder.mkdir()
+    with h5py.File(folder / "main_data.hdf5", "w") as f:
+        for i, (steps, terminated) in enumerate([(3, True), (4, False)]):
+            group = f.create_group(f"episode_{i}")
+            group["observations"] = np.arange(steps + 1, dtype=np.float32)[:, None] * np.ones((1, 4), np.float32)
+            group["actions"] = np.full((steps, 2), 0.5, np.float32)
+            group["rewards"] = np.ones(steps, np.float32) * (i + 1)
+            group["terminations"] = np.array([False] * (steps - 1) + [terminated])
+            group["truncations"] = np.array([False] * (steps - 1) + [not terminated])
+    loaded = demo_io.load(str(folder), 4, 2)
+    np.testing.assert_array_equal(loaded.episode_lengths, [3, 4])
+    np.testing.assert_array_equal(loaded.episode_returns, [3.0, 8.0])
+    np.testing.assert_array_equal(loaded.next_observations[:3, 0], [1, 2, 3])
+    assert loaded.terminals[2] and loaded.timeouts[6] and not loaded.terminals[6]
+
+
+def test_broken_hdf5_files_fail_cleanly(tmp_path):
+    import h5py
+
+    (tmp_path / "junk.hdf5").write_bytes(b"\x89HDF junk")
+    with pytest.raises(demo_io.DemoError, match="junk.hdf5: not a readable HDF5"):
+        demo_io.load(str(tmp_path / "junk.hdf5"))
+    with h5py.File(tmp_path / "partial.hdf5", "w") as f:
+        f["observations"] = np.zeros((3, 4), np.float32)
+    with pytest.raises(demo_io.DemoError, match="lacks"):
+        demo_io.load(str(tmp_path / "partial.hdf5"))
+    with h5py.File(tmp_path / "wrongdims.hdf5", "w") as f:
+        f["observations"] = np.zeros((3, 5), np.float32)
+        f["next_observations"] = np.zeros((3, 5), np.float32)
+        f["actions"] = np.zeros((3, 2), np.float32)
+        f["rewards"] = np.zeros(3, np.float32)
+        f["terminals"] = np.array([0, 0, 1], bool)
+        f["timeouts"] = np.zeros(3, bool)
+    with pytest.raises(demo_io.DemoError, match="wrongdims.hdf5: observations have 5 dims but the env has 4"):
+        demo_io.load(str(tmp_path / "wrongdims.hdf5"), 4, 2)
+    empty = tmp_path / "empty_minari"
+    empty.mkdir()
+    with pytest.raises(demo_io.DemoError, match="main_data.hdf5"):
+        demo_io.load(str(empty))

@@ -29,7 +29,7 @@ def seed_slice(tree, i):
 @pytest.fixture(scope="module")
 def pointmass_demos(tmp_path_factory):
     env = envs.make("pointmass")
-    policy = lambda obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)  # a decent hand-made controller
+    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)  # a decent hand-made controller
     arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
     data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass"})
     path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")

@@ -1,0 +1,247 @@
+"""Make sub-optimal demonstration datasets: train an expert, keep snapshots, roll out a mix.
+
+`python -m td3fg_jax.demos env=ant` (the CLI conventions of `run`; `help` lists the keys):
+  1. trains a TD3 expert with this project's trainer, in segments of `snapshot_every` steps,
+     saving the actor after each segment (resumable: finished segments are skipped and the
+     trainer resumes from its checkpoint);
+  2. evaluates every snapshot deterministically;
+  3. rolls out `episodes` trajectories from a mix of snapshots: the best ones, mediocre ones
+     (return near the middle between the untrained actor and the best) and poor ones (the
+     earliest snapshots, which fall over or stall), each with Gaussian action noise;
+  4. writes the dataset with provenance metadata.
+`source=random` skips the expert and rolls out a uniform random policy; `source=RUN_DIR` uses a
+finished run's seed-0 actor.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from td3fg_jax import config as C
+from td3fg_jax import demos as demo_io
+from td3fg_jax import envs, networks
+from td3fg_jax.config import ConfigError, _field
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    env: str = _field("ant", "environment", C.ENV_NAMES)
+    backend: str = _field("mjx", "Brax physics backend", C.BACKENDS)
+    episode_length: int = _field(1000, "time limit of each trajectory")
+    source: str = _field("expert", "expert (train one), random, or a run folder whose seed-0 actor acts")
+    out: str = _field("", "dataset path; empty = demos_<env>.npz")
+    compact: bool = _field(True, "float16 observations/actions and no next_observations column (smaller)")
+    episodes: int = _field(100, "trajectories in the dataset")
+    mix: tuple = _field((40, 30, 30), "percent of good, mediocre and poor trajectories")
+    noise: str = _field("0.1,0.2,0.3", "action-noise std for good, mediocre and poor trajectories")
+    seed: int = _field(0, "seed of the expert and of the rollouts")
+    work_dir: str = _field("", "expert run folder; empty = runs/expert_<env>")
+    expert_steps: int = _field(300_000, "expert training env steps")
+    snapshot_every: int = _field(25_000, "env steps between saved actor snapshots")
+    expert_hidden: tuple = _field((256, 256), "expert actor and critic hidden sizes")
+    expert_eval_episodes: int = _field(5, "episodes to score each snapshot")
+    expert_args: str = _field("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 "
+                              "weight_decay=0 warmup_steps=10000 T1=1e9",
+                              "other trainer keys for the expert run, space-separated key=value")
+    quiet: bool = _field(False, "print nothing but errors")
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(DemoConfig)}
+
+
+def parse(argv: list[str]) -> DemoConfig:
+    values = C.parse_overrides(argv, FIELDS)
+    config = DemoConfig(**values)
+    if len(config.mix) != 3 or sum(config.mix) != 100:
+        raise ConfigError(f"mix={config.mix} must be three percentages summing to 100")
+    if len(noise_levels(config)) != 3:
+        raise ConfigError(f"noise={config.noise!r} must be three numbers")
+    if config.expert_steps % config.snapshot_every:
+        raise ConfigError(f"expert_steps={config.expert_steps} must be a multiple of snapshot_every")
+    return config
+
+
+def noise_levels(config: DemoConfig) -> list[float]:
+    try:
+        return [float(x) for x in config.noise.split(",")]
+    except ValueError:
+        raise ConfigError(f"noise={config.noise!r}: expected three comma-separated numbers") from None
+
+
+def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume: bool) -> list[str]:
+    hidden = ",".join(map(str, config.expert_hidden))
+    return [f"env={config.env}", f"backend={config.backend}", "method=td3", f"seed={config.seed}",
+            f"episode_length={config.episode_length}", f"actor_hidden={hidden}", f"critic_hidden={hidden}",
+            f"total_steps={total_steps}", f"checkpoint_every={config.snapshot_every}",
+            f"eval_every={min(5000, config.snapshot_every)}", f"run_dir={run_dir}",
+            f"resume={'true' if resume else 'false'}", f"quiet={'true' if config.quiet else 'false'}",
+            *config.expert_args.split()]
+
+
+def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
+    """Train in segments; returns [(env_steps, snapshot_path)], including the untrained actor at 0."""
+    from td3fg_jax import train
+
+    work = config.work_dir or os.path.join("runs", f"expert_{config.env}")
+    snapshots_dir = os.path.join(work, "snapshots")
+    os.makedirs(snapshots_dir, exist_ok=True)
+    env = envs.make(config.env, config.backend)
+    initial = os.path.join(snapshots_dir, "actor_0000000.npz")
+    if not os.path.exists(initial):
+        params = networks.init_actor(jax.random.PRNGKey(config.seed), config.expert_hidden, env.observation_size,
+                                     env.action_size)
+        save_actor(initial, params)
+    snapshots = [(0, initial)]
+    run_dir = os.path.join(work, "run")
+    for steps in range(config.snapshot_every, config.expert_steps + 1, config.snapshot_every):
+        path = os.path.join(snapshots_dir, f"actor_{steps:07d}.npz")
+        if not os.path.exists(path):
+            resume = os.path.exists(os.path.join(run_dir, "config.json"))
+            cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume)))
+            started = time.time()
+            train.train(cfg, hp)
+            params, _ = train.load_actor(run_dir, 0)
+            save_actor(path, params)
+            log(f"[expert] snapshot at {steps:,} env steps ({time.time() - started:.0f}s)")
+        snapshots.append((steps, path))
+    return snapshots
+
+
+def save_actor(path: str, params) -> None:
+    flat = {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **flat)
+    os.replace(tmp, path)
+
+
+def load_actor_file(path: str, like):
+    with np.load(path) as blob:
+        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(blob[p]) for p in paths])
+
+
+def actor_policy(actor_fn):
+    """The deterministic actor as a rollout policy (cached so the rollout compiles once)."""
+    return _actor_policies.setdefault(actor_fn, lambda params, obs, key: actor_fn(params, obs))
+
+
+_actor_policies: dict = {}
+
+
+def stack(tree, count: int):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *x.shape)), tree)
+
+
+def deterministic_returns(env, actor_fn, params, key, episodes: int, episode_length: int) -> np.ndarray:
+    o, a, r, no, term, timeouts, lengths = demo_io.rollout(env, actor_policy(actor_fn), key, episodes,
+                                                           episode_length, params=stack(params, episodes))
+    return np.array([r[e, :lengths[e]].sum() for e in range(episodes)])
+
+
+def choose_tiers(scores: dict[int, float]) -> dict[str, list[int]]:
+    """good: the best snapshots; mediocre: nearest the middle of worst..best; poor: the earliest."""
+    steps = sorted(scores)
+    ranked = sorted(steps, key=lambda s: -scores[s])
+    low, high = min(scores.values()), max(scores.values())
+    middle = (low + high) / 2
+    good = ranked[:max(1, len(steps) // 4)]
+    mediocre = sorted((s for s in steps if s not in good), key=lambda s: abs(scores[s] - middle))[:2] or good
+    poor = [s for s in steps[:2] if s not in good] or steps[:1]
+    return {"good": good, "mediocre": mediocre, "poor": poor}
+
+
+def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demos:
+    env = envs.make(config.env, config.backend)
+    key = jax.random.PRNGKey(config.seed + 7919)
+    counts = [round(config.episodes * p / 100) for p in config.mix]
+    counts[0] += config.episodes - sum(counts)
+    provenance: dict = {"env": config.env, "backend": config.backend, "episode_length": config.episode_length,
+                        "source": config.source, "seed": config.seed, "command": " ".join(
+                            ["python -m td3fg_jax.demos", *argv]), "versions": package_versions()}
+    labels = []
+    if config.source == "random":
+        arrays = demo_io.rollout(env, demo_io.random_policy(env.action_size), key, config.episodes,
+                                 config.episode_length)
+        labels += [{"tier": "random", "snapshot_steps": None, "noise": None}] * config.episodes
+    elif config.source == "expert" or os.path.isdir(config.source):
+        if config.source == "expert":
+            snapshots = train_expert(config, log)
+            hidden = config.expert_hidden
+        else:
+            from td3fg_jax import train
+
+            params, _ = train.load_actor(config.source, 0)
+            snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]
+            save_actor(snapshots[0][1], params)
+            with open(os.path.join(config.source, "config.json")) as f:
+                hidden = json.load(f)["config"]["actor_hidden"]
+        actor_fn = networks.actor_apply(tuple(hidden), env.action_size)
+        like = networks.init_actor(jax.random.PRNGKey(0), tuple(hidden), env.observation_size, env.action_size)
+        actors = {steps: load_actor_file(path, like) for steps, path in snapshots}
+        score_key, key = jax.random.split(key)
+        scores = {steps: float(deterministic_returns(env, actor_fn, params, score_key, config.expert_eval_episodes,
+                                                     config.episode_length).mean())
+                  for steps, params in actors.items()}
+        log("[demos] snapshot returns: " + ", ".join(f"{s:,}: {v:.1f}" for s, v in sorted(scores.items())))
+        tiers = choose_tiers(scores) if len(scores) > 1 else {t: list(scores) for t in ("good", "mediocre", "poor")}
+        provenance["snapshot_returns"] = {str(s): v for s, v in scores.items()}
+        provenance["tiers"] = {t: [int(s) for s in v] for t, v in tiers.items()}
+        chosen, noises = [], []
+        for (tier, members), count, noise in zip(tiers.items(), counts, noise_levels(config)):
+            for i in range(count):
+                chosen.append(members[i % len(members)])
+                noises.append(noise)
+                labels.append({"tier": tier, "snapshot_steps": int(chosen[-1]), "noise": noise})
+        per_episode = jax.tree.map(lambda *x: jnp.stack(x), *[actors[s] for s in chosen])
+        arrays = demo_io.rollout(env, actor_policy(actor_fn), key, config.episodes, config.episode_length,
+                                 action_noise=np.array(noises), params=per_episode)
+    else:
+        raise ConfigError(f"source={config.source!r}: use expert, random, or an existing run folder")
+    provenance["trajectories"] = labels
+    demos = demo_io.from_episodes(*arrays, metadata=provenance)
+    provenance["trajectory_returns"] = demos.episode_returns.tolist()
+    provenance["trajectory_lengths"] = demos.episode_lengths.tolist()
+    return demos
+
+
+def package_versions() -> dict:
+    from importlib import metadata
+
+    names = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint", "numpy")
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def main(argv: list[str]) -> int:
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print("Usage: python -m td3fg_jax.demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
+        return 0
+    try:
+        config = parse(argv)
+        log = (lambda m: None) if config.quiet else (lambda m: print(m, flush=True))
+        demos = make_dataset(config, argv, log)
+        out = config.out or f"demos_{config.env}.npz"
+        if out.endswith((".hdf5", ".h5")):
+            demo_io.save_d4rl(out, demos)
+        else:
+            demo_io.save(out, demos, compact=config.compact)
+        demo_io.load(out)  # what was written must read back and validate
+    except (ConfigError, demo_io.DemoError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    r = demos.episode_returns
+    log(f"wrote {out}: {demos.num_episodes} trajectories, {len(demos.rewards):,} transitions, returns "
+        f"min {r.min():.1f} mean {r.mean():.1f} max {r.max():.1f}, {os.path.getsize(out) / 1e6:.1f} MB")
+    return 0

@@ -1,0 +1,52 @@
+"""The demo pipeline end to end on a cheap env: expert training in segments, snapshots, a mixed dataset."""
+import json
+import os
+
+import numpy as np
+
+from td3fg_jax import demo_pipeline, demos as demo_io
+
+EXPERT = ("warmup_steps=100 eval_episodes=2 batch_size=32 buffer_size=1000 actor_lr=1e-3 critic_lr=1e-3 "
+          "tau=0.01 T1=1e9")
+
+
+def test_pipeline_regenerates_a_dataset_and_resumes(tmp_path):
+    out = str(tmp_path / "demos.npz")
+    argv = ["env=pointmass", "episode_length=50", "expert_steps=600", "snapshot_every=200", "expert_hidden=16,16",
+            "episodes=10", "mix=40,30,30", f"expert_args={EXPERT}", f"out={out}", f"work_dir={tmp_path / 'expert'}",
+            "quiet=true"]
+    assert demo_pipeline.main(argv) == 0
+    data = demo_io.load(out, 4, 2)
+    meta = data.metadata
+    assert data.num_episodes == 10
+    assert set(meta["snapshot_returns"]) == {"0", "200", "400", "600"}
+    assert [t["tier"] for t in meta["trajectories"]] == ["good"] * 4 + ["mediocre"] * 3 + ["poor"] * 3
+    assert meta["env"] == "pointmass" and meta["versions"]["jax"] and "python -m td3fg_jax.demos" in meta["command"]
+    np.testing.assert_allclose(meta["trajectory_returns"], data.episode_returns, rtol=1e-6)
+    best = max(meta["snapshot_returns"], key=lambda s: meta["snapshot_returns"][s])
+    assert meta["tiers"]["good"] == [int(best)]
+    # a second call finds every snapshot and trains nothing more
+    snapshots = sorted(os.listdir(tmp_path / "expert" / "snapshots"))
+    mtimes = [os.path.getmtime(tmp_path / "expert" / "snapshots" / s) for s in snapshots]
+    assert demo_pipeline.main([*argv[:-3], f"out={tmp_path / 'again.npz'}", f"work_dir={tmp_path / 'expert'}",
+                               "quiet=true"]) == 0
+    assert mtimes == [os.path.getmtime(tmp_path / "expert" / "snapshots" / s) for s in snapshots]
+    again = demo_io.load(str(tmp_path / "again.npz"))
+    np.testing.assert_array_equal(again.rewards, data.rewards)  # same seed, same dataset
+
+
+def test_pipeline_cli_errors(capsys):
+    assert demo_pipeline.main(["env=pointmas"]) == 2
+    assert "Did you mean: pointmass" in capsys.readouterr().err
+    assert demo_pipeline.main(["mix=50,50,10"]) == 2
+    assert "summing to 100" in capsys.readouterr().err
+    assert demo_pipeline.main(["help"]) == 0
+    assert "expert_steps" in capsys.readouterr().out
+
+
+def test_random_source_in_d4rl_format(tmp_path):
+    out = str(tmp_path / "random.hdf5")
+    assert demo_pipeline.main(["env=pointmass", "source=random", "episodes=4", "episode_length=20", f"out={out}",
+                               "quiet=true"]) == 0
+    data = demo_io.load(out, 4, 2)
+    assert data.num_episodes == 4 and data.metadata["format"] == "d4rl"
