@@ -48,7 +48,7 @@ class DemoConfig:
     expert_hidden: tuple = _field((256, 256), "expert actor and critic hidden sizes")
     expert_eval_episodes: int = _field(5, "episodes to score each snapshot")
     expert_args: str = _field("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 "
-                              "weight_decay=0 warmup_steps=10000 T1=1e9",
+                              "weight_decay=0 warmup_steps=10000 T1=1e9 ou_sigma=0.1 eval_episodes=5",
                               "other trainer keys for the expert run, space-separated key=value")
     quiet: bool = _field(False, "print nothing but errors")
 

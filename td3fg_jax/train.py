@@ -36,8 +36,39 @@ def enable_compilation_cache(path: str | None = None) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+@dataclasses.dataclass(frozen=True)
+class Rows:
+    """What the vmapped axis holds: one (seed, traced hyperparameters) pair per row.
+    A run's rows are its seeds; a sweep's are every traced combination times every seed."""
+
+    seeds: tuple
+    hparams: tuple
+
+    @classmethod
+    def for_run(cls, config: Config, hparams: Hparams) -> "Rows":
+        return cls(seeds=tuple(config.seed + i for i in range(config.seeds)), hparams=(hparams,) * config.seeds)
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def keys(self) -> jnp.ndarray:
+        return jnp.stack([jax.random.PRNGKey(seed) for seed in self.seeds])
+
+    def stacked_hparams(self) -> Hparams:
+        return jax.tree.map(lambda *values: np.asarray(values, np.float32), *self.hparams)
+
+
 def seed_keys(config: Config) -> jnp.ndarray:
-    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.seeds)])
+    return Rows.for_run(config, Hparams()).keys()
+
+
+def row_sharding(count: int):
+    """Shard the row axis over every local device when it divides evenly; else keep one device."""
+    devices = jax.local_devices()
+    if len(devices) > 1 and count % len(devices) == 0:
+        mesh = jax.sharding.Mesh(np.array(devices), ("rows",))
+        return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("rows"))
+    return jax.sharding.SingleDeviceSharding(devices[0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -165,11 +196,11 @@ def find_demos(config: Config) -> str:
         f"demos=demos_{config.env}.npz, or use method=td3.")
 
 
-def generator_datasets(config: Config, demos: demo_io.Demos):
+def generator_datasets(config: Config, demos: demo_io.Demos, seeds=None):
     """Each seed's BC data (padded to a common size) and real counts."""
     obs, actions, counts = [], [], []
-    for i in range(config.seeds):
-        rng = np.random.default_rng(config.seed + i)
+    for seed in seeds if seeds is not None else Rows.for_run(config, Hparams()).seeds:
+        rng = np.random.default_rng(seed)
         episodes = demo_io.choose_episodes(demos, config.gen_trajectories, config.gen_select, rng)
         index = demos.episode_indices(episodes)
         if 0 < config.gen_transitions < len(index):
@@ -182,11 +213,11 @@ def generator_datasets(config: Config, demos: demo_io.Demos):
     return np.stack([pad(o) for o in obs]), np.stack([pad(a) for a in actions]), np.asarray(counts, np.int32)
 
 
-def demo_regions(config: Config, demos: demo_io.Demos):
+def demo_regions(config: Config, demos: demo_io.Demos, seeds):
     """Each seed's permanent replay region: transitions of the chosen trajectories, up to capacity."""
     regions, counts = [], []
-    for i in range(config.seeds):
-        rng = np.random.default_rng(config.seed + i + 1_000_003)
+    for seed in seeds:
+        rng = np.random.default_rng(seed + 1_000_003)
         episodes = demo_io.choose_episodes(demos, config.replay_demo_trajectories, config.replay_demo_select, rng)
         index = demos.episode_indices(episodes)
         if len(index) > config.replay_demo_transitions:
@@ -197,14 +228,13 @@ def demo_regions(config: Config, demos: demo_io.Demos):
     return jax.tree.map(lambda *x: np.stack(x), *regions), np.asarray(counts, np.int32)
 
 
-def pretrain_generators(config: Config, hparams: Hparams, env, demos, keys, log=print):
-    obs, actions, counts = generator_datasets(config, demos)
+def pretrain_generators(config: Config, rows: Rows, env, demos, keys, log=print):
+    obs, actions, counts = generator_datasets(config, demos, rows.seeds)
     states = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size, env.action_size))(keys)
     train_chunk = bc.make_train_chunk(config.generator_hidden, env.action_size, config.bc_batch_size,
                                       config.bc_chunk)
-    seeds = config.seeds
-    rate = jnp.full((seeds,), hparams.bc_lr, jnp.float32)
-    decay = jnp.full((seeds,), hparams.weight_decay, jnp.float32)
+    hp = rows.stacked_hparams()
+    rate, decay = jnp.asarray(hp.bc_lr), jnp.asarray(hp.weight_decay)
     start = time.time()
     for done in range(config.bc_chunk, config.bc_steps + 1, config.bc_chunk):
         states, loss = train_chunk(states, obs, actions, counts, rate, decay)
@@ -216,17 +246,20 @@ def pretrain_generators(config: Config, hparams: Hparams, env, demos, keys, log=
     return states.params, {"bc_mse_per_seed": final_mse.tolist(), "bc_transitions_per_seed": counts.tolist()}
 
 
-def initial_states(config: Config, hparams: Hparams, env, keys, generator_params=None, regions=None,
-                   region_counts=None):
-    def one_seed(key, generator, region, region_count):
+def initial_states(config: Config, rows: Rows, env, keys, generator_params=None, regions=None,
+                   region_counts=None, abstract: bool = False):
+    """The vmapped initial TrainState; `abstract=True` returns only its shapes (nothing is compiled)."""
+    def one_seed(key, hparams, generator, region, region_count):
         init_key, env_key = jax.random.split(key)
         env_state = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(env_key, config.num_envs))
         return agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
                                 generator, region, region_count)
 
     if region_counts is None:
-        region_counts = np.zeros((config.seeds,), np.int32)
-    return jax.jit(jax.vmap(one_seed))(keys, generator_params, regions, region_counts)
+        region_counts = np.zeros((len(rows),), np.int32)
+    build = jax.vmap(one_seed)
+    inputs = (keys, rows.stacked_hparams(), generator_params, regions, region_counts)
+    return jax.eval_shape(build, *inputs) if abstract else jax.jit(build)(*inputs)
 
 
 @dataclasses.dataclass
@@ -234,7 +267,7 @@ class Trainer:
     """Everything a run needs, built once from a config; `train` drives it."""
 
     config: Config
-    hparams: Hparams
+    rows: Rows
     env: object
     nets: agent.Networks
     state: agent.TrainState
@@ -244,27 +277,29 @@ class Trainer:
 
     @classmethod
     def build(cls, config: Config, hparams: Hparams, env=None, demos: demo_io.Demos | None = None,
-              generator_params=None, log=print) -> "Trainer":
+              generator_params=None, log=print, rows: Rows | None = None) -> "Trainer":
+        """`rows` (default: config.seeds seeds of `hparams`) sets the vmapped axis."""
+        rows = rows or Rows.for_run(config, hparams)
         env = env if env is not None else envs.make(config.env, config.backend)
         if config.actor_init == "generator" and tuple(config.actor_hidden) != tuple(config.generator_hidden):
             raise ConfigError("actor_init=generator copies the generator's weights, so actor_hidden must equal "
                               f"generator_hidden (got {config.actor_hidden} and {config.generator_hidden})")
         nets = agent.Networks.from_config(config, env.action_size)
-        keys = seed_keys(config)
-        bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+        bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(rows.keys())
         info, regions, region_counts = {}, None, None
         if config.uses_demos and demos is None:
             demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
         if config.uses_generator and generator_params is None:
-            generator_params, info = pretrain_generators(config, hparams, env, demos, bc_keys, log)
+            generator_params, info = pretrain_generators(config, rows, env, demos, bc_keys, log)
         if config.demos_in_replay:
-            regions, region_counts = demo_regions(config, demos)
+            regions, region_counts = demo_regions(config, demos, rows.seeds)
         if not config.uses_generator:
             generator_params = None
-        state = initial_states(config, hparams, env, run_keys, generator_params, regions, region_counts)
-        # Commit to a device, as a restored checkpoint is: committed and uncommitted inputs compile separately.
-        state = jax.device_put(state, jax.devices()[0])
-        return cls(config=config, hparams=hparams, env=env, nets=nets, state=state,
+        state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
+        # Commit (sharded over the local devices), as a restored checkpoint is: committed and
+        # uncommitted inputs compile separately.
+        state = jax.device_put(state, row_sharding(len(rows)))
+        return cls(config=config, rows=rows, env=env, nets=nets, state=state,
                    chunk=make_chunk(config, env, nets), evaluate=make_evaluate(config, env, nets),
                    generator_info=info)
 
@@ -273,7 +308,8 @@ class Trainer:
         return jax.device_get(metrics)
 
     def eval_returns(self, eval_index: int) -> np.ndarray:
-        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(seed_keys(self.config))
+        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(self.rows.keys())
+        keys = jax.device_put(keys, row_sharding(len(self.rows)))
         return np.asarray(self.evaluate(self.state.actor, keys))
 
 
@@ -337,53 +373,78 @@ def load_generator(run_dir: str, like):
             raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
 
 
-def write_metrics(run_dir: str, config: Config, rows: list[dict]) -> None:
+@dataclasses.dataclass(frozen=True)
+class OutputFolder:
+    """A run folder, fed by some rows of the vmapped state (a run: all of them; a sweep: one combination)."""
+
+    path: str
+    config: Config
+    rows: tuple  # indices into the vmapped axis
+    seeds: tuple
+
+    def csv(self, seed: int) -> str:
+        return os.path.join(self.path, "metrics", f"seed_{seed}.csv")
+
+
+def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
     """Per-seed CSVs, rewritten whole from the in-memory history (so a resume never duplicates rows)."""
-    for s in range(config.seeds):
-        path = os.path.join(run_dir, "metrics", f"seed_{config.seed + s}.csv")
+    os.makedirs(os.path.join(folder.path, "metrics"), exist_ok=True)
+    for row_index, seed in zip(folder.rows, folder.seeds):
+        path = folder.csv(seed)
         with open(path + ".tmp", "w") as f:
             f.write(",".join(METRIC_COLUMNS) + "\n")
-            for row in rows:
-                f.write(",".join(f"{float(np.asarray(row[c])[s] if np.ndim(row[c]) else row[c]):.9g}"
-                                 for c in METRIC_COLUMNS) + "\n")
+            for entry in history:
+                f.write(",".join(f"{float(np.asarray(entry[c])[row_index]):.9g}" for c in METRIC_COLUMNS) + "\n")
         os.replace(path + ".tmp", path)
 
 
-def read_metrics(run_dir: str, config: Config, up_to_step: int) -> list[dict]:
-    per_seed = []
-    for s in range(config.seeds):
-        path = os.path.join(run_dir, "metrics", f"seed_{config.seed + s}.csv")
-        if not os.path.exists(path):
-            return []
-        table = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
-        per_seed.append(table[table["env_steps"] <= up_to_step])
-    # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
-    return [{c: np.array([t[c][r] for t in per_seed], np.float32) for c in METRIC_COLUMNS}
-            for r in range(len(per_seed[0]))]
+def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int) -> list[dict]:
+    """The metric history of all rows, back from the folders' CSVs (rows no folder owns stay NaN)."""
+    tables = {}
+    for folder in folders:
+        for row_index, seed in zip(folder.rows, folder.seeds):
+            if not os.path.exists(folder.csv(seed)):
+                return []
+            table = np.genfromtxt(folder.csv(seed), delimiter=",", names=True, ndmin=1)
+            tables[row_index] = table[table["env_steps"] <= up_to_step]
+    length = min(len(t) for t in tables.values())
+    history = []
+    for r in range(length):
+        entry = {}
+        for c in METRIC_COLUMNS:
+            # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
+            column = np.full(total_rows, np.nan, np.float32)
+            for row_index, table in tables.items():
+                column[row_index] = table[c][r]
+            entry[c] = column
+        history.append(entry)
+    return history
 
 
-def plot_curve(run_dir: str, config: Config, rows: list[dict]) -> None:
+def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = np.array([np.mean(r["env_steps"]) for r in rows])
-    returns = np.array([r["eval_return"] for r in rows])  # [evals, seeds]
+    rows = list(folder.rows)
+    steps = np.array([np.asarray(h["env_steps"])[rows[0]] for h in history])
+    returns = np.array([np.asarray(h["eval_return"])[rows] for h in history])  # [evals, seeds]
     fig, ax = plt.subplots(figsize=(6, 4))
     for s in range(returns.shape[1]):
         ax.plot(steps, returns[:, s], lw=0.7, alpha=0.35, color="C0")
     mean, std = returns.mean(axis=1), returns.std(axis=1)
-    ax.plot(steps, mean, color="C0", lw=2, label=f"{config.method} (mean of {returns.shape[1]} seeds)")
+    ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seeds)")
     ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
     ax.set_xlabel("env steps")
     ax.set_ylabel("deterministic evaluation return")
-    ax.set_title(f"{config.env} / {config.method}")
+    ax.set_title(f"{folder.config.env} / {folder.config.method}")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(os.path.join(run_dir, "curve.png.tmp.png"), dpi=110)
+    tmp = os.path.join(folder.path, "curve.tmp.png")
+    fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(os.path.join(run_dir, "curve.png.tmp.png"), os.path.join(run_dir, "curve.png"))
+    os.replace(tmp, os.path.join(folder.path, "curve.png"))
 
 
 def _format_time(seconds: float) -> str:
@@ -391,42 +452,11 @@ def _format_time(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chunks: int | None = None):
-    """Run (or resume) a training run; returns (trainer, metric rows). `stop_after_chunks` simulates
-    an interruption for tests."""
-    enable_compilation_cache()
-    config, hparams, run_dir, resuming = prepare_run_dir(config, hparams)
-    log_file = open(os.path.join(run_dir, "log.txt"), "a")
-
-    def log(message: str):
-        log_file.write(message + "\n")
-        log_file.flush()
-        if not config.quiet:
-            print(message, flush=True)
-
-    log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
-        f"({'resuming' if resuming else 'new run'})")
-    generator = None
-    if resuming and config.uses_generator:
-        env_probe = env if env is not None else envs.make(config.env, config.backend)
-        like = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env_probe.observation_size,
-                                          env_probe.action_size))(seed_keys(config)).params
-        generator = load_generator(run_dir, like)
-        env = env_probe
-    trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log)
-    if config.uses_generator and generator is None:
-        save_generator(run_dir, trainer.state.generator, trainer.generator_info)
-
-    ckpt_dir = os.path.join(run_dir, "checkpoints")
-    rows: list[dict] = []
-    start_chunk = 0
-    if resuming:
-        step = checkpoint.latest_step(ckpt_dir)
-        if step is not None:
-            trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state)
-            start_chunk = step // config.eval_every
-            rows = read_metrics(run_dir, config, step)
-            log(f"[run] restored checkpoint at env step {step:,}")
+def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
+               history: list[dict] | None = None, stop_after_chunks: int | None = None, meta: dict | None = None):
+    """The impure outer loop: chunk, NaN check, evaluate, log, write outputs, checkpoint."""
+    config = trainer.config
+    history = list(history or [])
     total_chunks = config.total_steps // config.eval_every
     chunks_per_checkpoint = config.checkpoint_every // config.eval_every
     chunk_times = []
@@ -437,35 +467,89 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
         metrics = trainer.run_chunk(chunk_index)
         chunk_seconds = time.time() - started
         step = (chunk_index + 1) * config.eval_every
-        bad_seeds = np.nonzero((metrics["nonfinite_steps"] > 0) | (metrics["nonfinite_params"] > 0)
-                               | ~np.isfinite(metrics["critic_loss"]))[0]
-        if len(bad_seeds):
+        bad = np.nonzero((metrics["nonfinite_steps"] > 0) | (metrics["nonfinite_params"] > 0)
+                         | ~np.isfinite(metrics["critic_loss"]))[0]
+        if len(bad):
             raise TrainingDiverged(
                 f"NaN/inf during training at env steps {step - config.eval_every:,}-{step:,} in seeds "
-                f"{[config.seed + int(s) for s in bad_seeds]} (env produced non-finite values in "
-                f"{metrics['nonfinite_steps'][bad_seeds].tolist()} steps). The last checkpoint in {ckpt_dir} is "
+                f"{[trainer.rows.seeds[int(s)] for s in bad]} (env produced non-finite values in "
+                f"{metrics['nonfinite_steps'][bad].tolist()} steps). The last checkpoint in {ckpt_dir} is "
                 f"intact; lower the learning rates or check the env, then resume=true.")
         returns = trainer.eval_returns(chunk_index)
-        row = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
-        row.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
-                   wall_s=np.full(config.seeds, chunk_seconds))
-        rows.append(row)
+        entry = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
+        entry.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
+                     wall_s=np.full(len(trainer.rows), chunk_seconds))
+        history.append(entry)
         chunk_times.append(chunk_seconds)
-        steady = chunk_times[1:] or chunk_times
-        seconds_per_chunk = float(np.median(steady))
-        rate = config.eval_every * config.seeds / seconds_per_chunk
-        log(f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({config.seeds} seeds) | "
+        seconds_per_chunk = float(np.median(chunk_times[1:] or chunk_times))
+        rate = config.eval_every * len(trainer.rows) / seconds_per_chunk
+        log(f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({len(trainer.rows)} runs) | "
             f"ETA {_format_time(seconds_per_chunk * (total_chunks - chunk_index - 1))} | "
             f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | alpha {np.mean(metrics['alpha']):.2f} "
             f"beta {np.mean(metrics['beta']):.2f} gamma {np.mean(metrics['gamma']):.2f} "
             f"delta {np.mean(metrics['delta']):.2f}")
-        write_metrics(run_dir, config, rows)
-        plot_curve(run_dir, config, rows)
+        for folder in folders:
+            write_metrics(folder, history)
+            plot_curve(folder, history)
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
-            checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, "config": to_json(config, hparams)})
-    log_file.close()
-    return trainer, rows
+            checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
+    return history
+
+
+def open_log(path: str, quiet: bool):
+    log_file = open(path, "a")
+
+    def log(message: str):
+        log_file.write(message + "\n")
+        log_file.flush()
+        if not quiet:
+            print(message, flush=True)
+
+    return log, log_file
+
+
+def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chunks: int | None = None):
+    """Run (or resume) a training run; returns (trainer, metric history). `stop_after_chunks` simulates
+    an interruption for tests."""
+    enable_compilation_cache()
+    config, hparams, run_dir, resuming = prepare_run_dir(config, hparams)
+    log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
+    try:
+        log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
+            f"({'resuming' if resuming else 'new run'})")
+        rows = Rows.for_run(config, hparams)
+        env = env if env is not None else envs.make(config.env, config.backend)
+        generator = None
+        if resuming and config.uses_generator:
+            generator = load_generator(run_dir, generator_like(config, env, rows))
+        trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log,
+                                rows=rows)
+        if config.uses_generator and generator is None:
+            save_generator(run_dir, trainer.state.generator, trainer.generator_info)
+        folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
+        ckpt_dir = os.path.join(run_dir, "checkpoints")
+        history, start_chunk = resume_state(trainer, folders, ckpt_dir, log) if resuming else ([], 0)
+        history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
+                             {"config": to_json(config, hparams)})
+    finally:
+        log_file.close()
+    return trainer, history
+
+
+def generator_like(config: Config, env, rows: Rows):
+    return jax.eval_shape(jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size,
+                                                     env.action_size).params), rows.keys())
+
+
+def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log):
+    """Restore the latest checkpoint into the trainer; returns (history up to it, next chunk index)."""
+    step = checkpoint.latest_step(ckpt_dir)
+    if step is None:
+        return [], 0
+    trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state)
+    log(f"[run] restored checkpoint at env step {step:,}")
+    return read_history(folders, len(trainer.rows), step), step // trainer.config.eval_every
 
 
 def load_actor(run_dir: str, seed_index: int = 0):

@@ -23,7 +23,8 @@ def test_pretrainer_fits_and_round_trips(tmp_path):
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     untrained = jax.vmap(lambda k: bc.init(k, config.generator_hidden, 4, 2))(keys).params
     mse_before = bc.evaluate_mse(untrained, config.generator_hidden, 2, obs, actions, counts)
-    params, info = train.pretrain_generators(config, hparams, env, data, keys, log=lambda m: None)
+    params, info = train.pretrain_generators(config, train.Rows.for_run(config, hparams), env, data, keys,
+                                               log=lambda m: None)
     assert np.all(np.asarray(info["bc_mse_per_seed"]) < 0.25 * np.asarray(mse_before))
     train.save_generator(str(tmp_path), params, info)
     reloaded = train.load_generator(str(tmp_path), untrained)
