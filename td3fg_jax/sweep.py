@@ -1,0 +1,240 @@
+"""Sweeps: the Cartesian product of `key=v1,v2,...` values, times seeds, in as few programs as possible.
+
+`python -m td3fg_jax.sweep env=halfcheetah method=td3fg seeds=8 T2=1e5,3e5 theta=0.2,1.0`
+
+- Combinations that differ only in traced keys (Hparams) share one static config; all of them and
+  all their seeds are rows of one vmapped program, compiled once.
+- Each distinct static config (network sizes, batch size, method, ...) is its own group, compiled
+  once for all its rows. Layer sizes take `/` between alternatives: `actor_hidden=64,64/256,256`.
+- The row axis is sharded over all local devices (`--xla_force_host_platform_device_count=N` on a
+  CPU, or N GPUs). Rows are padded with repeats of row 0 to a multiple of the device count.
+- Each combination gets a run folder with the same outputs as `run` (config.json, metrics per seed,
+  curve.png); each group checkpoints as a whole, and an interrupted sweep resumes with
+  `resume=true sweep_dir=...`, skipping finished groups.
+- Before compiling, the state's size is computed from shapes alone (jax.eval_shape) and a sweep
+  that will not fit the device memory is refused with the estimate.
+- Several hosts: set TD3FG_DISTRIBUTED=1 (and JAX's coordinator variables) on every host, and
+  jax.distributed.initialize() runs first; see the README.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import re
+import sys
+import time
+
+import numpy as np
+
+from td3fg_jax import config as C
+from td3fg_jax.config import ConfigError, _field
+
+SWEEP_FIELDS = {
+    "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>"),
+    "memory_limit_gb": _field(0.0, "refuse sweeps whose state exceeds this; 0 = the device's free memory"),
+}
+
+
+def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
+    """Split argv into fixed trainer overrides, swept axes [(key, values)], and sweep options."""
+    fixed, axes, options = {}, [], {"sweep_dir": "", "memory_limit_gb": 0.0, "resume": False}
+    for arg in argv:
+        if "=" not in arg:
+            raise ConfigError(f"expected key=value, got {arg!r}")
+        key, text = arg.split("=", 1)
+        if key in SWEEP_FIELDS:
+            options.update(C.parse_overrides([arg], SWEEP_FIELDS))
+            continue
+        if key == "run_dir":
+            raise ConfigError("a sweep writes its runs under sweep_dir=...; run_dir is not a sweep key")
+        if key == "resume":
+            options.update(C.parse_overrides([arg]))
+            continue
+        spec = C.ALL_KEYS.get(key)
+        separator = "/" if spec is not None and isinstance(spec.default, tuple) else ","
+        alternatives = text.split(separator)
+        values = [C.parse_overrides([f"{key}={alt}"])[key] for alt in alternatives]
+        if len(values) == 1:
+            fixed[key] = values[0]
+        else:
+            if len(set(map(repr, values))) != len(values):
+                raise ConfigError(f"{key} lists a value twice: {text}")
+            axes.append((key, values))
+    return fixed, axes, options
+
+
+def label(combo: dict) -> str:
+    if not combo:
+        return "base"
+    text = "_".join(f"{k}={'-'.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in combo.items())
+    return re.sub(r"[^A-Za-z0-9_.=+-]", "", text)
+
+
+@dataclasses.dataclass
+class Group:
+    """Combinations sharing one static config: one compiled program."""
+
+    config: C.Config
+    combos: list  # [(label, combo dict, Hparams)]
+
+
+def plan(fixed: dict, axes: list) -> list[Group]:
+    groups: dict = {}
+    names = [k for k, _ in axes]
+    for values in itertools.product(*[v for _, v in axes]):
+        combo = dict(zip(names, values))
+        config, hparams = C.resolve({**fixed, **combo, "quiet": True})
+        groups.setdefault(config, Group(config, [])).combos.append((label(combo), combo, hparams))
+    return list(groups.values())
+
+
+def group_rows(group: Group, device_count: int):
+    """Rows (combo-major, then seeds), padded with repeats of row 0 to a multiple of the device count."""
+    from td3fg_jax.train import Rows
+
+    seeds, hparams, owners = [], [], []
+    for combo_index, (_, _, hp) in enumerate(group.combos):
+        for i in range(group.config.seeds):
+            seeds.append(group.config.seed + i)
+            hparams.append(hp)
+            owners.append(combo_index)
+    real = len(seeds)
+    while len(seeds) % device_count:
+        seeds.append(seeds[0])
+        hparams.append(hparams[0])
+    return Rows(tuple(seeds), tuple(hparams)), owners, real
+
+
+def available_memory_bytes() -> int:
+    import jax
+
+    device = jax.local_devices()[0]
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * jax.local_device_count()
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def estimate_memory_bytes(config: C.Config, rows, env) -> int:
+    """Bytes of the vmapped TrainState, from shapes alone; doubled for the chunk's in/out copies."""
+    import jax
+
+    from td3fg_jax import train
+
+    keys = rows.keys()
+    generator = train.generator_like(config, env, rows) if config.uses_generator else None
+    regions = counts = None
+    if config.demos_in_replay:
+        from td3fg_jax import buffer
+
+        regions = jax.eval_shape(lambda: jax.tree.map(
+            lambda x: jax.numpy.zeros((len(rows), *x.shape), x.dtype),
+            buffer.empty_transitions(config.replay_demo_transitions, env.observation_size, env.action_size)))
+        counts = np.zeros(len(rows), np.int32)
+    shapes = train.initial_states(config, rows, env, keys, generator, regions, counts, abstract=True)
+    state_bytes = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes))
+    return 2 * state_bytes
+
+
+def run(argv: list[str]) -> str:
+    import jax
+
+    from td3fg_jax import checkpoint, envs, train
+
+    if os.environ.get("TD3FG_DISTRIBUTED"):
+        jax.distributed.initialize()
+    train.enable_compilation_cache()
+    fixed, axes, options = parse(argv)
+    groups = plan(fixed, axes)
+    first = groups[0].config
+    sweep_dir = options["sweep_dir"] or os.path.join(
+        "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}")
+    plan_path = os.path.join(sweep_dir, "sweep.json")
+    record = {"argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
+              "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
+              "groups": [[label for label, _, _ in g.combos] for g in groups]}
+    if os.path.exists(plan_path):
+        if not options["resume"]:
+            raise ConfigError(f"{sweep_dir} already holds a sweep; pass resume=true to continue it")
+        with open(plan_path) as f:
+            stored = json.load(f)
+        if stored["groups"] != record["groups"] or stored["fixed"] != record["fixed"]:
+            raise ConfigError(f"resume=true: the sweep in {sweep_dir} was started with different settings "
+                              f"({' '.join(stored['argv'])})")
+    elif options["resume"]:
+        raise ConfigError(f"resume=true but {plan_path} does not exist")
+    else:
+        os.makedirs(sweep_dir, exist_ok=True)
+        with open(plan_path + ".tmp", "w") as f:
+            json.dump(record, f, indent=2)
+        os.replace(plan_path + ".tmp", plan_path)
+
+    log, log_file = train.open_log(os.path.join(sweep_dir, "log.txt"), fixed.get("quiet", False))
+    devices = len(jax.devices())
+    try:
+        for index, group in enumerate(groups):
+            group_dir = os.path.join(sweep_dir, "_groups", f"group_{index:02d}")
+            if os.path.exists(os.path.join(group_dir, "DONE")):
+                log(f"[sweep] group {index} already finished; skipped")
+                continue
+            os.makedirs(group_dir, exist_ok=True)
+            config = dataclasses.replace(group.config, quiet=fixed.get("quiet", False))
+            env = envs.make(config.env, config.backend)
+            rows, owners, real = group_rows(group, devices)
+            estimate = estimate_memory_bytes(config, rows, env)
+            limit = options["memory_limit_gb"] * 1e9 or available_memory_bytes()
+            if estimate > 0.9 * limit:
+                raise ConfigError(
+                    f"group {index} ({len(rows)} rows) needs about {estimate / 1e9:.2f} GB for its train state "
+                    f"(replay buffers: buffer_size={config.buffer_size} per row), more than 90% of the "
+                    f"{limit / 1e9:.2f} GB available. Use fewer seeds or values per program, a smaller buffer_size, "
+                    f"or more devices.")
+            log(f"[sweep] group {index}: {len(group.combos)} combinations x {config.seeds} seeds = {real} runs "
+                f"({len(rows)} rows on {devices} device(s)), state about {estimate / 2e9:.2f} GB")
+            folders = []
+            for combo_index, (name, combo, hp) in enumerate(group.combos):
+                path = os.path.join(sweep_dir, name)
+                os.makedirs(path, exist_ok=True)
+                train._write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path), hp)
+                members = tuple(r for r in range(real) if owners[r] == combo_index)
+                folders.append(train.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
+            generator = None
+            if config.uses_generator:
+                generator = train.load_generator(group_dir, train.generator_like(config, env, rows))
+            trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator, log=log,
+                                          rows=rows)
+            if config.uses_generator and generator is None:
+                train.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
+            ckpt_dir = os.path.join(group_dir, "checkpoints")
+            history, start = train.resume_state(trainer, folders, ckpt_dir, log)
+            train.run_chunks(trainer, folders, ckpt_dir, log, start, history, None, {"sweep": record})
+            with open(os.path.join(group_dir, "DONE"), "w") as f:
+                f.write(time.strftime("%Y-%m-%d %H:%M:%S\n"))
+    finally:
+        log_file.close()
+    return sweep_dir
+
+
+def main(argv: list[str]) -> int:
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print(__doc__)
+        print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
+        print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
+        return 0
+    from td3fg_jax.checkpoint import CheckpointError
+    from td3fg_jax.demos import DemoError
+    from td3fg_jax.train import TrainingDiverged
+
+    try:
+        sweep_dir = run(argv)
+    except (ConfigError, DemoError, CheckpointError, TrainingDiverged) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"sweep finished: {sweep_dir}  (summarise with: python -m td3fg_jax.report {sweep_dir})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

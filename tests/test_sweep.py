@@ -1,0 +1,128 @@
+"""Sweeps: one compile for traced values, equality with separate runs, devices, resume, memory, report."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from probes import SMALL, small
+from td3fg_jax import report, sweep, train
+from td3fg_jax.config import ConfigError
+
+BASE = [a for a in SMALL if not a.startswith(("quiet", "total_steps", "checkpoint_every"))] + [
+    "total_steps=400", "checkpoint_every=200", "quiet=true"]
+
+
+def table(path):
+    return np.genfromtxt(path, delimiter=",", names=True)
+
+
+def test_traced_sweep_compiles_once_and_matches_separate_runs(tmp_path):
+    before = train.TRACE_COUNTS["chunk"]
+    sweep.run([*BASE, "seeds=4", "T1=300,900", f"sweep_dir={tmp_path}"])
+    assert train.TRACE_COUNTS["chunk"] - before == 1
+    for T1 in ("300.0", "900.0"):
+        for seed in (0, 3):
+            config, hparams = small(f"T1={T1}", f"seed={seed}", "total_steps=400", "checkpoint_every=200",
+                                    f"run_dir={tmp_path / 'single' / T1 / str(seed)}")
+            train.train(config, hparams)
+            swept = table(tmp_path / f"T1={T1}" / "metrics" / f"seed_{seed}.csv")
+            single = table(tmp_path / "single" / T1 / str(seed) / "metrics" / f"seed_{seed}.csv")
+            for column in ("eval_return", "critic_loss", "alpha"):
+                np.testing.assert_allclose(swept[column], single[column], rtol=1e-4, atol=1e-4)
+    assert (tmp_path / "T1=300.0" / "curve.png").exists() and (tmp_path / "T1=300.0" / "config.json").exists()
+
+
+def test_static_values_make_groups(tmp_path):
+    groups = sweep.plan(*sweep.parse([*BASE, "batch_size=16,32", "T1=300,900", "actor_hidden=8,8/16"])[:2])
+    assert len(groups) == 4 and all(len(g.combos) == 2 for g in groups)
+    assert {g.config.actor_hidden for g in groups} == {(8, 8), (16,)}
+
+
+def test_same_numbers_on_one_and_two_host_devices(tmp_path):
+    args = [*BASE, "seeds=2", "T1=300,900"]
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    for devices in (1, 2):
+        flags = f"--xla_force_host_platform_device_count={devices}"
+        done = subprocess.run([sys.executable, "-m", "td3fg_jax.sweep", *args, f"sweep_dir={tmp_path / str(devices)}"],
+                              env={**env, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+    log = open(tmp_path / "2" / "log.txt").read()
+    assert "on 2 device(s)" in log
+    for name in ("T1=300.0", "T1=900.0"):
+        for seed in (0, 1):
+            one, two = (table(tmp_path / d / name / "metrics" / f"seed_{seed}.csv") for d in ("1", "2"))
+            for column in ("eval_return", "critic_loss", "q_mean"):
+                np.testing.assert_allclose(one[column], two[column], rtol=1e-4, atol=1e-4)
+
+
+def test_interrupted_sweep_reruns_only_unfinished_groups(tmp_path):
+    args = [*BASE, "seeds=2", "batch_size=16,32", f"sweep_dir={tmp_path}"]
+    sweep.run(args)
+    finished = tmp_path / "batch_size=16" / "metrics" / "seed_0.csv"
+    kept = finished.read_text()
+    mtime = os.path.getmtime(finished)
+    os.remove(tmp_path / "_groups" / "group_01" / "DONE")  # as if the sweep died during group 1
+    with pytest.raises(ConfigError, match="resume=true"):
+        sweep.run(args)
+    sweep.run([*args, "resume=true"])
+    assert os.path.getmtime(finished) == mtime and finished.read_text() == kept
+    assert "group 0 already finished" in open(tmp_path / "log.txt").read()
+    assert len(table(tmp_path / "batch_size=32" / "metrics" / "seed_1.csv")) == 2
+
+
+def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):
+    before = train.TRACE_COUNTS["chunk"]
+    with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
+        sweep.run([*BASE, "seeds=4", "T1=300,900", "buffer_size=100000", "memory_limit_gb=0.01",
+                   f"sweep_dir={tmp_path}"])
+    assert train.TRACE_COUNTS["chunk"] == before
+
+
+def test_sweep_cli_errors(tmp_path):
+    with pytest.raises(ConfigError, match="Did you mean: seeds"):
+        sweep.run(["sedes=2,3"])
+    with pytest.raises(ConfigError, match="sweep_dir"):
+        sweep.run(["run_dir=x"])
+
+
+# ---- report statistics
+
+
+def test_iqm_and_mean_by_hand():
+    scores = np.array([1.0, 2, 3, 4, 5, 6, 7, 100])
+    assert report.iqm(scores) == pytest.approx(np.mean([3, 4, 5, 6]))
+    stats, _ = report.interval_estimates(np.full((6, 1), 7.0), reps=200)
+    assert stats["iqm"] == pytest.approx((7.0, 7.0, 7.0)) and stats["mean"] == pytest.approx((7.0, 7.0, 7.0))
+
+
+def test_intervals_agree_with_an_independent_bootstrap():
+    rng = np.random.default_rng(3)
+    scores = rng.normal(100, 20, size=(10, 1))
+    stats, _ = report.interval_estimates(scores, reps=4000)
+    # an independent percentile bootstrap of the mean, written out here
+    means = [np.mean(rng.choice(scores[:, 0], size=10, replace=True)) for _ in range(4000)]
+    low, high = np.percentile(means, [2.5, 97.5])
+    point, got_low, got_high = stats["mean"]
+    assert point == pytest.approx(scores.mean())
+    assert got_low == pytest.approx(low, abs=2.0) and got_high == pytest.approx(high, abs=2.0)
+    numpy_low, numpy_high = report.bootstrap_numpy(scores, report.iqm, 4000)
+    assert stats["iqm"][1] == pytest.approx(numpy_low, abs=3.0) and stats["iqm"][2] == pytest.approx(numpy_high, abs=3.0)
+
+
+def test_area_under_curve_by_hand():
+    assert report.area_under_curve(np.array([0.0, 10, 20]), np.array([0.0, 10, 10])) == pytest.approx(7.5)
+
+
+def test_report_over_plain_runs_gives_methods_by_envs_table(tmp_path):
+    for name, extra in (("a", ["actor_lr=1e-3"]), ("b", ["actor_lr=1e-4"])):
+        config, hparams = small("seeds=2", "total_steps=400", "checkpoint_every=400", *extra,
+                                f"run_dir={tmp_path / name}")
+        train.train(config, hparams)
+    out = report.write_report(str(tmp_path), reps=300)
+    text = open(out).read()
+    assert "| a | pointmass | td3 | 2 | 400 |" in text and "| b | pointmass | td3 | 2 |" in text
+    finals = [table(tmp_path / "a" / "metrics" / f"seed_{s}.csv")["eval_return"][-1] for s in (0, 1)]
+    assert f"{np.mean(finals):.1f} [" in text
+    assert (tmp_path / "report_pointmass.png").exists()
