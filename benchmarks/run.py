@@ -1,0 +1,299 @@
+"""Throughput benchmarks: env steps, TD3fG updates against the matmul ceiling, end-to-end training, compile time.
+
+    python benchmarks/run.py                 # the full suite; writes benchmarks/RESULTS.md
+    python benchmarks/run.py quick=true      # tiny sizes, to check that the code runs (used by a test)
+
+Timing rules: every measured function is compiled and run once before timing, results are
+blocked on, each measurement is repeated, and the median and the spread (min-max) are reported.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from td3fg_jax import agent, buffer, config as C, envs, networks, train  # noqa: E402
+
+
+def timed(fn, repeats: int):
+    """Median and (min, max) seconds of fn() after one warm-up call."""
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), (float(min(times)), float(max(times)))
+
+
+def machine() -> dict:
+    model = platform.processor()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cores": os.cpu_count(), "jax": jax.__version__, "device": str(jax.devices()[0]),
+            "platform": jax.default_backend(), "date": time.strftime("%Y-%m-%d")}
+
+
+# ---- 1. environment steps
+
+
+def mjx_env_steps(name: str, batch: int, steps: int, repeats: int):
+    env = envs.make(name, "mjx")  # pointmass (quick mode) is pure JAX, the others Brax on MJX
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    physics, _ = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, env.action_size), minval=-1, maxval=1)
+
+    @jax.jit
+    def rollout(physics, actions):
+        def body(physics, action):
+            physics, obs, reward, done = jax.vmap(env.step)(physics, action)
+            return physics, reward
+
+        return jax.lax.scan(body, physics, actions)[1]
+
+    median, spread = timed(lambda: rollout(physics, actions), repeats)
+    return batch * steps / median, (batch * steps / spread[1], batch * steps / spread[0])
+
+
+def native_env_steps(name: str, steps: int, repeats: int):
+    """mujoco.mj_step on the same model and solver settings, n_frames physics steps per env step."""
+    import mujoco
+
+    brax_env = envs.make(name, "mjx")._env
+    model = brax_env.sys.mj_model
+    for field in ("solver", "iterations", "ls_iterations", "timestep"):
+        setattr(model.opt, field, getattr(brax_env.sys.opt, field))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    controls = rng.uniform(-1, 1, (steps, model.nu))
+    frames = brax_env._n_frames
+
+    def run():
+        mujoco.mj_resetData(model, data)
+        for t in range(steps):
+            data.ctrl[:] = controls[t]
+            for _ in range(frames):
+                mujoco.mj_step(model, data)
+        return 0
+
+    median, spread = timed(run, repeats)
+    return steps / median, (steps / spread[1], steps / spread[0])
+
+
+# ---- 2. update throughput against the matmul ceiling
+
+
+def mlp_flops(sizes, batch: int, backward: str) -> float:
+    """Forward 2*B*in*out per layer; backward adds 2*B*in*out for input grads and as much for weights."""
+    forward = sum(2 * batch * a * b for a, b in zip(sizes[:-1], sizes[1:]))
+    return forward * {"none": 1, "inputs": 2, "all": 3}[backward]
+
+
+def td3fg_update_flops(obs: int, act: int, hidden, batch: int, policy_delay: int) -> float:
+    actor = [obs, *hidden, act]
+    critic = [obs + act, *hidden, 1]
+    critic_step = mlp_flops(actor, batch, "none") + 2 * mlp_flops(critic, batch, "none") \
+        + 2 * mlp_flops(critic, batch, "all")  # target: pi' and twin Q'; then twin Q forward+backward
+    actor_step = mlp_flops(actor, batch, "all") + mlp_flops(critic, batch, "inputs") + mlp_flops(actor, batch, "none")
+    return critic_step + actor_step / policy_delay  # the last term: the generator's reference action
+
+
+def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6):
+    config, hparams = C.resolve(C.parse_overrides([
+        "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
+        f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
+        f"batch_size={batch}", "buffer_size=10000"]))
+    nets = agent.Networks.from_config(config, act)
+    generator = networks.init_actor(jax.random.PRNGKey(2), hidden, obs, act)
+    env_state = envs.EnvState(physics=jnp.zeros(()), obs=jnp.zeros((1, obs)), steps=jnp.zeros((1,), jnp.int32),
+                              key=jnp.zeros((1, 2), jnp.uint32))
+    state = agent.init_state(config, hparams, jax.random.PRNGKey(0), env_state, obs, act, generator)
+    k = jax.random.split(jax.random.PRNGKey(3), 4)
+    filler = buffer.Transition(obs=jax.random.normal(k[0], (10000, obs)),
+                               action=jax.random.uniform(k[1], (10000, act), minval=-1, maxval=1),
+                               reward=jax.random.normal(k[2], (10000,)), next_obs=jax.random.normal(k[3], (10000, obs)),
+                               terminated=jnp.zeros(10000), truncated=jnp.zeros(10000))
+    state = state.replace(buffer=buffer.add(state.buffer, filler))
+
+    @jax.jit
+    def many(state):
+        def body(state, j):
+            return agent.update(config, nets, state, jax.random.fold_in(state.key, j), j)[0], None
+
+        return jax.lax.scan(body, state, jnp.arange(updates))[0].critic
+
+    median, spread = timed(lambda: many(state), repeats)
+    flops = td3fg_update_flops(obs, act, hidden, batch, config.policy_delay)
+    return {"updates_per_s": updates / median, "spread": (updates / spread[1], updates / spread[0]),
+            "flops_per_update": flops, "gflops_per_s": flops * updates / median / 1e9}
+
+
+def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
+    """The best f32 matmul GFLOP/s jit reaches at the update's layer shapes (B x in @ in x out)."""
+    sizes = [obs + act, *hidden, 1]
+    shapes = sorted({(batch, a, b) for a, b in zip(sizes[:-1], sizes[1:])} | {(batch, b, a) for a, b in
+                                                                              zip(sizes[:-1], sizes[1:])})
+    best = {}
+    for m, k_, n in shapes:
+        x = jax.random.normal(jax.random.PRNGKey(0), (m, k_))
+        w = jax.random.normal(jax.random.PRNGKey(1), (k_, n))
+        reps = max(1, int(2e9 / (2 * m * k_ * n)))  # about 2 GFLOP per timed call
+        # the input moves each iteration, so XLA cannot hoist the product out of the loop
+        fn = jax.jit(lambda x, w: jax.lax.fori_loop(0, reps, lambda i, acc: acc + (x + i.astype(x.dtype)) @ w,
+                                                    jnp.zeros((m, n))))
+        median, _ = timed(lambda: fn(x, w), repeats)
+        best[f"{m}x{k_}x{n}"] = 2 * m * k_ * n * reps / median / 1e9
+    return best
+
+
+# ---- 3. end-to-end training throughput, 4. compile time
+
+
+def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256)):
+    h = ",".join(map(str, hidden))
+    config, hparams = C.resolve(C.parse_overrides([
+        f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
+        f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
+        f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true"]))
+    demos = synthetic_demos(env_name)
+    trainer = train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
+    median, spread = _chunk_timing(trainer, repeats)
+    return seeds * steps / median, (seeds * steps / spread[1], seeds * steps / spread[0])
+
+
+def _chunk_timing(trainer, repeats):
+    """Chunks donate their state, so each timed call runs the next chunk rather than the same one."""
+    trainer.run_chunk(0)  # compile and warm up
+    times = []
+    for i in range(1, repeats + 1):
+        start = time.perf_counter()
+        trainer.run_chunk(i)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), (min(times), max(times))
+
+
+def synthetic_demos(env_name: str):
+    from td3fg_jax import demos as demo_io
+
+    env = envs.make(env_name, "mjx")
+    arrays = demo_io.rollout(env, demo_io.random_policy(env.action_size), jax.random.PRNGKey(0), 4, 200)
+    # the env's own time limit does not apply here: cut every episode at 200 steps
+    return demo_io.from_episodes(*arrays, metadata={"source": "random, for benchmarking"})
+
+
+COMPILE_SCRIPT = """
+import time, jax, jax.numpy as jnp
+from td3fg_jax import config as C, train, envs
+train.enable_compilation_cache({cache!r})
+cfg, hp = C.resolve(C.parse_overrides(["env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true"]))
+trainer = train.Trainer.build(cfg, hp)
+start = time.perf_counter()
+lowered = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32))
+compiled = lowered.compile()
+print("COMPILE", time.perf_counter() - start)
+"""
+
+
+def compile_times(env_name: str) -> dict:
+    cache = tempfile.mkdtemp(prefix="td3fg_bench_cache_")
+    result = {}
+    for kind in ("cold", "warm"):
+        script = COMPILE_SCRIPT.format(cache=cache, env=env_name)
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=1200,
+                              cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        line = [l for l in done.stdout.splitlines() if l.startswith("COMPILE")]
+        result[kind] = float(line[0].split()[1]) if line else float("nan")
+    return result
+
+
+def main(argv):
+    options = dict(a.split("=", 1) for a in argv)
+    quick = options.get("quick", "false") == "true"
+    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "RESULTS.md"))
+    train.enable_compilation_cache()
+    repeats = 2 if quick else 5
+    info = machine()
+    env_names = ["pointmass"] if quick else ["ant", "walker2d", "halfcheetah"]
+    batches = [1, 16] if quick else [1, 16, 128]
+    results = {"machine": info, "env_steps": {}, "native": {}, "updates": {}, "ceiling": {}, "end_to_end": {},
+               "compile": {}}
+    for name in env_names:
+        for batch in batches:
+            results["env_steps"][f"{name}/B={batch}"] = mjx_env_steps(name, batch, 20 if quick else 200, repeats)
+            print(name, batch, results["env_steps"][f"{name}/B={batch}"], flush=True)
+        if name != "pointmass":
+            results["native"][name] = native_env_steps(name, 1000, repeats)
+    for hidden in ([(32, 32)] if quick else [(256, 512, 256), (256, 256)]):
+        key = "-".join(map(str, hidden))
+        results["updates"][key] = update_throughput(hidden, 256 if not quick else 32, 10 if quick else 200, repeats)
+        results["ceiling"][key] = matmul_ceiling(hidden, 256 if not quick else 32, repeats)
+        print(key, results["updates"][key], flush=True)
+    for seeds in ([1, 2] if quick else [1, 4, 8]):
+        results["end_to_end"][seeds] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 250, 2 if quick else 3,
+                                                  hidden=(32, 32) if quick else (256, 512, 256))
+        print("e2e", seeds, results["end_to_end"][seeds], flush=True)
+    if not quick:
+        results["compile"]["ant"] = compile_times("ant")
+    write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
+    return results
+
+
+def write_results(out: str, r: dict, quick: bool, command: str) -> None:
+    m = r["machine"]
+    lines = ["# Benchmark results", "",
+             f"Command: `{command}`. Machine: {m['cpu']}, {m['cores']} cores, jax {m['jax']}, device "
+             f"{m['device']}, {m['date']}." + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), "",
+             "Medians of repeated timed calls after a warm-up call; brackets give the min-max range.", "",
+             "## Environment steps per second (mjx backend; native MuJoCo on the same model and solver settings)",
+             "", "| env | batch | env-steps/s |", "|---|---|---|"]
+    for key, (rate, (low, high)) in r["env_steps"].items():
+        env, batch = key.split("/B=")
+        lines.append(f"| {env} | {batch} | {rate:,.0f} [{low:,.0f}-{high:,.0f}] |")
+    for env, (rate, (low, high)) in r["native"].items():
+        lines.append(f"| {env} | native mujoco, 1 thread | {rate:,.0f} [{low:,.0f}-{high:,.0f}] |")
+    lines += ["", "## One TD3fG update (batch 256 unless quick), against the f32 matmul ceiling", "",
+              "| networks | updates/s | GFLOP/update (analytic) | achieved GFLOP/s | best matmul GFLOP/s at these shapes | ratio |",
+              "|---|---|---|---|---|---|"]
+    for key, u in r["updates"].items():
+        ceiling = max(r["ceiling"][key].values())
+        lines.append(f"| {key} | {u['updates_per_s']:,.1f} [{u['spread'][0]:,.1f}-{u['spread'][1]:,.1f}] | "
+                     f"{u['flops_per_update'] / 1e9:.3f} | {u['gflops_per_s']:.1f} | {ceiling:.1f} | "
+                     f"{u['gflops_per_s'] / ceiling:.0%} |")
+    lines += ["", "Matmul GFLOP/s per shape: " + json.dumps({k: {s: round(v, 1) for s, v in c.items()}
+                                                             for k, c in r["ceiling"].items()}), "",
+              f"## End-to-end training ({'pointmass' if quick else 'ant, mjx'}, TD3fG, 1 env per seed, "
+              f"1 update per env step)", "",
+              "| vmapped seeds | env-steps/s, all seeds | per seed |", "|---|---|---|"]
+    for seeds, (rate, (low, high)) in r["end_to_end"].items():
+        lines.append(f"| {seeds} | {rate:,.1f} [{low:,.1f}-{high:,.1f}] | {rate / int(seeds):,.1f} |")
+    if r["compile"]:
+        lines += ["", "## Compile time of one training chunk (ant, td3, 256-512-256)", "",
+                  "| cache | seconds |", "|---|---|"]
+        for env, c in r["compile"].items():
+            lines += [f"| cold (empty persistent cache) | {c['cold']:.1f} |",
+                      f"| warm (persistent cache filled) | {c['warm']:.1f} |"]
+    lines += ["", "## Peers", "", "Not measured yet: no peer implementation (rejax, sbx-rl) has been timed "
+              "beside this one.", ""]
+    with open(out + ".tmp", "w") as f:
+        f.write("\n".join(lines))
+    os.replace(out + ".tmp", out)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,20 @@
+"""The benchmark suite's code runs (tiny sizes, pure-JAX env); its numbers are not checked here."""
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from benchmarks import run as bench  # noqa: E402
+
+
+def test_flop_count_by_hand():
+    # one layer 3 -> 2 at batch 5: forward 2*5*3*2 = 60 FLOPs; with all gradients three times that
+    assert bench.mlp_flops([3, 2], 5, "none") == 60 and bench.mlp_flops([3, 2], 5, "all") == 180
+
+
+def test_quick_suite_runs(tmp_path):
+    out = str(tmp_path / "RESULTS.md")
+    results = bench.main(["quick=true", f"out={out}"])
+    text = open(out).read()
+    assert "QUICK MODE" in text and "| pointmass | 16 |" in text
+    assert results["updates"]["32-32"]["updates_per_s"] > 0
