@@ -192,6 +192,10 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
         log("[demos] snapshot returns: " + ", ".join(f"{s:,}: {v:.1f}" for s, v in sorted(scores.items())))
         tiers = choose_tiers(scores) if len(scores) > 1 else {t: list(scores) for t in ("good", "mediocre", "poor")}
         provenance["snapshot_returns"] = {str(s): v for s, v in scores.items()}
+        if config.source == "expert":
+            provenance["work_dir"] = config.work_dir or os.path.join("runs", f"expert_{config.env}")
+            provenance["expert_hidden"] = list(config.expert_hidden)
+            provenance["expert_args"] = config.expert_args
         provenance["tiers"] = {t: [int(s) for s in v] for t, v in tiers.items()}
         chosen, noises = [], []
         for (tier, members), count, noise in zip(tiers.items(), counts, noise_levels(config)):
