@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import buffer, envs
+from td3fg_jax import buffer
 
 REQUIRED = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts",
             "episode_starts", "episode_lengths", "episode_returns")

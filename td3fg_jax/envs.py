@@ -7,7 +7,6 @@ terminated). `reset`/`step` below add the episode clock and the auto-reset.
 """
 from __future__ import annotations
 
-import dataclasses
 import difflib
 from typing import Any
 

@@ -141,7 +141,7 @@ def estimate_memory_bytes(config: C.Config, rows, env) -> int:
 def run(argv: list[str]) -> str:
     import jax
 
-    from td3fg_jax import checkpoint, envs, train
+    from td3fg_jax import envs, train
 
     if os.environ.get("TD3FG_DISTRIBUTED"):
         jax.distributed.initialize()

@@ -58,10 +58,6 @@ class Rows:
         return jax.tree.map(lambda *values: np.asarray(values, np.float32), *self.hparams)
 
 
-def seed_keys(config: Config) -> jnp.ndarray:
-    return Rows.for_run(config, Hparams()).keys()
-
-
 def row_sharding(count: int):
     """Shard the row axis over every local device when it divides evenly; else keep one device."""
     devices = jax.local_devices()

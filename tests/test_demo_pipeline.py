@@ -1,5 +1,4 @@
 """The demo pipeline end to end on a cheap env: expert training in segments, snapshots, a mixed dataset."""
-import json
 import os
 
 import numpy as np

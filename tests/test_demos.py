@@ -1,6 +1,5 @@
 """The demo format: round trip, selection, and clear errors for files that do not fit."""
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

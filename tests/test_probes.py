@@ -2,7 +2,6 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from probes import ActionReward, ConstantReward, NeverEnding, TwoStep, small
 from td3fg_jax.train import Trainer
