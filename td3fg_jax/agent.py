@@ -83,14 +83,35 @@ def init_state(config: Config, hparams: Hparams, key, env_state: EnvState, obs_s
         env_steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32))
 
 
-def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_noise, weights):
-    """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1)."""
+def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_noise, weights, key=None):
+    """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1).
+    With IBRL, that noisy RL proposal competes with the generator's action, by Q (see `ibrl_choice`)."""
     hp = state.hparams
     exploration = weights.alpha * ou_noise
     if config.generator_noise:
         exploration = exploration + weights.beta * nets.generator(state.generator, obs)
     exploration = jnp.clip(exploration, -hp.explore_noise_clip, hp.explore_noise_clip)
-    return jnp.clip(nets.actor(state.actor, obs) + exploration, -1.0, 1.0)
+    action = jnp.clip(nets.actor(state.actor, obs) + exploration, -1.0, 1.0)
+    if config.ibrl != "none":
+        action = ibrl_choice(config.ibrl, nets, state.critic, state.generator, obs, action, key, hp.ibrl_beta)
+    return action
+
+
+def ibrl_choice(mode: str, nets: Networks, critic_params, generator_params, obs, rl_action, key, beta):
+    """Execute the generator's proposal where the critic (min of twins) prefers it."""
+    imitation_action = nets.generator(generator_params, obs)
+    rl_q = jnp.min(nets.critic(critic_params, obs, rl_action), axis=0)
+    imitation_q = jnp.min(nets.critic(critic_params, obs, imitation_action), axis=0)
+    use_imitation = losses.choose_imitation(rl_q, imitation_q, key, mode, beta)
+    return jnp.where(use_imitation[..., None], imitation_action, rl_action)
+
+
+def greedy_action(config: Config, nets: Networks, actor, critic, generator, obs):
+    """The evaluation policy: pi(s), or for IBRL the hard Q-choice between pi(s) and pi_BC(s). No noise."""
+    action = nets.actor(actor, obs)
+    if config.ibrl != "none":
+        action = ibrl_choice("hard", nets, critic, generator, obs[None], action[None], None, 0.0)[0]
+    return action
 
 
 def soft_update(target, online, tau):
@@ -115,7 +136,7 @@ def update(config: Config, nets: Networks, state: TrainState, key, update_index)
     weights = schedules.weights_at(state.env_steps, hp)
     # 2. Clipped double-Q target with target policy smoothing
     target = losses.td3_target(state.critic_target, state.actor_target, batch, smoothing_key, hp,
-                               nets.actor, nets.critic)
+                               nets.actor, nets.critic, config.ibrl, state.generator, nets.generator)
     # 3. Critic step on both twins
     critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch, nets.critic)
     critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)

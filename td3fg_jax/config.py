@@ -40,6 +40,8 @@ class Config:
     generator_noise: bool = _field(False, "add beta(t) * generator(s) to the exploration noise")
     bc_loss: str = _field("none", "actor BC term toward the generator: none, decay (TD3fG), qfilter", ("none", "decay", "qfilter"))
     demos_in_replay: bool = _field(False, "keep demo transitions in a permanent replay region")
+    ibrl: str = _field("none", "IBRL: act and bootstrap with the higher-Q of the RL and generator proposals "
+                               "(hard), or a Boltzmann draw between them (soft)", ("none", "hard", "soft"))
     replay_demo_select: str = _field("best", "which demo trajectories fill the replay region", ("best", "random"))
     replay_demo_trajectories: int = _field(10, "trajectories chosen for the replay region")
     replay_demo_transitions: int = _field(10_000, "size of the permanent demo region (transitions)")
@@ -75,7 +77,7 @@ class Config:
 
     @property
     def uses_generator(self) -> bool:
-        return self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none"
+        return self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none" or self.ibrl != "none"
 
     @property
     def uses_demos(self) -> bool:
@@ -107,11 +109,12 @@ class Hparams:
     theta: float = _field(0.2, "delta(t) = min(1 + theta - gamma(t), 1): Q-loss weight")
     qfilter_bc_weight: float = _field(1.0, "BC weight on the samples the Q-filter keeps")
     demo_ratio: float = _field(-1.0, "fraction of each batch from the demo region; -1 = uniform over all stored")
+    ibrl_beta: float = _field(10.0, "soft IBRL's inverse temperature: P(generator) = sigmoid(beta (Q_il - Q_rl))")
     bc_lr: float = _field(1e-4, "generator pretraining learning rate")
 
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "td3": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False),
+    "td3": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False, ibrl="none"),
     "bc_finetune": dict(actor_init="generator", generator_noise=False, bc_loss="none", demos_in_replay=False),
     "ddpgfd": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=True,
                    replay_demo_select="best"),
@@ -121,8 +124,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     "qfilter": dict(actor_init="random", generator_noise=False, bc_loss="qfilter", demos_in_replay=False),
     "td3fg_replay": dict(actor_init="random", generator_noise=False, bc_loss="decay", demos_in_replay=True,
                          replay_demo_select="random"),
+    "ibrl": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False, ibrl="hard"),
+    "ibrl_soft": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False,
+                      ibrl="soft"),
 }
-SWITCHES = ("actor_init", "generator_noise", "bc_loss", "demos_in_replay", "replay_demo_select")
+for _preset in PRESETS.values():
+    _preset.setdefault("ibrl", "none")
+SWITCHES = ("actor_init", "generator_noise", "bc_loss", "demos_in_replay", "replay_demo_select", "ibrl")
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}

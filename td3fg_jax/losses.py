@@ -7,15 +7,33 @@ import jax
 import jax.numpy as jnp
 
 
-def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_fn, critic_fn):
-    """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise))."""
+def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_fn, critic_fn,
+               ibrl: str = "none", generator_params=None, generator_fn=None):
+    """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)).
+
+    IBRL ('hard' or 'soft'): the bootstrap uses whichever of the RL proposal and the frozen
+    generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them)."""
     next_action = actor_fn(actor_target_params, batch.next_obs)
     smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
                          -hp.target_noise_clip, hp.target_noise_clip)
     next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
     next_q = jnp.min(critic_fn(critic_target_params, batch.next_obs, next_action), axis=0)
+    if ibrl != "none":
+        imitation_q = jnp.min(critic_fn(critic_target_params, batch.next_obs,
+                                        generator_fn(generator_params, batch.next_obs)), axis=0)
+        use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, 1), ibrl, hp.ibrl_beta)
+        next_q = jnp.where(use_imitation, imitation_q, next_q)
     # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
     return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+
+
+def choose_imitation(rl_q, imitation_q, key, mode: str, beta):
+    """IBRL's choice between proposals: True where the imitation proposal is taken.
+    hard: the higher Q wins (ties go to RL); soft: P(imitation) = softmax(beta * [Q_rl, Q_il])[1]."""
+    if mode == "hard":
+        return imitation_q > rl_q
+    p_imitation = jax.nn.sigmoid(beta * (imitation_q - rl_q))
+    return jax.random.uniform(key, rl_q.shape) < p_imitation
 
 
 def critic_loss(critic_params, target, batch, critic_fn):

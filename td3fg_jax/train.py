@@ -92,7 +92,7 @@ def make_chunk(config: Config, env, nets: agent.Networks):
             action = jax.lax.cond(
                 warm,
                 lambda: jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0),
-                lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights))
+                lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights, action_key))
             # 2. Step every env (auto-reset inside; next_obs is the pre-reset observation)
             env_state, result = env_step(state.env, action)
             # 3. Store
@@ -155,7 +155,7 @@ def make_chunk(config: Config, env, nets: agent.Networks):
 def make_evaluate(config: Config, env, nets: agent.Networks):
     """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]."""
 
-    def one_seed(actor_params, key):
+    def one_seed(actor_params, critic_params, generator_params, key):
         TRACE_COUNTS["evaluate"] += 1
 
         def episode(key):
@@ -163,7 +163,8 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
 
             def step(carry, _):
                 physics, obs, alive, total = carry
-                physics, obs, reward, terminated = env.step(physics, nets.actor(actor_params, obs))
+                action = agent.greedy_action(config, nets, actor_params, critic_params, generator_params, obs)
+                physics, obs, reward, terminated = env.step(physics, action)
                 total = total + jnp.where(alive, reward, 0.0)
                 return (physics, obs, alive & (terminated == 0), total), None
 
@@ -283,7 +284,8 @@ class Trainer:
         nets = agent.Networks.from_config(config, env.action_size)
         bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(rows.keys())
         info, regions, region_counts = {}, None, None
-        if config.uses_demos and demos is None:
+        needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
+        if needs_demos and demos is None:
             demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
         if config.uses_generator and generator_params is None:
             generator_params, info = pretrain_generators(config, rows, env, demos, bc_keys, log)
@@ -306,7 +308,7 @@ class Trainer:
     def eval_returns(self, eval_index: int) -> np.ndarray:
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(self.rows.keys())
         keys = jax.device_put(keys, row_sharding(len(self.rows)))
-        return np.asarray(self.evaluate(self.state.actor, keys))
+        return np.asarray(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys))
 
 
 # --------------------------------------------------------------------------------------------

@@ -63,3 +63,18 @@ def test_exploration_action_mixes_scheduled_noise():
     clipped = state.replace(hparams=state.hparams.replace(explore_noise_clip=jnp.asarray(0.02)))
     action = agent.explore_action(config_plain, nets, clipped, obs, ou, weights)
     np.testing.assert_allclose(action, np.clip(nets.actor(state.actor, obs) + 0.02, -1, 1), rtol=1e-6)
+
+
+def test_ibrl_acting_picks_the_higher_q_proposal():
+    config, nets, state = make_state("method=ibrl")
+    obs = jax.random.normal(jax.random.PRNGKey(4), (64, 4))
+    rl_action = jnp.clip(nets.actor(state.actor, obs), -1, 1)
+    chosen = agent.ibrl_choice("hard", nets, state.critic, state.generator, obs, rl_action, None, 0.0)
+    il_action = nets.generator(state.generator, obs)
+    q = lambda a: np.min(np.asarray(nets.critic(state.critic, obs, a)), axis=0)
+    take_il = q(il_action) > q(rl_action)
+    assert 0 < take_il.sum() < 64
+    np.testing.assert_array_equal(chosen, np.where(take_il[:, None], il_action, rl_action))
+    # evaluation is the same hard choice, without noise, one observation at a time
+    greedy = jax.vmap(lambda o: agent.greedy_action(config, nets, state.actor, state.critic, state.generator, o))(obs)
+    np.testing.assert_allclose(greedy, chosen, rtol=1e-6)

@@ -113,3 +113,27 @@ def test_bc_loss_masked(setup):
     value = losses.bc_loss(s["actor"], obs, target, s["actor_fn"], mask)
     per = np.mean(np_actor(s["actor"], obs) ** 2, axis=1)
     np.testing.assert_allclose(value, np.sum(per * mask) / mask.sum(), rtol=1e-5)
+
+
+def test_ibrl_bootstrap_takes_the_higher_q_proposal(setup):
+    s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
+    target = losses.td3_target(s["critic_target"], s["actor_target"], s["batch"], key, hp, s["actor_fn"],
+                               s["critic_fn"], "hard", s["generator"], s["actor_fn"])
+    b = jax.tree.map(np.asarray, s["batch"])
+    noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
+    rl_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)
+    il_action = np_actor(s["generator"], b.next_obs)
+    q = lambda a: np.minimum(np_critic(s["critic_target"], b.next_obs, a, 0), np_critic(s["critic_target"], b.next_obs, a, 1))
+    q_rl, q_il = q(rl_action), q(il_action)
+    assert 0 < np.sum(q_il > q_rl) < B, "the fixture should make each proposal win somewhere"
+    expected = b.reward + 0.9 * (1 - b.terminated) * np.maximum(q_rl, q_il)
+    np.testing.assert_allclose(target, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_ibrl_soft_choice_is_a_boltzmann_draw():
+    rl, il = jnp.zeros(20_000), jnp.full(20_000, 0.1)
+    keys = jax.random.PRNGKey(0)
+    picked = np.asarray(losses.choose_imitation(rl, il, keys, "soft", 10.0))
+    assert abs(picked.mean() - 1 / (1 + np.exp(-1.0))) < 0.01  # sigmoid(10 * 0.1)
+    assert np.asarray(losses.choose_imitation(rl, il, keys, "soft", 0.0)).mean() == pytest.approx(0.5, abs=0.01)
+    np.testing.assert_array_equal(losses.choose_imitation(rl, il, keys, "hard", 0.0), np.ones(20_000, bool))

@@ -49,3 +49,29 @@ def test_truncation_bootstraps_to_infinite_horizon_value():
     # treating the cut as termination would give about 2.8.
     trainer, metrics = train_on(NeverEnding(), 6, "discount=0.8")
     np.testing.assert_allclose(q_values(trainer, [[0.0]]), [5.0], atol=0.35)
+
+
+def perfect_generator(hidden, action):
+    """A generator whose output is `action` everywhere: zero last kernel, bias arctanh(action)."""
+    from td3fg_jax import networks
+
+    params = networks.init_actor(jax.random.PRNGKey(0), hidden, 1, len(action))
+    last = sorted(params, key=lambda n: int(n.split("_")[1]))[-1]
+    params[last] = {"kernel": jnp.zeros_like(params[last]["kernel"]), "bias": jnp.arctanh(jnp.asarray(action))}
+    return params
+
+
+def test_ibrl_uses_a_good_generator_and_outgrows_a_bad_one():
+    # a generator that already knows a*: IBRL executes it, so evaluation is near-optimal at once
+    config, hparams = small(*FAST, "method=ibrl", "generator_hidden=32,32")
+    good = jax.tree.map(lambda x: x[None], perfect_generator((32, 32), ActionReward.best))
+    trainer = Trainer.build(config, hparams, env=ActionReward(), generator_params=good)
+    trainer.run_chunk(0)
+    trainer.run_chunk(1)
+    assert np.all(trainer.eval_returns(1) > 0.9999)  # the generator's action is exact; the actor's is not yet
+    # a generator that is wrong: the critic learns to prefer the RL actor, which solves the task
+    bad = jax.tree.map(lambda x: x[None], perfect_generator((32, 32), jnp.array([-0.9, 0.9])))
+    trainer = Trainer.build(config, hparams, env=ActionReward(), generator_params=bad)
+    for i in range(4):
+        trainer.run_chunk(i)
+    assert np.all(trainer.eval_returns(3) > 0.98)
