@@ -10,6 +10,7 @@ import dataclasses
 import difflib
 import json
 import math
+import os
 from typing import Any
 
 import flax.struct
@@ -34,7 +35,8 @@ class Config:
     env: str = _field("ant", "environment", ENV_NAMES)
     backend: str = _field("mjx", "Brax physics backend", BACKENDS)
     episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
-    method: str = _field("td3", "method preset; sets the switches below (explicit switches win)")
+    method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
+                                 "when demos are available (demos= or shipped for env), else td3")
     # Component switches (method presets set these)
     actor_init: str = _field("random", "initial actor weights: random, or a copy of the generator (BC + fine-tune)", ("random", "generator"))
     generator_noise: bool = _field(False, "add beta(t) * generator(s) to the exploration noise")
@@ -191,7 +193,7 @@ def parse_overrides(argv: list[str], fields: dict | None = None) -> dict[str, An
         spec = fields[key]
         choices = spec.metadata["choices"]
         if key == "method" and fields is ALL_KEYS:
-            choices = tuple(PRESETS)
+            choices = ("auto", *PRESETS)
         overrides[key] = _parse_value(key, text, spec.default, choices)
     return overrides
 
@@ -201,10 +203,14 @@ def fields_help(fields: dict) -> list[str]:
     for name, spec in fields.items():
         default = spec.default
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else json.dumps(default)
-        choices = spec.metadata["choices"] or (tuple(PRESETS) if name == "method" else None)
+        choices = spec.metadata["choices"] or (("auto", *PRESETS) if name == "method" else None)
         extra = f" [{'|'.join(choices)}]" if choices else ""
         lines.append(f"  {name:<26} {shown:<14} {spec.metadata['help']}{extra}")
     return lines
+
+
+def shipped_demos_path(env: str) -> str:
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", f"{env}.npz")
 
 
 def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
@@ -215,6 +221,10 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
     config_kwargs = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     hparam_kwargs = {k: v for k, v in overrides.items() if k in _HPARAM_FIELDS}
     method = config_kwargs.get("method", Config.method)
+    if method == "auto":
+        env = config_kwargs.get("env", Config.env)
+        method = "td3fg" if config_kwargs.get("demos") or os.path.isfile(shipped_demos_path(env)) else "td3"
+        config_kwargs["method"] = method
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
     merged = {**PRESETS[method], **config_kwargs}

@@ -11,10 +11,15 @@ def main(argv: list[str]) -> int:
         print(help_text())
         return 0
     try:
-        config, hparams = resolve(parse_overrides(argv))
+        overrides = parse_overrides(argv)
+        config, hparams = resolve(overrides)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if overrides.get("method", "auto") == "auto" and not overrides.get("resume") and not config.quiet:
+        reason = ("demos available" if config.method == "td3fg" else
+                  f"no demonstrations ship for env={config.env}; pass demos=FILE for TD3fG")
+        print(f"[run] method=auto -> {config.method} ({reason})")
     from td3fg_jax import train  # heavy imports only after the arguments are known to be good
     from td3fg_jax.checkpoint import CheckpointError
     from td3fg_jax.demos import DemoError

@@ -18,11 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, schedules
-from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
+from td3fg_jax.config import Config, ConfigError, Hparams, from_json, shipped_demos_path, to_json
 
 # Incremented each time a function body is traced; the tests use it to catch re-compilation.
 TRACE_COUNTS: collections.Counter = collections.Counter()
-SHIPPED_DEMOS = os.path.join(os.path.dirname(__file__), "data")
 
 
 class TrainingDiverged(RuntimeError):
@@ -184,7 +183,7 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
 def find_demos(config: Config) -> str:
     if config.demos:
         return config.demos
-    shipped = os.path.join(SHIPPED_DEMOS, f"{config.env}.npz")
+    shipped = shipped_demos_path(config.env)
     if os.path.isfile(shipped):
         return shipped
     raise demo_io.DemoError(

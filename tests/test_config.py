@@ -1,3 +1,5 @@
+import os
+
 import pytest
 
 from td3fg_jax import config as C
@@ -54,3 +56,12 @@ def test_help_lists_every_key():
 def test_json_round_trip():
     config, hparams = C.resolve(C.parse_overrides(["method=qfilter", "T1=123"]))
     assert C.from_json(C.to_json(config, hparams)) == (config, hparams)
+
+
+def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
+    assert C.resolve(C.parse_overrides(["env=pointmass"]))[0].method == "td3"
+    assert C.resolve(C.parse_overrides(["env=pointmass", f"demos={tmp_path / 'd.npz'}"]))[0].method == "td3fg"
+    for env in ("ant", "walker2d", "halfcheetah"):
+        expected = "td3fg" if os.path.isfile(C.shipped_demos_path(env)) else "td3"
+        config, _ = C.resolve(C.parse_overrides([f"env={env}"]))
+        assert config.method == expected and config.bc_loss == ("decay" if expected == "td3fg" else "none")
