@@ -1,26 +1,31 @@
 #!/usr/bin/env bash
 # Every method preset, a short run on each of ant, walker2d and halfcheetah (Brax, mjx backend).
 # Demos come from a random policy (poor by construction): this checks that each method runs end
-# to end, not how well it learns. Writes experiments/results/smoke_all_methods.md.
-# Usage: bash experiments/smoke_all_methods.sh [OUT_DIR]
+# to end, not how well it learns. Appends to experiments/results/smoke_all_methods.md.
+# Usage: [ENVS="ant walker2d halfcheetah"] [METHODS="td3 ..."] bash experiments/smoke_all_methods.sh [OUT_DIR]
 set -u
 out=${1:-/tmp/td3fg_smoke}
+envs=${ENVS:-ant walker2d halfcheetah}
+methods=${METHODS:-td3 bc_finetune ddpgfd td3fg td3fg_noise generator_noise qfilter td3fg_replay ibrl ibrl_soft}
 mkdir -p "$out" experiments/results
 report=experiments/results/smoke_all_methods.md
-{
-  echo "# Smoke run: every method preset on every env"
-  echo
-  echo "Command: \`bash experiments/smoke_all_methods.sh\` on $(lscpu | sed -n 's/^Model name: *//p') ($(nproc) cores), $(date -u +%F)."
-  echo "Settings: 2 seeds, 2,000 env steps (1,000 random warm-up), 64-64 networks, 2 eval episodes, 500 BC steps; demos: 20 random-policy episodes of 1000 steps."
-  echo "The returns are from so short a run that they say nothing about the methods; the table shows each one runs."
-  echo
-  echo "| env | method | exit | final eval return (mean of 2 seeds) | wall s |"
-  echo "|---|---|---|---|---|"
-} > "$report"
-for env in ant walker2d halfcheetah; do
+if [ ! -f "$report" ]; then
+  {
+    echo "# Smoke run: every method preset on every env"
+    echo
+    echo "Command: \`bash experiments/smoke_all_methods.sh\`. Settings: 2 seeds, 2,000 env steps (1,000 random warm-up), 64-64 networks, 2 eval episodes, 500 BC steps; demos: 20 random-policy episodes."
+    echo "The returns are from so short a run that they say nothing about the methods; the table shows each one runs."
+    echo "Rows were appended by one or more invocations; each row names the machine and date that produced it."
+    echo
+    echo "| env | method | exit | final eval return (mean of 2 seeds) | wall s | machine, date |"
+    echo "|---|---|---|---|---|---|"
+  } > "$report"
+fi
+machine="$(lscpu | sed -n 's/^Model name: *//p') ($(nproc) cores), $(date -u +%F)"
+for env in $envs; do
   demos="$out/demos_$env.npz"
   [ -f "$demos" ] || python -m td3fg_jax.demos env=$env source=random episodes=20 out="$demos" || exit 1
-  for method in td3 bc_finetune ddpgfd td3fg td3fg_noise generator_noise qfilter td3fg_replay; do
+  for method in $methods; do
     run="$out/${env}_${method}"
     rm -rf "$run"
     start=$(date +%s)
@@ -32,7 +37,7 @@ for env in ant walker2d halfcheetah; do
     final=$(tail -n 1 "$run/metrics/seed_0.csv" 2>/dev/null | cut -d, -f3)
     final1=$(tail -n 1 "$run/metrics/seed_1.csv" 2>/dev/null | cut -d, -f3)
     mean=$(python -c "print(f'{(float(\"$final\") + float(\"$final1\")) / 2:.1f}')" 2>/dev/null || echo "-")
-    echo "| $env | $method | $code | $mean | $(( $(date +%s) - start )) |" >> "$report"
+    echo "| $env | $method | $code | $mean | $(( $(date +%s) - start )) | $machine |" >> "$report"
     echo "$env $method exit=$code"
   done
 done
