@@ -58,8 +58,9 @@ class Rows:
 
 
 def row_sharding(count: int):
-    """Shard the row axis over every local device when it divides evenly; else keep one device."""
-    devices = jax.local_devices()
+    """Shard the row axis over every device (all hosts' under jax.distributed) when it divides evenly;
+    else keep one device."""
+    devices = jax.devices() if jax.process_count() > 1 else jax.local_devices()
     if len(devices) > 1 and count % len(devices) == 0:
         mesh = jax.sharding.Mesh(np.array(devices), ("rows",))
         return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("rows"))
@@ -258,6 +259,28 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
     return jax.eval_shape(build, *inputs) if abstract else jax.jit(build)(*inputs)
 
 
+def place_rows(tree, sharding):
+    """Put arrays on the row sharding. Under jax.distributed, each process supplies its own shards
+    (every process holds the same full values, so each slices out what it addresses)."""
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+
+    def place(leaf):
+        host = np.asarray(leaf)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree.map(place, tree)
+
+
+def gather(tree):
+    """Host copies of (possibly multi-host) arrays: every process gets every row."""
+    if jax.process_count() == 1:
+        return jax.device_get(tree)
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
+
+
 @dataclasses.dataclass
 class Trainer:
     """Everything a run needs, built once from a config; `train` drives it."""
@@ -295,19 +318,19 @@ class Trainer:
         state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
         # Commit (sharded over the local devices), as a restored checkpoint is: committed and
         # uncommitted inputs compile separately.
-        state = jax.device_put(state, row_sharding(len(rows)))
+        state = place_rows(state, row_sharding(len(rows)))
         return cls(config=config, rows=rows, env=env, nets=nets, state=state,
                    chunk=make_chunk(config, env, nets), evaluate=make_evaluate(config, env, nets),
                    generator_info=info)
 
     def run_chunk(self, chunk_index: int):
         self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
-        return jax.device_get(metrics)
+        return gather(metrics)
 
     def eval_returns(self, eval_index: int) -> np.ndarray:
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(self.rows.keys())
-        keys = jax.device_put(keys, row_sharding(len(self.rows)))
-        return np.asarray(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys))
+        keys = place_rows(keys, row_sharding(len(self.rows)))
+        return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -486,9 +509,10 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
             f"critic {np.mean(metrics['critic_loss']):.3g} | alpha {np.mean(metrics['alpha']):.2f} "
             f"beta {np.mean(metrics['beta']):.2f} gamma {np.mean(metrics['gamma']):.2f} "
             f"delta {np.mean(metrics['delta']):.2f}")
-        for folder in folders:
-            write_metrics(folder, history)
-            plot_curve(folder, history)
+        if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
+            for folder in folders:
+                write_metrics(folder, history)
+                plot_curve(folder, history)
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
             checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
     return history
