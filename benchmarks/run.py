@@ -113,6 +113,54 @@ def td3fg_update_flops(obs: int, act: int, hidden, batch: int, policy_delay: int
     return critic_step + actor_step / policy_delay  # the last term: the generator's reference action
 
 
+def method_flops_per_env_step(config, obs: int, act: int) -> float:
+    """Analytic FLOPs of the gradient updates per env step of one env, for any preset: UTD critic
+    steps (target, then every member forward and backward) plus UTD / policy_delay actor steps."""
+    actor = [obs, *config.actor_hidden, act * (2 if config.learner == "sac" else 1)]
+    critic = [obs + act, *config.critic_hidden, 1]
+    generator = [obs, *config.generator_hidden, act]
+    members, subset = config.critic_ensemble, config.critic_target_subset
+    critic_step = mlp_flops(actor, config.batch_size, "none") + subset * mlp_flops(critic, config.batch_size, "none") \
+        + members * mlp_flops(critic, config.batch_size, "all")
+    if config.ibrl != "none":  # the generator's proposal at s' and its target Q
+        critic_step += mlp_flops(generator, config.batch_size, "none") + 2 * mlp_flops(critic, config.batch_size, "none")
+    actor_step = mlp_flops(actor, config.batch_size, "all")
+    # TD3's actor loss reads Q1 only; SAC's reads the mean over every member
+    actor_step += (members if config.learner == "sac" else 1) * mlp_flops(critic, config.batch_size, "inputs")
+    if config.bc_loss != "none":
+        actor_step += mlp_flops(generator, config.batch_size, "none")
+    if config.bc_loss == "qfilter":
+        actor_step += mlp_flops(critic, config.batch_size, "none")
+    return config.updates_per_step * (critic_step + actor_step / config.policy_delay)
+
+
+COST_METHODS = ("td3", "td3fg", "ddpgfd", "qfilter", "ibrl", "rlpd_cpu", "rlpd")
+
+
+def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> dict:
+    """Per method, at its preset's own sizes: analytic update GFLOP per env step, and the measured
+    wall time per env step of the training chunk (updates and physics; warm-up excluded)."""
+    env = envs.make(env_name, "mjx")
+    demos = synthetic_demos(env_name)
+    results = {}
+    for method in (("td3", "rlpd") if quick else COST_METHODS):
+        extra = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
+        config, hparams = C.resolve(C.parse_overrides([
+            f"env={env_name}", f"method={method}", f"eval_every={env_steps}", f"total_steps={env_steps}",
+            f"checkpoint_every={env_steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
+            "buffer_size=20000", "replay_demo_transitions=800", *extra]))
+        trainer = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
+        median, spread = _chunk_timing(trainer, repeats)
+        results[method] = {"gflop_per_env_step": method_flops_per_env_step(config, env.observation_size,
+                                                                           env.action_size) / 1e9,
+                           "ms_per_env_step": 1e3 * median / env_steps,
+                           "spread_ms": (1e3 * spread[0] / env_steps, 1e3 * spread[1] / env_steps),
+                           "sizes": f"{'-'.join(map(str, config.critic_hidden))}, {config.critic_ensemble} critics, "
+                                    f"UTD {config.updates_per_step}"}
+        print("cost", method, results[method], flush=True)
+    return results
+
+
 def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6):
     config, hparams = C.resolve(C.parse_overrides([
         "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
@@ -187,6 +235,44 @@ def _chunk_timing(trainer, repeats):
     return float(np.median(times)), (min(times), max(times))
 
 
+def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256) -> dict:
+    """Our TD3 and rejax's TD3 on the same env, sizes, batch and update schedule, timed alternately
+    (ours, theirs, ours, ...) in this process, each over `steps` env steps with updates."""
+    import peers
+
+    missing = peers.rejax_available()
+    if missing:
+        return {"skipped": f"rejax is not importable ({missing}); install the benchmark extra"}
+    h = ",".join(map(str, hidden))
+    config, hparams = C.resolve(C.parse_overrides([
+        f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
+        f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
+        f"batch_size={batch}", "quiet=true"]))
+    trainer = train.Trainer.build(config, hparams, log=lambda m: None)
+    start = time.perf_counter()
+    trainer.run_chunk(0)
+    ours_first = time.perf_counter() - start
+    theirs_run, theirs_compile = peers.make_rejax_td3(env_name, hidden, batch, steps)
+    theirs_run(0)
+    ours, theirs = [], []
+    for i in range(repeats):
+        start = time.perf_counter()
+        trainer.run_chunk(i + 1)
+        ours.append(steps / (time.perf_counter() - start))
+        start = time.perf_counter()
+        theirs_run(i + 1)
+        # rejax's program also takes `batch` uniform warm-up steps without updates; those are
+        # left in its time, which slightly favours neither side's update speed but costs it a little
+        theirs.append(steps / (time.perf_counter() - start))
+        print("peer", i, ours[-1], theirs[-1], flush=True)
+    ratios = [o / t for o, t in zip(ours, theirs)]
+    return {"ours": float(np.median(ours)), "ours_spread": (min(ours), max(ours)),
+            "theirs": float(np.median(theirs)), "theirs_spread": (min(theirs), max(theirs)),
+            "ratio": float(np.median(ratios)), "ratio_spread": (min(ratios), max(ratios)),
+            "ours_first_chunk_s": ours_first, "theirs_compile_s": theirs_compile, "steps": steps,
+            "sizes": f"{h}, batch {batch}"}
+
+
 def synthetic_demos(env_name: str):
     from td3fg_jax import demos as demo_io
 
@@ -232,7 +318,7 @@ def main(argv):
     env_names = ["pointmass"] if quick else ["ant", "walker2d", "halfcheetah"]
     batches = [1, 16] if quick else [1, 16, 128]
     results = {"machine": info, "env_steps": {}, "native": {}, "updates": {}, "ceiling": {}, "end_to_end": {},
-               "compile": {}}
+               "compile": {}, "costs": {}, "peers": {}}
     for name in env_names:
         for batch in batches:
             results["env_steps"][f"{name}/B={batch}"] = mjx_env_steps(name, batch, 20 if quick else 200, repeats)
@@ -248,8 +334,11 @@ def main(argv):
         results["end_to_end"][seeds] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 250, 2 if quick else 3,
                                                   hidden=(32, 32) if quick else (256, 512, 256))
         print("e2e", seeds, results["end_to_end"][seeds], flush=True)
+    results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
+                                    quick)
     if not quick:
         results["compile"]["ant"] = compile_times("ant")
+        results["peers"]["rejax TD3"] = peer_comparison("ant", 250, 5)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results
 
@@ -288,8 +377,35 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         for env, c in r["compile"].items():
             lines += [f"| cold (empty persistent cache) | {c['cold']:.1f} |",
                       f"| warm (persistent cache filled) | {c['warm']:.1f} |"]
-    lines += ["", "## Peers", "", "Not measured yet: no peer implementation (rejax, sbx-rl) has been timed "
-              "beside this one.", ""]
+    if r.get("costs"):
+        base = r["costs"]["td3"]
+        lines += ["", f"## Cost per env step by method ({'pointmass' if quick else 'halfcheetah'}, each preset's "
+                      "own network sizes, 1 seed, 1 env)", "",
+                  "Analytic: FLOPs of the gradient updates per env step (`method_flops_per_env_step`). Measured: "
+                  "wall time of a training chunk per env step, updates and physics together, after warm-up.", "",
+                  "| method | critics, UTD | update GFLOP / env step | x TD3 | measured ms / env step | x TD3 |",
+                  "|---|---|---|---|---|---|"]
+        for method, c in r["costs"].items():
+            lines.append(f"| {method} | {c['sizes']} | {c['gflop_per_env_step']:.3f} | "
+                         f"{c['gflop_per_env_step'] / base['gflop_per_env_step']:.2f} | {c['ms_per_env_step']:.1f} "
+                         f"[{c['spread_ms'][0]:.1f}-{c['spread_ms'][1]:.1f}] | "
+                         f"{c['ms_per_env_step'] / base['ms_per_env_step']:.2f} |")
+    lines += ["", "## Peers: end-to-end training on the same work, timed alternately in this run", ""]
+    if not r.get("peers"):
+        lines += ["Not measured in this run (quick mode, or the benchmark extra is not installed).", ""]
+    for name, p in r.get("peers", {}).items():
+        if "skipped" in p:
+            lines += [f"{name}: skipped, {p['skipped']}.", ""]
+            continue
+        lines += [f"ant (mjx), 1 env, 1 seed, {p['sizes']}, 1 critic update per env step, actor and targets every "
+                  f"second; {p['steps']} env steps per timed call, ours and theirs alternating.", "",
+                  "| implementation | env-steps/s |", "|---|---|",
+                  f"| td3fg_jax, method=td3 | {p['ours']:,.1f} [{p['ours_spread'][0]:,.1f}-{p['ours_spread'][1]:,.1f}] |",
+                  f"| {name} (rejax 0.1.3) | {p['theirs']:,.1f} [{p['theirs_spread'][0]:,.1f}-"
+                  f"{p['theirs_spread'][1]:,.1f}] |", "",
+                  f"Ours / theirs, per alternating pair: median {p['ratio']:.2f} "
+                  f"[{p['ratio_spread'][0]:.2f}-{p['ratio_spread'][1]:.2f}]. First call (compile + run): ours "
+                  f"{p['ours_first_chunk_s']:.1f} s; theirs compiled in {p['theirs_compile_s']:.1f} s.", ""]
     with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines))
     os.replace(out + ".tmp", out)

@@ -1,4 +1,5 @@
-"""The TrainState (the one scan carry), its initialisation, acting, and the TD3/TD3fG update.
+"""The TrainState (the one scan carry), its initialisation, acting, and the update: TD3/TD3fG, or
+SAC (RLPD's base learner) when config.learner == 'sac'.
 
 Everything here works on one seed; train.py vmaps it over seeds.
 """
@@ -20,7 +21,7 @@ from td3fg_jax.envs import EnvState
 @flax.struct.dataclass
 class TrainState:
     actor: Any
-    critic: Any  # twin critics, stacked on a leading axis of 2
+    critic: Any  # the critic ensemble, stacked on a leading axis (TD3's twins: 2)
     actor_target: Any
     critic_target: Any
     actor_opt: Any
@@ -34,21 +35,32 @@ class TrainState:
     key: jnp.ndarray
     env_steps: jnp.ndarray  # the clock the schedules read
     updates: jnp.ndarray  # critic updates so far
+    log_temperature: Any = None  # SAC's entropy temperature, as a log (None for TD3)
+    temperature_opt: Any = None
+
+# Metrics only the (delayed) actor step produces: averaged over actor steps, not critic steps.
+ACTOR_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep", "entropy", "temperature", "temperature_loss")
 
 
 @dataclasses.dataclass(frozen=True)
 class Networks:
     """The static apply functions, built once from the config."""
 
-    actor: Callable
+    actor: Callable  # the deterministic policy (for SAC: tanh of the Gaussian's mean)
     critic: Callable
     generator: Callable
+    gaussian: Callable | None = None  # SAC: obs -> (mean, log_std) before the tanh
+    target_critic: Callable | None = None  # an ensemble of critic_target_subset members, for the TD target
 
     @classmethod
     def from_config(cls, config: Config, action_size: int) -> "Networks":
-        return cls(actor=networks.actor_apply(config.actor_hidden, action_size),
-                   critic=networks.critic_apply(config.critic_hidden),
-                   generator=networks.actor_apply(config.generator_hidden, action_size))
+        sac = config.learner == "sac"
+        return cls(actor=networks.actor_apply(config.actor_hidden, action_size, config.learner),
+                   critic=networks.critic_apply(config.critic_hidden, config.critic_ensemble, config.critic_layernorm),
+                   generator=networks.actor_apply(config.generator_hidden, action_size),
+                   gaussian=networks.gaussian_apply(config.actor_hidden, action_size) if sac else None,
+                   target_critic=networks.critic_apply(config.critic_hidden, config.critic_target_subset,
+                                                       config.critic_layernorm))
 
 
 def make_optimizer(learning_rate, weight_decay):
@@ -67,13 +79,19 @@ def init_state(config: Config, hparams: Hparams, key, env_state: EnvState, obs_s
     if config.actor_init == "generator":
         actor = jax.tree.map(jnp.array, generator_params)  # BC + fine-tune: start from the generator
     else:
-        actor = networks.init_actor(actor_key, config.actor_hidden, obs_size, action_size)
-    critic = networks.init_critic(critic_key, config.critic_hidden, obs_size, action_size)
+        actor = networks.init_actor(actor_key, config.actor_hidden, obs_size, action_size, config.learner)
+    critic = networks.init_critic(critic_key, config.critic_hidden, obs_size, action_size, config.critic_ensemble,
+                                  config.critic_layernorm)
     optimizer = make_optimizer(1e-3, 0.0)  # the state's structure does not depend on the rates
     demo_capacity = config.replay_demo_transitions if config.demos_in_replay else 0
     replay = buffer.init(config.buffer_size, obs_size, action_size, demo=demo_region, demo_size=demo_size,
                          demo_capacity=demo_capacity)
+    log_temperature = temperature_opt = None
+    if config.learner == "sac":
+        log_temperature = jnp.log(jnp.asarray(hparams.init_temperature, jnp.float32))
+        temperature_opt = optimizer.init(log_temperature)
     return TrainState(
+        log_temperature=log_temperature, temperature_opt=temperature_opt,
         actor=actor, critic=critic, actor_target=actor, critic_target=critic,
         actor_opt=optimizer.init(actor), critic_opt=optimizer.init(critic),
         generator=generator_params,
@@ -85,8 +103,12 @@ def init_state(config: Config, hparams: Hparams, key, env_state: EnvState, obs_s
 
 def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_noise, weights, key=None):
     """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1).
-    With IBRL, that noisy RL proposal competes with the generator's action, by Q (see `ibrl_choice`)."""
+    With IBRL, that noisy RL proposal competes with the generator's action, by Q (see `ibrl_choice`).
+    SAC explores by sampling its tanh-Gaussian instead (no OU noise)."""
     hp = state.hparams
+    if config.learner == "sac":
+        mean, log_std = nets.gaussian(state.actor, obs)
+        return networks.tanh_gaussian_sample(mean, log_std, jax.random.fold_in(key, 7))[0]
     exploration = weights.alpha * ou_noise
     if config.generator_noise:
         exploration = exploration + weights.beta * nets.generator(state.generator, obs)
@@ -124,6 +146,25 @@ def _apply_gradients(params, grads, opt_state, learning_rate, weight_decay):
 
 
 def update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+    if config.learner == "sac":
+        return sac_update(config, nets, state, key, update_index)
+    return td3_update(config, nets, state, key, update_index)
+
+
+def _delayed(config: Config, update_index, step, state):
+    """Run `step` when (update_index + 1) % policy_delay == 0; otherwise zeros of its metrics.
+    `update_index` must not be batched over seeds (train.py derives it from the chunk clock), so
+    this is a real `lax.cond` even under vmap, and skipped steps cost nothing."""
+    def skip(state):
+        zeros = jax.eval_shape(lambda: step(state)[1])
+        return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
+
+    do_step = (jnp.asarray(update_index) + 1) % config.policy_delay == 0
+    state, metrics = jax.lax.cond(do_step, step, skip, state)
+    return state, {**metrics, "actor_updated": do_step.astype(jnp.float32)}
+
+
+def td3_update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
     """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0.
 
     `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
@@ -132,11 +173,13 @@ def update(config: Config, nets: Networks, state: TrainState, key, update_index)
     hp = state.hparams
     sample_key, smoothing_key = jax.random.split(key)
     # 1. Sample a minibatch (online ring, plus the demo region if there is one)
-    batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio)
+    batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
+                          config.demo_sampling == "exact")
     weights = schedules.weights_at(state.env_steps, hp)
     # 2. Clipped double-Q target with target policy smoothing
     target = losses.td3_target(state.critic_target, state.actor_target, batch, smoothing_key, hp,
-                               nets.actor, nets.critic, config.ibrl, state.generator, nets.generator)
+                               nets.actor, nets.critic, config.ibrl, state.generator, nets.generator,
+                               config.critic_target_subset, nets.target_critic)
     # 3. Critic step on both twins
     critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch, nets.critic)
     critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)
@@ -153,10 +196,50 @@ def update(config: Config, nets: Networks, state: TrainState, key, update_index)
                               critic_target=soft_update(state.critic_target, state.critic, hp.tau))
         return state, actor_metrics
 
-    def skip_actor(state):
-        zeros = jax.eval_shape(lambda: actor_step(state)[1])
-        return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
+    state, actor_metrics = _delayed(config, update_index, actor_step, state)
+    return state, {**critic_metrics, **actor_metrics}
 
-    do_actor = (jnp.asarray(update_index) + 1) % config.policy_delay == 0
-    state, actor_metrics = jax.lax.cond(do_actor, actor_step, skip_actor, state)
-    return state, {**critic_metrics, **actor_metrics, "actor_updated": do_actor.astype(jnp.float32)}
+
+def sac_update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+    """One SAC critic step (as RLPD: the target critic follows every critic step); every
+    policy_delay-th call also one actor and one temperature step. RLPD's UTD 20 = 20 calls per env
+    step with policy_delay 20: one actor step per env step, after the 20 critic steps."""
+    hp = state.hparams
+    sample_key, target_key, actor_key = jax.random.split(key, 3)
+    temperature = jnp.exp(state.log_temperature)
+    # 1. Sample a minibatch (half from the demo region with demo_sampling=exact, demo_ratio=0.5)
+    batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
+                          config.demo_sampling == "exact")
+    # 2. Soft target: min over a random subset of target critics, minus the entropy term
+    target = losses.sac_target(state.critic_target, state.actor, temperature, batch, target_key, hp, nets.gaussian,
+                               nets.target_critic, config.critic_target_subset, config.backup_entropy)
+    # 3. Critic step on every member, then the target critic's soft update
+    critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch,
+                                                                              nets.critic, "mean")
+    critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)
+    state = state.replace(critic=critic, critic_opt=critic_opt, critic_target=soft_update(state.critic_target, critic,
+                                                                                           hp.tau),
+                          updates=state.updates + 1)
+
+    # 4. Delayed actor step, then the temperature step on the actor's entropy estimate
+    def actor_step(state):
+        weights = schedules.weights_at(state.env_steps, hp)
+        actor_grads, metrics = jax.grad(losses.sac_actor_loss, has_aux=True)(
+            state.actor, state.critic, state.generator, temperature, batch, actor_key, weights, hp, config.bc_loss,
+            nets.gaussian, nets.critic, nets.generator)
+        actor, actor_opt = _apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr, hp.weight_decay)
+        target_entropy = hp.target_entropy_per_dim * _action_size(state)
+        temp_loss, temp_grad = jax.value_and_grad(losses.temperature_loss)(state.log_temperature, metrics["entropy"],
+                                                                          target_entropy)
+        log_temperature, temperature_opt = _apply_gradients(state.log_temperature, temp_grad, state.temperature_opt,
+                                                            hp.temperature_lr, 0.0)
+        state = state.replace(actor=actor, actor_opt=actor_opt, log_temperature=log_temperature,
+                              temperature_opt=temperature_opt)
+        return state, {**metrics, "temperature": temperature, "temperature_loss": temp_loss}
+
+    state, actor_metrics = _delayed(config, update_index, actor_step, state)
+    return state, {**critic_metrics, **actor_metrics}
+
+
+def _action_size(state: TrainState) -> int:
+    return state.buffer.online.action.shape[-1]

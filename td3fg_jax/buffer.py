@@ -1,9 +1,10 @@
 """Replay buffer as pure functions (init, add, sample) over a state dataclass, usable inside jit.
 
 The online part is a fixed-capacity ring. An optional demo region holds demonstration
-transitions that are never overwritten (DDPGfD, the replay ablation); `sample` draws each
-batch element from it with probability `demo_ratio`, or uniformly over everything stored
-when demo_ratio is -1.
+transitions that are never overwritten (DDPGfD, the replay ablation, RLPD); `sample` draws each
+batch element from it with probability `demo_ratio` (or the stored proportion when demo_ratio
+is -1), or with `exact=True` takes exactly round(ratio * batch) rows from it (RLPD's symmetric
+sampling).
 """
 import flax.struct
 import jax
@@ -57,7 +58,7 @@ def add(state: BufferState, batch: Transition) -> BufferState:
                          size=jnp.minimum(state.size + n, capacity))
 
 
-def sample(state: BufferState, key, batch_size: int, demo_ratio) -> Transition:
+def sample(state: BufferState, key, batch_size: int, demo_ratio, exact: bool = False) -> Transition:
     online_key, demo_key, choice_key = jax.random.split(key, 3)
     online_index = jax.random.randint(online_key, (batch_size,), 0, jnp.maximum(state.size, 1))
     batch = jax.tree.map(lambda x: x[online_index], state.online)
@@ -68,6 +69,9 @@ def sample(state: BufferState, key, batch_size: int, demo_ratio) -> Transition:
     demo_count = state.demo_size.astype(jnp.float32)
     proportional = demo_count / jnp.maximum(demo_count + state.size.astype(jnp.float32), 1.0)
     p_demo = jnp.where(demo_ratio < 0, proportional, demo_ratio) * (state.demo_size > 0)
-    from_demo = jax.random.uniform(choice_key, (batch_size,)) < p_demo
+    if exact:
+        from_demo = jnp.arange(batch_size) < jnp.round(p_demo * batch_size)
+    else:
+        from_demo = jax.random.uniform(choice_key, (batch_size,)) < p_demo
     pick = lambda d, o: jnp.where(from_demo.reshape((-1,) + (1,) * (d.ndim - 1)), d, o)
     return jax.tree.map(pick, demo_batch, batch)

@@ -44,6 +44,16 @@ class Config:
     demos_in_replay: bool = _field(False, "keep demo transitions in a permanent replay region")
     ibrl: str = _field("none", "IBRL: act and bootstrap with the higher-Q of the RL and generator proposals "
                                "(hard), or a Boltzmann draw between them (soft)", ("none", "hard", "soft"))
+    learner: str = _field("td3", "base learner: td3 (deterministic actor, clipped double Q) or sac (tanh-Gaussian "
+                                 "actor, entropy bonus, learned temperature)", ("td3", "sac"))
+    critic_ensemble: int = _field(2, "critics in the ensemble (TD3: 2; RLPD: 10)")
+    critic_target_subset: int = _field(2, "the TD target takes the min over a random subset of this many critics "
+                                          "(= critic_ensemble: the min over all)")
+    critic_layernorm: bool = _field(False, "LayerNorm after every hidden Dense layer of the critics (RLPD)")
+    demo_sampling: str = _field("bernoulli", "how demo_ratio mixes demo-region rows into a batch: bernoulli (each row "
+                                             "independently) or exact (round(demo_ratio * batch) rows; RLPD's "
+                                             "symmetric sampling)", ("bernoulli", "exact"))
+    backup_entropy: bool = _field(True, "SAC: subtract the discounted entropy term in the TD target")
     replay_demo_select: str = _field("best", "which demo trajectories fill the replay region", ("best", "random"))
     replay_demo_trajectories: int = _field(10, "trajectories chosen for the replay region")
     replay_demo_transitions: int = _field(10_000, "size of the permanent demo region (transitions)")
@@ -113,6 +123,9 @@ class Hparams:
     demo_ratio: float = _field(-1.0, "fraction of each batch from the demo region; -1 = uniform over all stored")
     ibrl_beta: float = _field(10.0, "soft IBRL's inverse temperature: P(generator) = sigmoid(beta (Q_il - Q_rl))")
     bc_lr: float = _field(1e-4, "generator pretraining learning rate")
+    init_temperature: float = _field(1.0, "SAC: initial entropy temperature")
+    temperature_lr: float = _field(3e-4, "SAC: Adam learning rate of the log temperature")
+    target_entropy_per_dim: float = _field(-0.5, "SAC: target entropy per action dimension (RLPD: -1/2)")
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -130,9 +143,25 @@ PRESETS: dict[str, dict[str, Any]] = {
     "ibrl_soft": dict(actor_init="random", generator_noise=False, bc_loss="none", demos_in_replay=False,
                       ibrl="soft"),
 }
+# RLPD (Ball et al., ICML 2023) as published for D4RL locomotion (ikostrikov/rlpd: rlpd_config.py and
+# train_finetuning.py): SAC, 10 LayerNorm critics with a min over 2 for the target, UTD 20 with one
+# actor and temperature step per env step, every batch half offline data (all of it), 5000 random steps.
+RLPD = dict(actor_init="random", generator_noise=False, bc_loss="none", ibrl="none", learner="sac",
+            critic_ensemble=10, critic_target_subset=2, critic_layernorm=True, backup_entropy=True,
+            demos_in_replay=True, demo_sampling="exact", replay_demo_select="random", replay_demo_trajectories=0,
+            replay_demo_transitions=100_000, updates_per_step=20, policy_delay=20, warmup_steps=5000,
+            actor_hidden=(256, 256), critic_hidden=(256, 256), batch_size=256, buffer_size=1_000_000,
+            actor_lr=3e-4, critic_lr=3e-4, temperature_lr=3e-4, weight_decay=0.0, tau=0.005, discount=0.99,
+            init_temperature=1.0, target_entropy_per_dim=-0.5, demo_ratio=0.5)
+PRESETS["rlpd"] = RLPD
+# NOT the published configuration: 2 critics (both in the target) and UTD 2, so it fits a laptop CPU.
+PRESETS["rlpd_cpu"] = {**RLPD, "critic_ensemble": 2, "critic_target_subset": 2, "updates_per_step": 2,
+                       "policy_delay": 2, "buffer_size": 300_000}
 for _preset in PRESETS.values():
     _preset.setdefault("ibrl", "none")
-SWITCHES = ("actor_init", "generator_noise", "bc_loss", "demos_in_replay", "replay_demo_select", "ibrl")
+    for _switch, _default in (("learner", "td3"), ("critic_ensemble", 2), ("critic_target_subset", 2),
+                              ("critic_layernorm", False), ("demo_sampling", "bernoulli")):
+        _preset.setdefault(_switch, _default)
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}
@@ -227,8 +256,10 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
         config_kwargs["method"] = method
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
-    merged = {**PRESETS[method], **config_kwargs}
-    config, hparams = Config(**merged), Hparams(**hparam_kwargs)
+    preset = PRESETS[method]
+    merged = {**{k: v for k, v in preset.items() if k in _CONFIG_FIELDS}, **config_kwargs}
+    merged_hparams = {**{k: v for k, v in preset.items() if k in _HPARAM_FIELDS}, **hparam_kwargs}
+    config, hparams = Config(**merged), Hparams(**merged_hparams)
     validate(config, hparams)
     return config, hparams
 
@@ -266,7 +297,7 @@ def validate(config: Config, hparams: Hparams) -> None:
     problems = []
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
                 "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
-                "bc_chunk")
+                "bc_chunk", "critic_ensemble")
     for name in positive:
         if getattr(config, name) <= 0:
             problems.append(f"{name} must be positive, got {getattr(config, name)}")
@@ -283,6 +314,20 @@ def validate(config: Config, hparams: Hparams) -> None:
         problems.append("warmup_steps must be >= 0")
     if config.demos_in_replay and config.replay_demo_transitions <= 0:
         problems.append("replay_demo_transitions must be positive when demos_in_replay=true")
+    if not 1 <= config.critic_target_subset <= config.critic_ensemble:
+        problems.append(f"critic_target_subset={config.critic_target_subset} must be between 1 and "
+                        f"critic_ensemble={config.critic_ensemble}")
+    if config.demo_sampling == "exact" and not config.demos_in_replay:
+        problems.append("demo_sampling=exact mixes demo-region rows into batches, so it needs demos_in_replay=true")
+    if config.learner == "sac":
+        for name, bad in (("generator_noise", config.generator_noise), ("ibrl", config.ibrl != "none"),
+                          ("bc_loss=qfilter", config.bc_loss == "qfilter"),
+                          ("actor_init=generator", config.actor_init == "generator")):
+            if bad:
+                problems.append(f"learner=sac does not support {name}: those act on a deterministic tanh actor "
+                                "(use learner=td3; learner=sac supports bc_loss=decay and demos_in_replay)")
+    if hparams.init_temperature <= 0:
+        problems.append(f"init_temperature must be positive, got {hparams.init_temperature}")
     if not 0.0 < hparams.discount <= 1.0:
         problems.append(f"discount must be in (0, 1], got {hparams.discount}")
     if not 0.0 <= hparams.tau <= 1.0:

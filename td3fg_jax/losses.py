@@ -1,4 +1,5 @@
-"""Losses: TD3 critic, and the actor losses of TD3, TD3fG (decaying BC) and the Q-filter; plus BC.
+"""Losses: TD3 critic, and the actor losses of TD3, TD3fG (decaying BC) and the Q-filter; SAC's
+target, actor and temperature losses (RLPD's base learner); plus BC.
 
 Pure functions, batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
 loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by delta(t).
@@ -6,18 +7,40 @@ loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by de
 import jax
 import jax.numpy as jnp
 
+from td3fg_jax import networks
+
+
+def subset_params(ensemble_params, key, subset: int):
+    """The parameters of `subset` distinct ensemble members drawn at random (REDQ/RLPD), once per
+    batch; all of them, untouched and without randomness, when subset is the ensemble's size."""
+    size = jax.tree.leaves(ensemble_params)[0].shape[0]
+    if subset >= size:
+        return ensemble_params
+    members = jax.random.choice(key, size, (subset,), replace=False)
+    return jax.tree.map(lambda p: p[members], ensemble_params)
+
+
+def target_q(target_critic_fn, critic_target_params, obs, action, key, subset: int):
+    """min over a random subset of target critics of Q'(s, a). `target_critic_fn` evaluates an
+    ensemble of `subset` members, so only the chosen members are computed (TD3: both twins)."""
+    return jnp.min(target_critic_fn(subset_params(critic_target_params, key, subset), obs, action), axis=0)
+
 
 def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_fn, critic_fn,
-               ibrl: str = "none", generator_params=None, generator_fn=None):
+               ibrl: str = "none", generator_params=None, generator_fn=None, target_subset: int = 2,
+               target_critic_fn=None):
     """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)).
 
     IBRL ('hard' or 'soft'): the bootstrap uses whichever of the RL proposal and the frozen
-    generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them)."""
+    generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them).
+    With a larger ensemble, the min runs over `target_subset` members drawn at random
+    (`target_critic_fn` evaluates that many; default: `critic_fn`, for the full ensemble)."""
     next_action = actor_fn(actor_target_params, batch.next_obs)
     smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
                          -hp.target_noise_clip, hp.target_noise_clip)
     next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
-    next_q = jnp.min(critic_fn(critic_target_params, batch.next_obs, next_action), axis=0)
+    next_q = target_q(target_critic_fn or critic_fn, critic_target_params, batch.next_obs, next_action,
+                      jax.random.fold_in(key, 2), target_subset)
     if ibrl != "none":
         imitation_q = jnp.min(critic_fn(critic_target_params, batch.next_obs,
                                         generator_fn(generator_params, batch.next_obs)), axis=0)
@@ -36,10 +59,25 @@ def choose_imitation(rl_q, imitation_q, key, mode: str, beta):
     return jax.random.uniform(key, rl_q.shape) < p_imitation
 
 
-def critic_loss(critic_params, target, batch, critic_fn):
-    """Sum over the twins of each one's MSE to the shared target (as in the reference TD3)."""
-    q = critic_fn(critic_params, batch.obs, batch.action)  # (2, B)
-    loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(target)[None]) ** 2, axis=1))
+def sac_target(critic_target_params, actor_params, temperature, batch, key, hp, gaussian_fn, target_critic_fn,
+               target_subset: int, backup_entropy: bool = True):
+    """y = r + discount (1 - terminated) [min_{subset} Q'(s', a') - temperature log pi(a'|s')], a' ~ pi(s').
+    The next action comes from the current actor (SAC has no actor target)."""
+    sample_key, subset_key = jax.random.split(key)
+    mean, log_std = gaussian_fn(actor_params, batch.next_obs)
+    next_action, next_log_prob = networks.tanh_gaussian_sample(mean, log_std, sample_key)
+    next_q = target_q(target_critic_fn, critic_target_params, batch.next_obs, next_action, subset_key, target_subset)
+    if backup_entropy:
+        next_q = next_q - temperature * next_log_prob
+    return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+
+
+def critic_loss(critic_params, target, batch, critic_fn, reduction: str = "sum"):
+    """Each member's MSE to the shared target, summed over the members (the reference TD3) or
+    averaged over them (RLPD's SAC)."""
+    q = critic_fn(critic_params, batch.obs, batch.action)  # (members, B)
+    per_member = jnp.mean((q - jax.lax.stop_gradient(target)[None]) ** 2, axis=1)
+    loss = jnp.sum(per_member) if reduction == "sum" else jnp.mean(per_member)
     return loss, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
 
 
@@ -69,6 +107,31 @@ def actor_loss(actor_params, critic_params, generator_params, batch, weights, hp
     metrics["actor_loss"] = loss
     metrics.setdefault("qfilter_keep", jnp.zeros(()))
     return loss, metrics
+
+
+def sac_actor_loss(actor_params, critic_params, generator_params, temperature, batch, key, weights, hp,
+                   bc_mode, gaussian_fn, critic_fn, generator_fn):
+    """SAC as RLPD: mean(temperature log pi(a|s) - mean over the ensemble of Q(s, a)), a ~ pi(s).
+    With bc_mode='decay' (TD3fG on SAC), the Q term is scaled by delta(t) and
+    c_bc gamma(t) MSE(tanh(mean), pi_BC(s)) is added."""
+    mean, log_std = gaussian_fn(actor_params, batch.obs)
+    action, log_prob = networks.tanh_gaussian_sample(mean, log_std, key)
+    q = jnp.mean(critic_fn(critic_params, batch.obs, action), axis=0)
+    entropy = -jnp.mean(log_prob)
+    q_weight, bc_term, bc_mse = 1.0, 0.0, jnp.zeros(())
+    if bc_mode == "decay":
+        reference = jax.lax.stop_gradient(generator_fn(generator_params, batch.obs))
+        bc_mse = jnp.mean((jnp.tanh(mean) - reference) ** 2)
+        q_weight, bc_term = weights.delta, hp.c_bc * weights.gamma * bc_mse
+    loss = jnp.mean(jax.lax.stop_gradient(temperature) * log_prob - q_weight * q) + bc_term
+    return loss, {"actor_loss": loss, "q_pi": jnp.mean(q), "bc_mse": bc_mse, "qfilter_keep": jnp.zeros(()),
+                  "entropy": entropy}
+
+
+def temperature_loss(log_temperature, entropy, target_entropy):
+    """temperature (H - H_target): descending it raises the temperature when the entropy H is below target."""
+    temperature = jnp.exp(log_temperature)
+    return temperature * (jax.lax.stop_gradient(entropy) - target_entropy)
 
 
 def bc_loss(params, obs, demo_action, actor_fn, mask=None):

@@ -1,4 +1,5 @@
-"""The paper's networks: tanh MLP actor and generator, twin ReLU critics fused on a leading axis of 2."""
+"""Networks: the paper's tanh MLP actor and generator, an ensemble of ReLU critics fused on a leading
+axis (2 = TD3's twins; RLPD uses 10, with LayerNorm), and SAC's tanh-Gaussian actor."""
 from typing import Sequence
 
 import flax.linen as nn
@@ -21,45 +22,94 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(s, a) for one critic; `TwinCritic` stacks two of them."""
+    """Q(s, a) for one critic; `CriticEnsemble` stacks several of them."""
 
     hidden: Sequence[int]
+    layernorm: bool = False  # Dense -> LayerNorm -> ReLU, as RLPD's critics
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
+            x = nn.Dense(width)(x)
+            if self.layernorm:
+                x = nn.LayerNorm()(x)
+            x = nn.relu(x)
         return nn.Dense(1)(x)[..., 0]
 
 
-class TwinCritic(nn.Module):
-    """Two independent critics computed as one batched call: output shape (2, batch)."""
+class CriticEnsemble(nn.Module):
+    """`size` independent critics computed as one batched call: output shape (size, batch)."""
 
     hidden: Sequence[int]
+    size: int = 2
+    layernorm: bool = False
 
     @nn.compact
     def __call__(self, obs, action):
-        twins = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
-                        in_axes=None, out_axes=0, axis_size=2)
-        return twins(self.hidden)(obs, action)
+        members = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
+                          in_axes=None, out_axes=0, axis_size=self.size)
+        return members(self.hidden, self.layernorm)(obs, action)
 
 
-def init_actor(key, hidden, obs_size, action_size):
-    return Actor(tuple(hidden), action_size).init(key, jnp.zeros((1, obs_size)))["params"]
+TwinCritic = CriticEnsemble  # the default size is TD3's two
 
 
-def init_critic(key, hidden, obs_size, action_size):
-    return TwinCritic(tuple(hidden)).init(key, jnp.zeros((1, obs_size)), jnp.zeros((1, action_size)))["params"]
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # RLPD's (and SAC's usual) bounds on the Gaussian's log std
 
 
-def actor_apply(hidden, action_size):
+class GaussianActor(nn.Module):
+    """SAC's policy head: a ReLU MLP giving the mean and log std of a Gaussian that tanh squashes."""
+
+    hidden: Sequence[int]
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        mean = nn.Dense(self.action_size, name="mean")(x)
+        log_std = jnp.clip(nn.Dense(self.action_size, name="log_std")(x), LOG_STD_MIN, LOG_STD_MAX)
+        return mean, log_std
+
+
+def tanh_gaussian_sample(mean, log_std, key):
+    """a = tanh(mean + std * eps) and its log density, with the change-of-variables correction
+    log|det da/du| = sum log(1 - tanh(u)^2), written stably as 2 (log 2 - u - softplus(-2u))."""
+    std = jnp.exp(log_std)
+    pre_tanh = mean + std * jax.random.normal(key, mean.shape)
+    gaussian_log_prob = -0.5 * ((pre_tanh - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
+    log_det = 2.0 * (jnp.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+    return jnp.tanh(pre_tanh), jnp.sum(gaussian_log_prob - log_det, axis=-1)
+
+
+def init_actor(key, hidden, obs_size, action_size, learner: str = "td3"):
+    module = GaussianActor(tuple(hidden), action_size) if learner == "sac" else Actor(tuple(hidden), action_size)
+    return module.init(key, jnp.zeros((1, obs_size)))["params"]
+
+
+def init_critic(key, hidden, obs_size, action_size, size: int = 2, layernorm: bool = False):
+    module = CriticEnsemble(tuple(hidden), size, layernorm)
+    return module.init(key, jnp.zeros((1, obs_size)), jnp.zeros((1, action_size)))["params"]
+
+
+def actor_apply(hidden, action_size, learner: str = "td3"):
+    """The deterministic policy: the tanh MLP itself, or for SAC the squashed mean (its mode)."""
+    if learner == "sac":
+        distribution = gaussian_apply(hidden, action_size)
+        return lambda params, obs: jnp.tanh(distribution(params, obs)[0])
     module = Actor(tuple(hidden), action_size)
     return lambda params, obs: module.apply({"params": params}, obs)
 
 
-def critic_apply(hidden):
-    module = TwinCritic(tuple(hidden))
+def gaussian_apply(hidden, action_size):
+    module = GaussianActor(tuple(hidden), action_size)
+    return lambda params, obs: module.apply({"params": params}, obs)
+
+
+def critic_apply(hidden, size: int = 2, layernorm: bool = False):
+    module = CriticEnsemble(tuple(hidden), size, layernorm)
     return lambda params, obs, action: module.apply({"params": params}, obs, action)
 
 

@@ -138,13 +138,33 @@ def estimate_memory_bytes(config: C.Config, rows, env) -> int:
     return 2 * state_bytes
 
 
+def init_distributed() -> None:
+    """With TD3FG_DISTRIBUTED=1, join the jax.distributed job before any computation. The
+    coordinator, process count and id come from TD3FG_COORDINATOR, TD3FG_NUM_PROCESSES and
+    TD3FG_PROCESS_ID when set (any machines, localhost included), else from JAX's cluster
+    auto-detection (SLURM, Open MPI, Cloud TPU, ...)."""
+    import jax
+
+    if not os.environ.get("TD3FG_DISTRIBUTED"):
+        return
+    explicit = {}
+    if os.environ.get("TD3FG_NUM_PROCESSES"):
+        try:
+            explicit = dict(coordinator_address=os.environ["TD3FG_COORDINATOR"],
+                            num_processes=int(os.environ["TD3FG_NUM_PROCESSES"]),
+                            process_id=int(os.environ["TD3FG_PROCESS_ID"]))
+        except (KeyError, ValueError) as err:
+            raise ConfigError("TD3FG_NUM_PROCESSES is set, so TD3FG_COORDINATOR (host:port) and TD3FG_PROCESS_ID "
+                              f"(0 .. N-1) must be set too: {err}") from None
+    jax.distributed.initialize(**explicit)
+
+
 def run(argv: list[str]) -> str:
     import jax
 
     from td3fg_jax import envs, train
 
-    if os.environ.get("TD3FG_DISTRIBUTED"):
-        jax.distributed.initialize()
+    init_distributed()
     train.enable_compilation_cache()
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)

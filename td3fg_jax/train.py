@@ -114,8 +114,7 @@ def make_chunk(config: Config, env, nets: agent.Networks):
 
                 state, metrics = jax.lax.scan(one_update, state, jnp.arange(updates_per_iter))
                 actor_steps = metrics.pop("actor_updated")
-                actor_keys = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep")
-                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in actor_keys
+                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in agent.ACTOR_METRICS
                            else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
                 return state, summary
 
@@ -338,7 +337,7 @@ class Trainer:
 
 METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "train_return", "train_episodes",
                   "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
-                  "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
+                  "entropy", "temperature", "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
 
 
 def default_run_dir(config: Config) -> str:
@@ -414,8 +413,13 @@ def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
         with open(path + ".tmp", "w") as f:
             f.write(",".join(METRIC_COLUMNS) + "\n")
             for entry in history:
-                f.write(",".join(f"{float(np.asarray(entry[c])[row_index]):.9g}" for c in METRIC_COLUMNS) + "\n")
+                f.write(",".join(f"{_cell(entry, c, row_index):.9g}" for c in METRIC_COLUMNS) + "\n")
         os.replace(path + ".tmp", path)
+
+
+def _cell(entry: dict, column: str, row_index: int) -> float:
+    """One row's value; nan for a column the method does not produce (SAC's temperature under TD3)."""
+    return float(np.asarray(entry[column])[row_index]) if column in entry else float("nan")
 
 
 def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int) -> list[dict]:
@@ -435,7 +439,8 @@ def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int) 
             # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
             column = np.full(total_rows, np.nan, np.float32)
             for row_index, table in tables.items():
-                column[row_index] = table[c][r]
+                if c in table.dtype.names:  # a CSV from before a column existed leaves it nan
+                    column[row_index] = table[c][r]
             entry[c] = column
         history.append(entry)
     return history
@@ -584,9 +589,10 @@ def load_actor(run_dir: str, seed_index: int = 0):
     if step is None:
         raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
     env = envs.make(config.env, config.backend)
-    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size)
+    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
+                               config.learner)
     stored = checkpoint.restore_leaf(ckpt_dir, step, ".actor[")
     paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
     leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
     return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
-                                                                                      env.action_size)
+                                                                                      env.action_size, config.learner)
