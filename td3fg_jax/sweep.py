@@ -13,8 +13,9 @@
   `resume=true sweep_dir=...`, skipping finished groups.
 - Before compiling, the state's size is computed from shapes alone (jax.eval_shape) and a sweep
   that will not fit the device memory is refused with the estimate.
-- Several hosts: set TD3FG_DISTRIBUTED=1 (and JAX's coordinator variables) on every host, and
-  jax.distributed.initialize() runs first; see the README.
+- Several hosts or processes: set TD3FG_DISTRIBUTED=1 (with TD3FG_COORDINATOR, TD3FG_NUM_PROCESSES
+  and TD3FG_PROCESS_ID, or a cluster JAX detects) on every process; jax.distributed.initialize()
+  runs first. Process 0 writes the shared files; see the README.
 """
 from __future__ import annotations
 
@@ -159,6 +160,16 @@ def init_distributed() -> None:
     jax.distributed.initialize(**explicit)
 
 
+def _barrier(name: str) -> None:
+    """Wait for every process of a jax.distributed job (a no-op in a single process)."""
+    import jax
+
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
 def run(argv: list[str]) -> str:
     import jax
 
@@ -175,7 +186,10 @@ def run(argv: list[str]) -> str:
     record = {"argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
               "groups": [[label for label, _, _ in g.combos] for g in groups]}
-    if os.path.exists(plan_path):
+    primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
+    existed = os.path.exists(plan_path)
+    _barrier("sweep-plan-checked")  # every process has looked before the primary writes
+    if existed:
         if not options["resume"]:
             raise ConfigError(f"{sweep_dir} already holds a sweep; pass resume=true to continue it")
         with open(plan_path) as f:
@@ -185,13 +199,15 @@ def run(argv: list[str]) -> str:
                               f"({' '.join(stored['argv'])})")
     elif options["resume"]:
         raise ConfigError(f"resume=true but {plan_path} does not exist")
-    else:
+    elif primary:
         os.makedirs(sweep_dir, exist_ok=True)
         with open(plan_path + ".tmp", "w") as f:
             json.dump(record, f, indent=2)
         os.replace(plan_path + ".tmp", plan_path)
 
-    log, log_file = train.open_log(os.path.join(sweep_dir, "log.txt"), fixed.get("quiet", False))
+    _barrier("sweep-plan-written")
+    log_name = "log.txt" if primary else f"log.process_{jax.process_index()}.txt"
+    log, log_file = train.open_log(os.path.join(sweep_dir, log_name), fixed.get("quiet", False))
     devices = len(jax.devices())
     try:
         for index, group in enumerate(groups):
@@ -217,7 +233,9 @@ def run(argv: list[str]) -> str:
             for combo_index, (name, combo, hp) in enumerate(group.combos):
                 path = os.path.join(sweep_dir, name)
                 os.makedirs(path, exist_ok=True)
-                train._write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path), hp)
+                if primary:
+                    train._write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path),
+                                        hp)
                 members = tuple(r for r in range(real) if owners[r] == combo_index)
                 folders.append(train.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
             generator = None
@@ -225,13 +243,15 @@ def run(argv: list[str]) -> str:
                 generator = train.load_generator(group_dir, train.generator_like(config, env, rows))
             trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator, log=log,
                                           rows=rows)
-            if config.uses_generator and generator is None:
+            if config.uses_generator and generator is None:  # every process: orbax coordinates the write
                 train.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
             ckpt_dir = os.path.join(group_dir, "checkpoints")
             history, start = train.resume_state(trainer, folders, ckpt_dir, log)
             train.run_chunks(trainer, folders, ckpt_dir, log, start, history, None, {"sweep": record})
-            with open(os.path.join(group_dir, "DONE"), "w") as f:
-                f.write(time.strftime("%Y-%m-%d %H:%M:%S\n"))
+            _barrier(f"sweep-group-{index}-trained")
+            if primary:
+                with open(os.path.join(group_dir, "DONE"), "w") as f:
+                    f.write(time.strftime("%Y-%m-%d %H:%M:%S\n"))
     finally:
         log_file.close()
     return sweep_dir

@@ -264,8 +264,13 @@ def place_rows(tree, sharding):
     if jax.process_count() == 1:
         return jax.device_put(tree, sharding)
 
+    from jax.experimental import multihost_utils
+
     def place(leaf):
-        host = np.asarray(leaf)
+        if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
+            host = np.asarray(multihost_utils.process_allgather(leaf, tiled=True))  # e.g. a restored generator
+        else:
+            host = np.asarray(leaf)
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
     return jax.tree.map(place, tree)
@@ -375,8 +380,9 @@ def save_generator(run_dir: str, params, info: dict) -> None:
     path = os.path.abspath(os.path.join(run_dir, "generator"))
     with ocp.StandardCheckpointer() as checkpointer:
         checkpointer.save(path, params, force=True)
-    with open(os.path.join(run_dir, "generator.json"), "w") as f:
-        json.dump(info, f, indent=2)
+    if jax.process_index() == 0:
+        with open(os.path.join(run_dir, "generator.json"), "w") as f:
+            json.dump(info, f, indent=2)
 
 
 def load_generator(run_dir: str, like):

@@ -40,21 +40,41 @@ def test_static_values_make_groups(tmp_path):
     assert {g.config.actor_hidden for g in groups} == {(8, 8), (16,)}
 
 
-def test_same_numbers_on_one_and_two_host_devices(tmp_path):
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_same_numbers_on_one_and_two_host_devices_and_two_processes(tmp_path):
     args = [*BASE, "seeds=2", "T1=300,900"]
-    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    env = {**os.environ, "PYTHONPATH": os.getcwd(), "JAX_PLATFORMS": "cpu"}
     for devices in (1, 2):
         flags = f"--xla_force_host_platform_device_count={devices}"
         done = subprocess.run([sys.executable, "-m", "td3fg_jax.sweep", *args, f"sweep_dir={tmp_path / str(devices)}"],
                               env={**env, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
-    log = open(tmp_path / "2" / "log.txt").read()
-    assert "on 2 device(s)" in log
+    # two processes of one jax.distributed job on localhost, one CPU device each: the multi-host path
+    coordinator = f"localhost:{free_port()}"
+    jobs = [subprocess.Popen([sys.executable, "-m", "td3fg_jax.sweep", *args, f"sweep_dir={tmp_path / 'procs'}"],
+                             env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+                                  "TD3FG_DISTRIBUTED": "1", "TD3FG_COORDINATOR": coordinator,
+                                  "TD3FG_NUM_PROCESSES": "2", "TD3FG_PROCESS_ID": str(i)},
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in (0, 1)]
+    outputs = [job.communicate(timeout=600)[0] for job in jobs]
+    assert [job.returncode for job in jobs] == [0, 0], outputs[0][-2000:] + outputs[1][-2000:]
+    assert "on 2 device(s)" in open(tmp_path / "2" / "log.txt").read()
+    assert "on 2 device(s)" in open(tmp_path / "procs" / "log.txt").read()  # the second process's device counts
+    assert (tmp_path / "procs" / "log.process_1.txt").exists()
     for name in ("T1=300.0", "T1=900.0"):
         for seed in (0, 1):
-            one, two = (table(tmp_path / d / name / "metrics" / f"seed_{seed}.csv") for d in ("1", "2"))
+            one, two, procs = (table(tmp_path / d / name / "metrics" / f"seed_{seed}.csv")
+                               for d in ("1", "2", "procs"))
             for column in ("eval_return", "critic_loss", "q_mean"):
                 np.testing.assert_allclose(one[column], two[column], rtol=1e-4, atol=1e-4)
+                np.testing.assert_allclose(one[column], procs[column], rtol=1e-4, atol=1e-4)
 
 
 def test_interrupted_sweep_reruns_only_unfinished_groups(tmp_path):
