@@ -161,12 +161,15 @@ def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> di
     return results
 
 
-def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6):
+def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int = 6, overrides=(), patch_nets=None):
+    """A jitted scan of `updates` TD3fG updates on a filled buffer, its input state, and the
+    analytic FLOPs of one update. `patch_nets(nets) -> nets` swaps in alternative networks."""
     config, hparams = C.resolve(C.parse_overrides([
         "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
         f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
-        f"batch_size={batch}", "buffer_size=10000"]))
+        f"batch_size={batch}", "buffer_size=10000", *overrides]))
     nets = agent.Networks.from_config(config, act)
+    nets = patch_nets(nets) if patch_nets else nets
     generator = networks.init_actor(jax.random.PRNGKey(2), hidden, obs, act)
     env_state = envs.EnvState(physics=jnp.zeros(()), obs=jnp.zeros((1, obs)), steps=jnp.zeros((1,), jnp.int32),
                               key=jnp.zeros((1, 2), jnp.uint32))
@@ -185,25 +188,31 @@ def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int =
 
         return jax.lax.scan(body, state, jnp.arange(updates))[0].critic
 
+    return many, state, td3fg_update_flops(obs, act, hidden, batch, config.policy_delay)
+
+
+def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6, overrides=()):
+    many, state, flops = make_update_loop(hidden, batch, updates, obs, act, overrides)
     median, spread = timed(lambda: many(state), repeats)
-    flops = td3fg_update_flops(obs, act, hidden, batch, config.policy_delay)
     return {"updates_per_s": updates / median, "spread": (updates / spread[1], updates / spread[0]),
             "flops_per_update": flops, "gflops_per_s": flops * updates / median / 1e9}
 
 
-def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
-    """The best f32 matmul GFLOP/s jit reaches at the update's layer shapes (B x in @ in x out)."""
+def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
+    """The best matmul GFLOP/s jit reaches at the update's layer shapes (B x in @ in x out), f32, or
+    with dtype=bfloat16 bf16 operands accumulated in f32."""
     sizes = [obs + act, *hidden, 1]
     shapes = sorted({(batch, a, b) for a, b in zip(sizes[:-1], sizes[1:])} | {(batch, b, a) for a, b in
                                                                               zip(sizes[:-1], sizes[1:])})
     best = {}
     for m, k_, n in shapes:
-        x = jax.random.normal(jax.random.PRNGKey(0), (m, k_))
-        w = jax.random.normal(jax.random.PRNGKey(1), (k_, n))
+        x = jax.random.normal(jax.random.PRNGKey(0), (m, k_)).astype(dtype)
+        w = jax.random.normal(jax.random.PRNGKey(1), (k_, n)).astype(dtype)
         reps = max(1, int(2e9 / (2 * m * k_ * n)))  # about 2 GFLOP per timed call
         # the input moves each iteration, so XLA cannot hoist the product out of the loop
-        fn = jax.jit(lambda x, w: jax.lax.fori_loop(0, reps, lambda i, acc: acc + (x + i.astype(x.dtype)) @ w,
-                                                    jnp.zeros((m, n))))
+        product = lambda a, b: jnp.matmul(a, b, preferred_element_type=jnp.float32)
+        fn = jax.jit(lambda x, w: jax.lax.fori_loop(
+            0, reps, lambda i, acc: acc + product(x + i.astype(x.dtype), w), jnp.zeros((m, n))))
         median, _ = timed(lambda: fn(x, w), repeats)
         best[f"{m}x{k_}x{n}"] = 2 * m * k_ * n * reps / median / 1e9
     return best

@@ -54,13 +54,14 @@ class Networks:
 
     @classmethod
     def from_config(cls, config: Config, action_size: int) -> "Networks":
-        sac = config.learner == "sac"
-        return cls(actor=networks.actor_apply(config.actor_hidden, action_size, config.learner),
-                   critic=networks.critic_apply(config.critic_hidden, config.critic_ensemble, config.critic_layernorm),
-                   generator=networks.actor_apply(config.generator_hidden, action_size),
-                   gaussian=networks.gaussian_apply(config.actor_hidden, action_size) if sac else None,
+        sac, dtype = config.learner == "sac", config.matmul_dtype
+        return cls(actor=networks.actor_apply(config.actor_hidden, action_size, config.learner, dtype),
+                   critic=networks.critic_apply(config.critic_hidden, config.critic_ensemble, config.critic_layernorm,
+                                                dtype),
+                   generator=networks.actor_apply(config.generator_hidden, action_size, matmul_dtype=dtype),
+                   gaussian=networks.gaussian_apply(config.actor_hidden, action_size, dtype) if sac else None,
                    target_critic=networks.critic_apply(config.critic_hidden, config.critic_target_subset,
-                                                       config.critic_layernorm))
+                                                       config.critic_layernorm, dtype))
 
 
 def make_optimizer(learning_rate, weight_decay):

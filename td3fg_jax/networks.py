@@ -6,19 +6,36 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+MATMUL_DTYPES = ("float32", "bfloat16")
+
+
+def _bf16_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kwargs):
+    """bf16 operands, f32 accumulation and f32 result: only the matmul's inputs are rounded."""
+    return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dimension_numbers,
+                               preferred_element_type=jnp.float32)
+
+
+def dense(features: int, matmul_dtype: str = "float32", **kwargs) -> nn.Dense:
+    """A Dense layer with f32 parameters; with matmul_dtype='bfloat16' its matmul runs on bf16
+    operands (the CPU's matrix units), accumulating in f32."""
+    if matmul_dtype == "bfloat16":
+        return nn.Dense(features, dot_general=_bf16_dot_general, **kwargs)
+    return nn.Dense(features, **kwargs)
+
 
 class Actor(nn.Module):
     """Deterministic policy in [-1, 1]^A; also used for the BC generator."""
 
     hidden: Sequence[int]
     action_size: int
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs):
         x = obs
         for width in self.hidden:
-            x = nn.tanh(nn.Dense(width)(x))
-        return nn.tanh(nn.Dense(self.action_size)(x))
+            x = nn.tanh(dense(width, self.matmul_dtype)(x))
+        return nn.tanh(dense(self.action_size, self.matmul_dtype)(x))
 
 
 class Critic(nn.Module):
@@ -26,16 +43,17 @@ class Critic(nn.Module):
 
     hidden: Sequence[int]
     layernorm: bool = False  # Dense -> LayerNorm -> ReLU, as RLPD's critics
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
-            x = nn.Dense(width)(x)
+            x = dense(width, self.matmul_dtype)(x)
             if self.layernorm:
                 x = nn.LayerNorm()(x)
             x = nn.relu(x)
-        return nn.Dense(1)(x)[..., 0]
+        return dense(1, self.matmul_dtype)(x)[..., 0]
 
 
 class CriticEnsemble(nn.Module):
@@ -44,12 +62,13 @@ class CriticEnsemble(nn.Module):
     hidden: Sequence[int]
     size: int = 2
     layernorm: bool = False
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, action):
         members = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
                           in_axes=None, out_axes=0, axis_size=self.size)
-        return members(self.hidden, self.layernorm)(obs, action)
+        return members(self.hidden, self.layernorm, self.matmul_dtype)(obs, action)
 
 
 TwinCritic = CriticEnsemble  # the default size is TD3's two
@@ -63,14 +82,15 @@ class GaussianActor(nn.Module):
 
     hidden: Sequence[int]
     action_size: int
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs):
         x = obs
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        mean = nn.Dense(self.action_size, name="mean")(x)
-        log_std = jnp.clip(nn.Dense(self.action_size, name="log_std")(x), LOG_STD_MIN, LOG_STD_MAX)
+            x = nn.relu(dense(width, self.matmul_dtype)(x))
+        mean = dense(self.action_size, self.matmul_dtype, name="mean")(x)
+        log_std = jnp.clip(dense(self.action_size, self.matmul_dtype, name="log_std")(x), LOG_STD_MIN, LOG_STD_MAX)
         return mean, log_std
 
 
@@ -94,22 +114,22 @@ def init_critic(key, hidden, obs_size, action_size, size: int = 2, layernorm: bo
     return module.init(key, jnp.zeros((1, obs_size)), jnp.zeros((1, action_size)))["params"]
 
 
-def actor_apply(hidden, action_size, learner: str = "td3"):
+def actor_apply(hidden, action_size, learner: str = "td3", matmul_dtype: str = "float32"):
     """The deterministic policy: the tanh MLP itself, or for SAC the squashed mean (its mode)."""
     if learner == "sac":
-        distribution = gaussian_apply(hidden, action_size)
+        distribution = gaussian_apply(hidden, action_size, matmul_dtype)
         return lambda params, obs: jnp.tanh(distribution(params, obs)[0])
-    module = Actor(tuple(hidden), action_size)
+    module = Actor(tuple(hidden), action_size, matmul_dtype)
     return lambda params, obs: module.apply({"params": params}, obs)
 
 
-def gaussian_apply(hidden, action_size):
-    module = GaussianActor(tuple(hidden), action_size)
+def gaussian_apply(hidden, action_size, matmul_dtype: str = "float32"):
+    module = GaussianActor(tuple(hidden), action_size, matmul_dtype)
     return lambda params, obs: module.apply({"params": params}, obs)
 
 
-def critic_apply(hidden, size: int = 2, layernorm: bool = False):
-    module = CriticEnsemble(tuple(hidden), size, layernorm)
+def critic_apply(hidden, size: int = 2, layernorm: bool = False, matmul_dtype: str = "float32"):
+    module = CriticEnsemble(tuple(hidden), size, layernorm, matmul_dtype)
     return lambda params, obs, action: module.apply({"params": params}, obs, action)
 
 

@@ -75,3 +75,11 @@ def test_ibrl_uses_a_good_generator_and_outgrows_a_bad_one():
     for i in range(4):
         trainer.run_chunk(i)
     assert np.all(trainer.eval_returns(3) > 0.98)
+
+
+def test_bf16_matmuls_still_solve_the_action_probe():
+    # bf16 operands (f32 parameters, accumulation and activations) must not stop learning
+    trainer, _ = train_on(ActionReward(), 4, "matmul_dtype=bfloat16")
+    action = np.asarray(trainer.nets.actor(jax.tree.map(lambda x: x[0], trainer.state.actor), jnp.zeros((1, 1))))[0]
+    np.testing.assert_allclose(action, ActionReward.best, atol=0.1)
+    assert np.all(trainer.eval_returns(0) > 0.98)

@@ -1,0 +1,176 @@
+"""Optimisation attempts on the TD3fG update at the paper's sizes, each measured beside the baseline.
+
+    python benchmarks/attempts.py        # writes benchmarks/ATTEMPTS.md; NOTES.md discusses it
+
+In-process variants are timed alternately with the baseline (baseline, variant, baseline, ...),
+so drift on a shared machine hits both. XLA flag variants need a fresh process each; they are
+run one after another, baseline process first. Medians over repeats, min-max in brackets.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+import run as bench  # noqa: E402
+from td3fg_jax import agent, buffer, networks, train  # noqa: E402
+
+HIDDEN, BATCH, UPDATES = (256, 512, 256), 256, 100
+
+
+def unfused_critics(nets):
+    """Twin critics as two separate network calls (the fused baseline is one vmapped call)."""
+    single = networks.Critic(HIDDEN)
+
+    def critic(params, obs, action):
+        members = jax.tree.leaves(params)[0].shape[0]
+        return jnp.stack([single.apply({"params": jax.tree.map(lambda p: p[i], params["VmapCritic_0"])}, obs, action)
+                          for i in range(members)])
+
+    return agent.Networks(actor=nets.actor, critic=critic, generator=nets.generator, gaussian=nets.gaussian,
+                          target_critic=critic)
+
+
+def alternate(variants: dict, repeats: int) -> dict:
+    """variants: name -> (fn, state). Each timed call runs UPDATES updates; returns updates/s."""
+    for fn, state in variants.values():
+        jax.block_until_ready(fn(state))  # compile and warm up
+    times = {name: [] for name in variants}
+    for _ in range(repeats):
+        for name, (fn, state) in variants.items():
+            start = time.perf_counter()
+            jax.block_until_ready(fn(state))
+            times[name].append(time.perf_counter() - start)
+    return {name: {"median": UPDATES / float(np.median(t)), "low": UPDATES / max(t), "high": UPDATES / min(t)}
+            for name, t in times.items()}
+
+
+def sampling_share(repeats: int) -> dict:
+    """Time UPDATES minibatch draws alone, against UPDATES full updates: the most that sampling
+    once per chunk (instead of once per update) could save."""
+    many, state, _ = bench.make_update_loop(HIDDEN, BATCH, UPDATES)
+
+    @jax.jit
+    def draws(state):
+        def body(total, j):
+            batch = buffer.sample(state.buffer, jax.random.fold_in(state.key, j), BATCH, -1.0)
+            return total + jnp.sum(batch.reward) + jnp.sum(batch.obs), None
+
+        return jax.lax.scan(body, jnp.zeros(()), jnp.arange(UPDATES))[0]
+
+    sample_s, _ = bench.timed(lambda: draws(state), repeats)
+    update_s, _ = bench.timed(lambda: many(state), repeats)
+    return {"sampling_s": sample_s, "updates_s": update_s, "share": sample_s / update_s}
+
+
+def donation(repeats: int) -> dict:
+    """A pointmass training chunk at the paper's sizes, with and without donating the state."""
+    from td3fg_jax import config as C
+
+    config, hparams = C.resolve(C.parse_overrides([
+        "env=pointmass", "method=td3", "eval_every=100", "total_steps=100000", "checkpoint_every=100",
+        "warmup_steps=0", "quiet=true", "buffer_size=200000"]))
+    results = {}
+    for donate in (True, False):
+        trainer = train.Trainer.build(config, hparams, log=lambda m: None)
+        if not donate:
+            trainer.chunk = jax.jit(trainer.chunk.__wrapped__)  # the same vmapped scan, no donate_argnums
+        median, spread = bench._chunk_timing(trainer, repeats)
+        results["donated" if donate else "not donated"] = {"median": 100 / median, "low": 100 / spread[1],
+                                                           "high": 100 / spread[0]}
+    return results
+
+
+FLAG_SCRIPT = """
+import json, sys
+sys.path.insert(0, {here!r}); sys.path.insert(0, {root!r})
+import run as bench
+r = bench.update_throughput({hidden!r}, {batch}, {updates}, {repeats})
+print("RESULT", json.dumps(r))
+"""
+
+FLAG_SETS = ["", "--xla_cpu_multi_thread_eigen=false", "--xla_cpu_enable_fast_math=true",
+             "--xla_cpu_use_thunk_runtime=false"]
+
+
+def xla_flags(repeats: int) -> dict:
+    results = {}
+    for flags in FLAG_SETS:
+        script = FLAG_SCRIPT.format(here=HERE, root=os.path.dirname(HERE), hidden=HIDDEN, batch=BATCH,
+                                    updates=UPDATES, repeats=repeats)
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900,
+                              env={**os.environ, "XLA_FLAGS": flags})
+        line = [l for l in done.stdout.splitlines() if l.startswith("RESULT")]
+        if line:
+            r = json.loads(line[0][len("RESULT "):])
+            results[flags or "(none)"] = {"median": r["updates_per_s"], "low": r["spread"][0], "high": r["spread"][1]}
+        else:
+            results[flags or "(none)"] = {"error": (done.stderr.strip().splitlines() or ["no output"])[-1][:200]}
+        print("flags", flags, results[flags or "(none)"], flush=True)
+    return results
+
+
+def main(argv):
+    out = dict(a.split("=", 1) for a in argv).get("out", os.path.join(HERE, "ATTEMPTS.md"))
+    repeats = 5
+    train.enable_compilation_cache()
+    info = bench.machine()
+    flops = bench.td3fg_update_flops(17, 6, HIDDEN, BATCH, 2)
+    ceiling_f32 = max(bench.matmul_ceiling(HIDDEN, BATCH, repeats).values())
+    ceiling_bf16 = max(bench.matmul_ceiling(HIDDEN, BATCH, repeats, dtype=jnp.bfloat16).values())
+    variants = {
+        "baseline (f32, twin critics fused by vmap)": bench.make_update_loop(HIDDEN, BATCH, UPDATES)[:2],
+        "bf16 matmul operands, f32 accumulation": bench.make_update_loop(HIDDEN, BATCH, UPDATES,
+                                                                         overrides=["matmul_dtype=bfloat16"])[:2],
+        "twin critics unfused (two calls)": bench.make_update_loop(HIDDEN, BATCH, UPDATES,
+                                                                   patch_nets=unfused_critics)[:2],
+    }
+    updates = alternate(variants, repeats)
+    print(updates, flush=True)
+    share = sampling_share(repeats)
+    print(share, flush=True)
+    donate = donation(repeats)
+    print(donate, flush=True)
+    flags = xla_flags(repeats)
+    lines = ["# Optimisation attempts: measurements", "",
+             f"Command: `python benchmarks/attempts.py`. Machine: {info['cpu']}, {info['cores']} cores, jax "
+             f"{info['jax']}, device {info['device']}, {info['date']}. Discussion: `NOTES.md`.", "",
+             f"One TD3fG update at 256-512-256, batch 256 (halfcheetah's 17/6 dimensions): {flops / 1e9:.3f} GFLOP "
+             f"(analytic). Matmul ceiling at the update's shapes: f32 {ceiling_f32:.1f} GFLOP/s, bf16 operands "
+             f"{ceiling_bf16:.1f} GFLOP/s.", "",
+             "## Update variants, timed alternately in one process", "",
+             "| variant | updates/s | achieved GFLOP/s | / f32 ceiling |", "|---|---|---|---|"]
+    for name, u in updates.items():
+        gflops = u["median"] * flops / 1e9
+        lines.append(f"| {name} | {u['median']:.1f} [{u['low']:.1f}-{u['high']:.1f}] | {gflops:.1f} | "
+                     f"{gflops / ceiling_f32:.0%} |")
+    lines += ["", "## Sampling once per chunk: the bound", "",
+              f"{UPDATES} minibatch draws alone take {share['sampling_s'] * 1e3:.1f} ms; {UPDATES} full updates take "
+              f"{share['updates_s'] * 1e3:.1f} ms. Sampling is {share['share']:.1%} of an update, the most that "
+              "drawing all of a chunk's minibatches at once could save.", "",
+              "## Donating the train state (pointmass chunk, 256-512-256, 100 env steps with updates)", "",
+              "| chunk | env-steps/s |", "|---|---|"]
+    for name, d in donate.items():
+        lines.append(f"| {name} | {d['median']:.1f} [{d['low']:.1f}-{d['high']:.1f}] |")
+    lines += ["", "## XLA CPU flags (a fresh process each, run in sequence)", "",
+              "| XLA_FLAGS | updates/s |", "|---|---|"]
+    for name, f in flags.items():
+        lines.append(f"| `{name}` | " + (f"{f['median']:.1f} [{f['low']:.1f}-{f['high']:.1f}] |" if "median" in f
+                                         else f"failed: {f['error']} |"))
+    with open(out + ".tmp", "w") as f:
+        f.write("\n".join(lines) + "\n")
+    os.replace(out + ".tmp", out)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
