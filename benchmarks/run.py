@@ -145,16 +145,17 @@ def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> di
     results = {}
     for method in (("td3", "rlpd") if quick else COST_METHODS):
         extra = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
+        steps = max(env_steps // 10, 1) if method == "rlpd" else env_steps  # rlpd: 200 critic updates per 10 steps
         config, hparams = C.resolve(C.parse_overrides([
-            f"env={env_name}", f"method={method}", f"eval_every={env_steps}", f"total_steps={env_steps}",
-            f"checkpoint_every={env_steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
+            f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
+            f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
             "buffer_size=20000", "replay_demo_transitions=800", *extra]))
         trainer = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
         median, spread = _chunk_timing(trainer, repeats)
         results[method] = {"gflop_per_env_step": method_flops_per_env_step(config, env.observation_size,
                                                                            env.action_size) / 1e9,
-                           "ms_per_env_step": 1e3 * median / env_steps,
-                           "spread_ms": (1e3 * spread[0] / env_steps, 1e3 * spread[1] / env_steps),
+                           "ms_per_env_step": 1e3 * median / steps,
+                           "spread_ms": (1e3 * spread[0] / steps, 1e3 * spread[1] / steps),
                            "sizes": f"{'-'.join(map(str, config.critic_hidden))}, {config.critic_ensemble} critics, "
                                     f"UTD {config.updates_per_step}"}
         print("cost", method, results[method], flush=True)
@@ -330,7 +331,8 @@ def main(argv):
                "compile": {}, "costs": {}, "peers": {}}
     for name in env_names:
         for batch in batches:
-            results["env_steps"][f"{name}/B={batch}"] = mjx_env_steps(name, batch, 20 if quick else 200, repeats)
+            steps = 20 if quick else {1: 200, 16: 100}.get(batch, 50)
+            results["env_steps"][f"{name}/B={batch}"] = mjx_env_steps(name, batch, steps, repeats)
             print(name, batch, results["env_steps"][f"{name}/B={batch}"], flush=True)
         if name != "pointmass":
             results["native"][name] = native_env_steps(name, 1000, repeats)
@@ -340,14 +342,14 @@ def main(argv):
         results["ceiling"][key] = matmul_ceiling(hidden, 256 if not quick else 32, repeats)
         print(key, results["updates"][key], flush=True)
     for seeds in ([1, 2] if quick else [1, 4, 8]):
-        results["end_to_end"][seeds] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 250, 2 if quick else 3,
+        results["end_to_end"][seeds] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 100, 2 if quick else 3,
                                                   hidden=(32, 32) if quick else (256, 512, 256))
         print("e2e", seeds, results["end_to_end"][seeds], flush=True)
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
                                     quick)
     if not quick:
         results["compile"]["ant"] = compile_times("ant")
-        results["peers"]["rejax TD3"] = peer_comparison("ant", 250, 5)
+        results["peers"]["rejax TD3"] = peer_comparison("ant", 200, 5)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results
 
