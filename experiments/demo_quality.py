@@ -8,7 +8,9 @@ For each dataset (its env is read from its metadata) it reports:
 - the best expert snapshot's return, re-evaluated here (snapshot files named in the metadata);
 - a BC generator trained on the dataset alone, on all of it and on the paper's input
   (10 random trajectories, 640 transitions), evaluated deterministically.
-Writes experiments/results/demo_quality.md and experiments/results/demo_returns_<env>.png.
+Writes experiments/results/demo_quality.md and experiments/results/demo_returns_<env>.png. Rows of
+envs not given this time are kept, with the command that made them, so datasets can be scored in
+separate runs.
 """
 from __future__ import annotations
 
@@ -68,15 +70,11 @@ def main(argv):
     paths = [a for a in argv if "=" not in a]
     bc_steps, episodes = int(options.get("bc_steps", 10000)), int(options.get("episodes", 10))
     os.makedirs(RESULTS, exist_ok=True)
-    lines = ["# Demonstration quality", "",
-             f"Command: `python experiments/demo_quality.py {' '.join(argv)}`; machine: "
-             f"{open('/proc/cpuinfo').read().split('model name')[1].split(':')[1].splitlines()[0].strip()}, "
-             f"{os.cpu_count()} cores; {time.strftime('%Y-%m-%d')}.", "",
-             f"Evaluation: deterministic, {episodes} episodes of up to the dataset's episode length. BC generators: "
-             f"{bc_steps:,} steps, batch 640, Adam 1e-4, 256-512-256 tanh MLP.", "",
-             "| env | trajectories | transitions | demo return min / mean / max | random policy | "
-             "BC on all demos | BC, paper input (10 random traj., 640 transitions) | best expert snapshot |",
-             "|---|---|---|---|---|---|---|---|"]
+    machine = open('/proc/cpuinfo').read().split('model name')[1].split(':')[1].splitlines()[0].strip()
+    command = (f"`python experiments/demo_quality.py {' '.join(argv)}`; machine: {machine}, {os.cpu_count()} cores; "
+               f"{time.strftime('%Y-%m-%d')}.")
+    kept_rows, kept_commands = previous_rows({demo_io.load(p).metadata["env"] for p in paths})
+    rows = []
     for path in paths:
         data = demo_io.load(path)
         env_name = data.metadata["env"]
@@ -100,16 +98,49 @@ def main(argv):
         paper_scores, paper_mse = generator_returns(env, data, env_name, bc_steps, episodes, [], length)
         r = data.episode_returns
         fmt = lambda x: f"{np.mean(x):.1f} ± {np.std(x):.1f}"
-        lines.append(f"| {env_name} | {data.num_episodes} | {len(data.rewards):,} | {r.min():.1f} / {r.mean():.1f} / "
+        rows.append(f"| {env_name} | {data.num_episodes} | {len(data.rewards):,} | {r.min():.1f} / {r.mean():.1f} / "
                      f"{r.max():.1f} | {fmt(random_scores)} | {fmt(all_scores)} (BC MSE {all_mse:.3f}) | "
                      f"{fmt(paper_scores)} (BC MSE {paper_mse:.3f}) | {fmt(expert_scores)} (snapshot at "
                      f"{int(best_step) if best_step else '-'} steps) |")
         histogram(os.path.join(RESULTS, f"demo_returns_{env_name}.png"), env_name, data, float(np.mean(random_scores)),
                   float(np.nanmean(expert_scores)))
-        print(lines[-1], flush=True)
-    lines += ["", "Histograms: " + ", ".join(f"demo_returns_{demo_io.load(p).metadata['env']}.png" for p in paths), ""]
-    with open(os.path.join(RESULTS, "demo_quality.md"), "w") as f:
+        print(rows[-1], flush=True)
+    commands = {**kept_commands, **{demo_io.load(p).metadata["env"]: command for p in paths}}
+    all_rows = {**kept_rows, **{row.split("|")[1].strip(): row for row in rows}}
+    envs_done = sorted(all_rows)
+    lines = ["# Demonstration quality", "", "Each env's row comes from this command:", ""]
+    lines += [f"- {env}: {commands.get(env, '(command not recorded)')}" for env in envs_done]
+    lines += ["", f"Evaluation: deterministic, {episodes} episodes of up to the dataset's episode length. BC generators: "
+                  f"{bc_steps:,} steps, batch 640, Adam 1e-4, 256-512-256 tanh MLP.", "",
+              "| env | trajectories | transitions | demo return min / mean / max | random policy | "
+              "BC on all demos | BC, paper input (10 random traj., 640 transitions) | best expert snapshot |",
+              "|---|---|---|---|---|---|---|---|", *[all_rows[e] for e in envs_done],
+              "", "Histograms: " + ", ".join(f"demo_returns_{e}.png" for e in envs_done), ""]
+    with open(os.path.join(RESULTS, "demo_quality.md") + ".tmp", "w") as f:
         f.write("\n".join(lines))
+    os.replace(os.path.join(RESULTS, "demo_quality.md") + ".tmp", os.path.join(RESULTS, "demo_quality.md"))
+
+
+def previous_rows(replaced: set) -> tuple[dict, dict]:
+    """The table rows and commands of the existing report, for envs not scored again now."""
+    path = os.path.join(RESULTS, "demo_quality.md")
+    if not os.path.exists(path):
+        return {}, {}
+    rows, commands = {}, {}
+    for line in open(path):
+        cells = line.split("|")
+        if line.startswith("| ") and len(cells) > 2 and cells[1].strip() not in ("env", *replaced) \
+                and not set(cells[1].strip()) <= {"-"}:
+            rows[cells[1].strip()] = line.rstrip("\n")
+        elif line.startswith("- ") and "python experiments/demo_quality.py" in line:
+            text = line[2:].rstrip("\n")
+            if text.startswith("`"):  # the older format: "- `python ... <env>.npz ...`; machine ..."
+                env, command = os.path.basename(text.split(".npz")[0]), text
+            else:
+                env, command = text.split(": ", 1)
+            if env not in replaced:
+                commands[env] = command
+    return rows, commands
 
 
 if __name__ == "__main__":
