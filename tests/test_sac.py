@@ -246,3 +246,18 @@ def test_rlpd_learns_values_and_action_on_probes_with_half_demo_batches():
     np.testing.assert_allclose(critic_argmax(trainer), ActionReward.best, atol=0.05)
     np.testing.assert_allclose(deterministic_action(trainer), ActionReward.best, atol=0.15)
     assert np.all(trainer.eval_returns(5) > 0.97)
+
+
+def test_rlpd_switches_work_for_td3_on_a_probe():
+    # LayerNorm critics, an ensemble of 4 with a random pair in the target, and exact half-demo
+    # batches, under the TD3 learner (DDPGfD's replay): Q still converges to 1 for every action
+    config, hparams = small(*PROBE, "method=ddpgfd", "critic_ensemble=4", "critic_target_subset=2",
+                            "critic_layernorm=true", "demo_sampling=exact", "demo_ratio=0.5",
+                            "replay_demo_transitions=200")
+    trainer = Trainer.build(config, hparams, env=ConstantReward(), demos=random_action_demos(ConstantReward(), 200))
+    for i in range(2):
+        trainer.run_chunk(i)
+    critic = jax.tree.map(lambda x: x[0], trainer.state.critic)
+    q = np.asarray(trainer.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
+    assert q.shape == (4, 3)
+    np.testing.assert_allclose(q, np.ones_like(q), atol=0.05)
