@@ -133,11 +133,7 @@ def previous_rows(replaced: set) -> tuple[dict, dict]:
                 and not set(cells[1].strip()) <= {"-"}:
             rows[cells[1].strip()] = line.rstrip("\n")
         elif line.startswith("- ") and "python experiments/demo_quality.py" in line:
-            text = line[2:].rstrip("\n")
-            if text.startswith("`"):  # the older format: "- `python ... <env>.npz ...`; machine ..."
-                env, command = os.path.basename(text.split(".npz")[0]), text
-            else:
-                env, command = text.split(": ", 1)
+            env, command = line[2:].rstrip("\n").split(": ", 1)
             if env not in replaced:
                 commands[env] = command
     return rows, commands

@@ -160,11 +160,6 @@ PRESETS["rlpd"] = RLPD
 # NOT the published configuration: 2 critics (both in the target) and UTD 2, so it fits a laptop CPU.
 PRESETS["rlpd_cpu"] = {**RLPD, "critic_ensemble": 2, "critic_target_subset": 2, "updates_per_step": 2,
                        "policy_delay": 2, "buffer_size": 300_000}
-for _preset in PRESETS.values():
-    _preset.setdefault("ibrl", "none")
-    for _switch, _default in (("learner", "td3"), ("critic_ensemble", 2), ("critic_target_subset", 2),
-                              ("critic_layernorm", False), ("demo_sampling", "bernoulli")):
-        _preset.setdefault(_switch, _default)
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}

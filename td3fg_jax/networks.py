@@ -6,9 +6,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-MATMUL_DTYPES = ("float32", "bfloat16")
-
-
 def _bf16_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kwargs):
     """bf16 operands, f32 accumulation and f32 result: only the matmul's inputs are rounded."""
     return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dimension_numbers,
@@ -23,6 +20,17 @@ def dense(features: int, matmul_dtype: str = "float32", **kwargs) -> nn.Dense:
     return nn.Dense(features, **kwargs)
 
 
+def hidden_layers(x, hidden: Sequence[int], activation, matmul_dtype: str, layernorm: bool = False):
+    """The MLP trunk every network shares: Dense (-> LayerNorm) -> activation per hidden width.
+    Called inside a module's compact method, so its layers are that module's (Dense_0, ...)."""
+    for width in hidden:
+        x = dense(width, matmul_dtype)(x)
+        if layernorm:
+            x = nn.LayerNorm()(x)
+        x = activation(x)
+    return x
+
+
 class Actor(nn.Module):
     """Deterministic policy in [-1, 1]^A; also used for the BC generator."""
 
@@ -32,9 +40,7 @@ class Actor(nn.Module):
 
     @nn.compact
     def __call__(self, obs):
-        x = obs
-        for width in self.hidden:
-            x = nn.tanh(dense(width, self.matmul_dtype)(x))
+        x = hidden_layers(obs, self.hidden, nn.tanh, self.matmul_dtype)
         return nn.tanh(dense(self.action_size, self.matmul_dtype)(x))
 
 
@@ -47,12 +53,8 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, obs, action):
-        x = jnp.concatenate([obs, action], axis=-1)
-        for width in self.hidden:
-            x = dense(width, self.matmul_dtype)(x)
-            if self.layernorm:
-                x = nn.LayerNorm()(x)
-            x = nn.relu(x)
+        x = hidden_layers(jnp.concatenate([obs, action], axis=-1), self.hidden, nn.relu, self.matmul_dtype,
+                          self.layernorm)
         return dense(1, self.matmul_dtype)(x)[..., 0]
 
 
@@ -71,9 +73,6 @@ class CriticEnsemble(nn.Module):
         return members(self.hidden, self.layernorm, self.matmul_dtype)(obs, action)
 
 
-TwinCritic = CriticEnsemble  # the default size is TD3's two
-
-
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # RLPD's (and SAC's usual) bounds on the Gaussian's log std
 
 
@@ -86,9 +85,7 @@ class GaussianActor(nn.Module):
 
     @nn.compact
     def __call__(self, obs):
-        x = obs
-        for width in self.hidden:
-            x = nn.relu(dense(width, self.matmul_dtype)(x))
+        x = hidden_layers(obs, self.hidden, nn.relu, self.matmul_dtype)
         mean = dense(self.action_size, self.matmul_dtype, name="mean")(x)
         log_std = jnp.clip(dense(self.action_size, self.matmul_dtype, name="log_std")(x), LOG_STD_MIN, LOG_STD_MAX)
         return mean, log_std
