@@ -60,24 +60,42 @@ def read_meta(directory: str, step: int) -> dict:
             raise CheckpointError(f"checkpoint {directory}/{step} is unreadable: {err}") from None
 
 
-def restore(directory: str, step: int, like):
-    """Restore into the structure, shapes and dtypes of `like` (a state built from the same config)."""
+# Leaves a newer version may add to a state: hyperparameters that an older checkpoint cannot hold.
+# They take the running config's values on restore, so runs written before a learner gained new
+# hyperparameters (e.g. the SAC temperature settings) still resume. Nothing else may be missing.
+UPGRADABLE_PREFIX = ".hparams."
+
+
+def restore(directory: str, step: int, like, log=None):
+    """Restore into the structure, shapes and dtypes of `like` (a state built from the same config).
+
+    Leaves are matched by path. A stored layout that lacks only hyperparameter leaves is
+    upgraded: those take their values from `like` and are reported through `log`.
+    """
     meta = read_meta(directory, step)
     expected = layout(like)
-    if meta.get("layout") != expected:
-        stored = meta.get("layout") or []
-        diff = [row for row in stored if row not in expected][:3] + [row for row in expected if row not in stored][:3]
+    stored_rows = meta.get("layout") or []
+    missing = [row for row in expected if row not in stored_rows]
+    extra = [row for row in stored_rows if row not in expected]
+    if extra or any(not row.startswith(UPGRADABLE_PREFIX) for row in missing):
+        diff = extra[:3] + missing[:3]
         raise CheckpointError(f"checkpoint {directory}/{step} does not fit this configuration "
                               f"(first differences: {diff}). Use the config it was written with, or a new run_dir.")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _stored_leaves(like))
+    if missing and log is not None:
+        log(f"[checkpoint] {directory}/{step} predates {len(missing)} hyperparameter(s); "
+            f"using this config's values: {', '.join(row.split(' ')[0] for row in missing)}")
+    leaves, treedef = jax.tree.flatten(like)
+    stored_key = {row: f"leaf_{i:05d}" for i, row in enumerate(stored_rows)}
+    wanted = {stored_key[row]: leaf for row, leaf in zip(expected, leaves)
+              if row in stored_key and np.size(leaf) > 0}
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, wanted)
     with _manager(directory) as manager:
         try:
             restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
         except Exception as err:
             raise CheckpointError(f"checkpoint {directory}/{step} could not be restored: {err}") from None
     stored = restored["state"]
-    leaves, treedef = jax.tree.flatten(like)
-    filled = [stored.get(f"leaf_{i:05d}", leaf) for i, leaf in enumerate(leaves)]
+    filled = [stored.get(stored_key.get(row, ""), leaf) for row, leaf in zip(expected, leaves)]
     return jax.tree.unflatten(treedef, filled), meta
 
 

@@ -579,7 +579,7 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         return [], 0
-    trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state)
+    trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state, log)
     log(f"[run] restored checkpoint at env step {step:,}")
     return read_history(folders, len(trainer.rows), step), step // trainer.config.eval_every
 

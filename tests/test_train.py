@@ -189,6 +189,31 @@ def test_incompatible_checkpoint_is_refused(tmp_path):
         checkpoint.restore(str(tmp_path / "checkpoints"), 200, like)
 
 
+def test_checkpoint_without_newer_hyperparameters_resumes_with_config_values(tmp_path):
+    """A checkpoint from before the SAC hyperparameters existed still restores, and nothing else may be missing."""
+    import dataclasses
+
+    config, hparams = small("seeds=2")
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)
+    newer = ("init_temperature", "temperature_lr", "target_entropy_per_dim")
+    kept = [f.name for f in dataclasses.fields(trainer.state.hparams) if f.name not in newer]
+    OldHparams = jax.tree_util.register_dataclass(dataclasses.make_dataclass("OldHparams", kept, frozen=True),
+                                                  data_fields=kept, meta_fields=[])
+    old_state = trainer.state.replace(hparams=OldHparams(**{k: getattr(trainer.state.hparams, k) for k in kept}))
+    checkpoint.save(str(tmp_path), 200, old_state, {})
+    saved = jax.tree.map(np.array, trainer.state)  # the chunk donates its input
+    trainer.run_chunk(1)  # restoring into a later state must bring back the saved values
+    messages = []
+    restored, _ = checkpoint.restore(str(tmp_path), 200, trainer.state, messages.append)
+    assert same(restored, saved) and not same(restored, trainer.state)
+    assert len(messages) == 1 and all(name in messages[0] for name in newer)
+    broken = saved.replace(actor_target=None)  # a missing network is not upgradable
+    checkpoint.save(str(tmp_path), 400, broken, {})
+    with pytest.raises(checkpoint.CheckpointError, match="does not fit"):
+        checkpoint.restore(str(tmp_path), 400, trainer.state)
+
+
 def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
     config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "critic_lr=1e30", "actor_lr=1e30")
     with pytest.raises(train.TrainingDiverged, match="last checkpoint"):
