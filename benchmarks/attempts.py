@@ -91,6 +91,54 @@ def donation(repeats: int) -> dict:
     return results
 
 
+def cond_run_if(predicate, step, state):
+    """agent.run_if as it was before attempt 8: a lax.cond whose operand is the whole state."""
+    def skip(state):
+        zeros = jax.eval_shape(lambda: step(state)[1])
+        return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
+
+    return jax.lax.cond(predicate, step, skip, state)
+
+
+def traced_with_cond(fn, *args):
+    """Trace and compile `fn` (a jitted function) with agent.run_if swapped for the lax.cond version."""
+    loop_run_if = agent.run_if
+    agent.run_if = cond_run_if
+    try:
+        return jax.block_until_ready(fn(*args))
+    finally:
+        agent.run_if = loop_run_if
+
+
+def branch_structure(repeats: int, steps: int = 200) -> dict:
+    """Attempt 8: the warm-up and policy-delay branches as lax.cond against 0/1-trip loops, on an ant
+    training chunk (TD3, 256-512-256, batch 256, 1 env, 1 update per env step), timed alternately."""
+    from td3fg_jax import config as C
+
+    config, hparams = C.resolve(C.parse_overrides([
+        "env=ant", "method=td3", "actor_hidden=256,512,256", "critic_hidden=256,512,256", f"eval_every={steps}",
+        f"warmup_steps={steps}", "total_steps=1000000", "quiet=true"]))
+    trainers = {"lax.cond": train.Trainer.build(config, hparams, log=lambda m: None),
+                "0/1-trip loop": train.Trainer.build(config, hparams, log=lambda m: None)}
+    traced_with_cond(trainers["lax.cond"].run_chunk, 0)
+    trainers["0/1-trip loop"].run_chunk(0)
+    times = {name: [] for name in trainers}
+    for i in range(1, repeats + 2):
+        for name, trainer in trainers.items():
+            start = time.perf_counter()
+            jax.block_until_ready(trainer.run_chunk(i))
+            jax.block_until_ready(trainer.state)
+            if i > 1:  # chunk 1 is the first with updates: a warm-up call
+                times[name].append(time.perf_counter() - start)
+    chunk = {name: {"median": steps / float(np.median(t)), "low": steps / max(t), "high": steps / min(t)}
+             for name, t in times.items()}
+    many, state, _ = bench.make_update_loop(HIDDEN, BATCH, UPDATES)
+    many_cond, state_cond, _ = bench.make_update_loop(HIDDEN, BATCH, UPDATES)
+    traced_with_cond(many_cond, state_cond)
+    update = alternate({"lax.cond": (many_cond, state_cond), "0/1-trip loop": (many, state)}, repeats)
+    return {"chunk": chunk, "update": update}
+
+
 FLAG_SCRIPT = """
 import json, sys
 sys.path.insert(0, {here!r}); sys.path.insert(0, {root!r})
@@ -142,6 +190,8 @@ def main(argv):
     donate = donation(repeats)
     print(donate, flush=True)
     flags = xla_flags(repeats)
+    branches = branch_structure(repeats)
+    print(branches, flush=True)
     lines = ["# Optimisation attempts: measurements", "",
              f"Command: `python benchmarks/attempts.py`. Machine: {info['cpu']}, {info['cores']} cores, jax "
              f"{info['jax']}, device {info['device']}, {info['date']}. Discussion: `NOTES.md`.", "",
@@ -167,6 +217,15 @@ def main(argv):
     for name, f in flags.items():
         lines.append(f"| `{name}` | " + (f"{f['median']:.1f} [{f['low']:.1f}-{f['high']:.1f}] |" if "median" in f
                                          else f"failed: {f['error']} |"))
+    lines += ["", "## Branches: lax.cond against 0/1-trip loops (attempt 8), timed alternately in one process", "",
+              "The warm-up branch (skip the updates) and the policy-delay branch (skip the actor step), both "
+              "written with `agent.run_if`. `lax.cond` is the version before attempt 8.", "",
+              "| branch as | ant training chunk, TD3, env-steps/s | update loop alone (halfcheetah dims), updates/s |",
+              "|---|---|---|"]
+    for name in branches["chunk"]:
+        c, u = branches["chunk"][name], branches["update"][name]
+        lines.append(f"| {name} | {c['median']:.1f} [{c['low']:.1f}-{c['high']:.1f}] | "
+                     f"{u['median']:.1f} [{u['low']:.1f}-{u['high']:.1f}] |")
     with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines) + "\n")
     os.replace(out + ".tmp", out)

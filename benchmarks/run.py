@@ -222,12 +222,12 @@ def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6
 # ---- 3. end-to-end training throughput, 4. compile time
 
 
-def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256)):
+def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256), seed_group: int = -1):
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-        f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true"]))
+        f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"]))
     demos = synthetic_demos(env_name)
     trainer = train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
     median, spread = _chunk_timing(trainer, repeats)
@@ -341,10 +341,14 @@ def main(argv):
         results["updates"][key] = update_throughput(hidden, 256 if not quick else 32, 10 if quick else 200, repeats)
         results["ceiling"][key] = matmul_ceiling(hidden, 256 if not quick else 32, repeats)
         print(key, results["updates"][key], flush=True)
-    for seeds in ([1, 2] if quick else [1, 4, 8]):
-        results["end_to_end"][seeds] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 100, 2 if quick else 3,
-                                                  hidden=(32, 32) if quick else (256, 512, 256))
-        print("e2e", seeds, results["end_to_end"][seeds], flush=True)
+    # seed_group -1 is the default (auto: one seed at a time inside the program on a CPU); 0 puts all
+    # seeds in one vmap, what a GPU wants
+    for seeds, group in ([(1, -1), (2, -1), (2, 0)] if quick else [(1, -1), (4, -1), (8, -1), (8, 0)]):
+        key = f"{seeds}/{group}"
+        results["end_to_end"][key] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 100,
+                                                2 if quick else 3, hidden=(32, 32) if quick else (256, 512, 256),
+                                                seed_group=group)
+        print("e2e", key, results["end_to_end"][key], flush=True)
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
                                     quick)
     if not quick:
@@ -379,9 +383,16 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
                                                              for k, c in r["ceiling"].items()}), "",
               f"## End-to-end training ({'pointmass' if quick else 'ant, mjx'}, TD3fG, 1 env per seed, "
               f"1 update per env step)", "",
-              "| vmapped seeds | env-steps/s, all seeds | per seed |", "|---|---|---|"]
-    for seeds, (rate, (low, high)) in r["end_to_end"].items():
-        lines.append(f"| {seeds} | {rate:,.1f} [{low:,.1f}-{high:,.1f}] | {rate / int(seeds):,.1f} |")
+              "`seed_group=-1` is the default: on one CPU device it runs the seeds one at a time inside the "
+              "compiled program (`lax.map`). `seed_group=0` vmaps all seeds together. The last column is the "
+              "cost of the seeds in one program against that many separate single-seed runs (the 1-seed row).",
+              "", "| seeds in one program | seed_group | env-steps/s, all seeds | per seed | cost / separate runs |",
+              "|---|---|---|---|---|"]
+    single = next(rate for key, (rate, _) in r["end_to_end"].items() if key.startswith("1/"))
+    for key, (rate, (low, high)) in r["end_to_end"].items():
+        seeds, group = key.split("/")
+        lines.append(f"| {seeds} | {group} | {rate:,.1f} [{low:,.1f}-{high:,.1f}] | {rate / int(seeds):,.1f} | "
+                     f"{single / rate:.2f} |")
     if r["compile"]:
         lines += ["", "## Compile time of one training chunk (ant, td3, 256-512-256)", "",
                   "| cache | seconds |", "|---|---|"]

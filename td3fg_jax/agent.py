@@ -152,16 +152,24 @@ def update(config: Config, nets: Networks, state: TrainState, key, update_index)
     return td3_update(config, nets, state, key, update_index)
 
 
+def run_if(predicate, step, state):
+    """`step(state) -> (state, metrics)` when `predicate`, else `(state, zeros like its metrics)`.
+
+    A while loop of 0 or 1 trips rather than `lax.cond`, whose operand would be the whole state
+    (networks, optimiser moments, replay buffer): on XLA:CPU the cond version made a training
+    chunk about 5% slower (benchmarks/NOTES.md, attempt 8), as the loop updates its carry in
+    place. With an unbatched predicate it stays a real branch under vmap, so skipped steps cost
+    nothing.
+    """
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(step, state)[1])
+    return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32), lambda _, carry: step(carry[0]), (state, zeros))
+
+
 def _delayed(config: Config, update_index, step, state):
     """Run `step` when (update_index + 1) % policy_delay == 0; otherwise zeros of its metrics.
-    `update_index` must not be batched over seeds (train.py derives it from the chunk clock), so
-    this is a real `lax.cond` even under vmap, and skipped steps cost nothing."""
-    def skip(state):
-        zeros = jax.eval_shape(lambda: step(state)[1])
-        return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
-
+    `update_index` must not be batched over seeds (train.py derives it from the chunk clock)."""
     do_step = (jnp.asarray(update_index) + 1) % config.policy_delay == 0
-    state, metrics = jax.lax.cond(do_step, step, skip, state)
+    state, metrics = run_if(do_step, step, state)
     return state, {**metrics, "actor_updated": do_step.astype(jnp.float32)}
 
 
@@ -169,7 +177,7 @@ def td3_update(config: Config, nets: Networks, state: TrainState, key, update_in
     """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0.
 
     `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
-    so the delay is a real `lax.cond` even under vmap, and skipped actor steps cost nothing.
+    so the delay stays a real branch under vmap, and skipped actor steps cost nothing.
     """
     hp = state.hparams
     sample_key, smoothing_key = jax.random.split(key)

@@ -29,8 +29,9 @@ def init(key, hidden, obs_size, action_size) -> BCState:
                    steps=jnp.zeros((), jnp.int32))
 
 
-def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int):
-    """jit(vmap over seeds(scan of `steps` minibatch updates))."""
+def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int, seed_group: int = 0):
+    """jit(vmap over seeds(scan of `steps` minibatch updates)); seed_group = k > 0 vmaps k seeds at a
+    time, the groups one after another (as the training chunk, train.seed_group_size)."""
     apply = networks.actor_apply(hidden, action_size)
 
     def one_seed(state: BCState, obs, actions, count, learning_rate, weight_decay):
@@ -47,7 +48,10 @@ def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int):
         state, losses_ = jax.lax.scan(minibatch_step, state, None, length=steps)
         return state, jnp.mean(losses_)
 
-    return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, 0, 0, 0, 0)), donate_argnums=(0,))
+    if seed_group == 0:
+        return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, 0, 0, 0, 0)), donate_argnums=(0,))
+    return jax.jit(lambda *rows: jax.lax.map(lambda row: one_seed(*row), rows, batch_size=seed_group),
+                   donate_argnums=(0,))
 
 
 def evaluate_mse(params_batched, hidden, action_size, obs, actions, count):

@@ -71,8 +71,23 @@ def row_sharding(count: int):
 # The compiled parts
 
 
-def make_chunk(config: Config, env, nets: agent.Networks):
-    """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds."""
+def seed_group_size(config: Config, sharding) -> int:
+    """Rows per vmap group (0 = all): config.seed_group, with auto (-1) resolved for this machine."""
+    if not isinstance(sharding, jax.sharding.SingleDeviceSharding):
+        if config.seed_group > 0:
+            raise ConfigError(f"seed_group={config.seed_group} needs the rows on one device; with the rows sharded "
+                              "over several devices use seed_group=0 (or -1)")
+        return 0
+    if config.seed_group == -1:
+        return 1 if next(iter(sharding.device_set)).platform == "cpu" else 0
+    return config.seed_group
+
+
+def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
+    """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds.
+
+    With seed_group = k > 0 the rows run k at a time (lax.map): on a CPU a wide vmap costs more per
+    seed than the seeds one after another, because its working set outgrows the caches."""
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_step * num_envs
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
@@ -83,7 +98,7 @@ def make_chunk(config: Config, env, nets: agent.Networks):
         hp = state.hparams
 
         def iteration(state: agent.TrainState, i):
-            global_iter = chunk_index * iters + i  # not batched over seeds: the conds stay conds
+            global_iter = chunk_index * iters + i  # not batched over seeds: the branches stay branches
             warm = global_iter < warmup_iters
             key, action_key, ou_key, update_key = jax.random.split(state.key, 4)
             weights = schedules.weights_at(state.env_steps, hp)
@@ -118,11 +133,7 @@ def make_chunk(config: Config, env, nets: agent.Networks):
                            else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
                 return state, summary
 
-            def skip_updates(state):
-                shapes = jax.eval_shape(run_updates, state)[1]
-                return state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
-            state, update_summary = jax.lax.cond(warm, skip_updates, run_updates, state)
+            state, update_summary = agent.run_if(jnp.logical_not(warm), run_updates, state)
             finite = jnp.all(jnp.isfinite(result.reward)) & jnp.all(jnp.isfinite(result.next_obs))
             step_record = {"updates": update_summary,
                            "episode_return_sum": jnp.sum(jnp.where(episode_over, episode_return, 0.0)),
@@ -148,7 +159,10 @@ def make_chunk(config: Config, env, nets: agent.Networks):
                                                               )).astype(jnp.float32)
         return state, metrics
 
-    return jax.jit(jax.vmap(one_seed, in_axes=(0, None)), donate_argnums=(0,))
+    if seed_group == 0:
+        return jax.jit(jax.vmap(one_seed, in_axes=(0, None)), donate_argnums=(0,))
+    return jax.jit(lambda states, chunk_index: jax.lax.map(lambda s: one_seed(s, chunk_index), states,
+                                                           batch_size=seed_group), donate_argnums=(0,))
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):
@@ -228,7 +242,7 @@ def pretrain_generators(config: Config, rows: Rows, env, demos, keys, log=print)
     obs, actions, counts = generator_datasets(config, demos, rows.seeds)
     states = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size, env.action_size))(keys)
     train_chunk = bc.make_train_chunk(config.generator_hidden, env.action_size, config.bc_batch_size,
-                                      config.bc_chunk)
+                                      config.bc_chunk, seed_group_size(config, row_sharding(len(rows))))
     hp = rows.stacked_hparams()
     rate, decay = jnp.asarray(hp.bc_lr), jnp.asarray(hp.weight_decay)
     start = time.time()
@@ -322,9 +336,11 @@ class Trainer:
         state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
         # Commit (sharded over the local devices), as a restored checkpoint is: committed and
         # uncommitted inputs compile separately.
-        state = place_rows(state, row_sharding(len(rows)))
+        sharding = row_sharding(len(rows))
+        state = place_rows(state, sharding)
         return cls(config=config, rows=rows, env=env, nets=nets, state=state,
-                   chunk=make_chunk(config, env, nets), evaluate=make_evaluate(config, env, nets),
+                   chunk=make_chunk(config, env, nets, seed_group_size(config, sharding)),
+                   evaluate=make_evaluate(config, env, nets),
                    generator_info=info)
 
     def run_chunk(self, chunk_index: int):

@@ -52,12 +52,19 @@ def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
     assert not np.array_equal(a.eval_returns(0)[0], a.eval_returns(0)[1])
 
 
-def test_vmapped_seed_equals_single_run(pointmass_demos):
-    config, hparams = small("seeds=3", "method=td3fg_noise", f"demos={pointmass_demos}")
+@pytest.mark.parametrize("seed_group", [0, 1])
+def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
+    """All three seeds in one vmap (0) match a single run to float tolerance; seeds run one at a time
+    inside the program (1, the CPU default) match it bitwise."""
+    common = ["method=td3fg_noise", f"demos={pointmass_demos}", f"seed_group={seed_group}"]
+    config, hparams = small("seeds=3", *common)
     batched = run_chunks(config, hparams, 2)
-    config_single, _ = small("seeds=1", "seed=2", "method=td3fg_noise", f"demos={pointmass_demos}")
+    config_single, _ = small("seeds=1", "seed=2", *common)
     single = run_chunks(config_single, hparams, 2)
-    for x, y in zip(leaves(seed_slice(batched.state, 2)), leaves(seed_slice(single.state, 0))):
+    pairs = list(zip(leaves(seed_slice(batched.state, 2)), leaves(seed_slice(single.state, 0))))
+    if seed_group == 1:
+        assert all(np.array_equal(x, y) for x, y in pairs)
+    for x, y in pairs:
         np.testing.assert_allclose(x, y, rtol=2e-5, atol=2e-6)
     np.testing.assert_allclose(batched.eval_returns(1)[2], single.eval_returns(1)[0], rtol=1e-4)
 
