@@ -165,6 +165,23 @@ def run_if(predicate, step, state):
     return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32), lambda _, carry: step(carry[0]), (state, zeros))
 
 
+def map_in_groups(fn, rows, group: int):
+    """vmap(fn)(rows), computed `group` rows at a time, the groups one after another (a scan).
+
+    What lax.map(batch_size=group) does, but it also takes the zero-size arrays in MJX states,
+    on which lax.map's reshape divides by zero."""
+    count = jax.tree.leaves(rows)[0].shape[0]
+    whole = count - count % group
+    outputs = []
+    if whole:
+        grouped = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), rows)
+        _, ys = jax.lax.scan(lambda _, xs: (None, jax.vmap(fn)(xs)), None, grouped)
+        outputs.append(jax.tree.map(lambda y: y.reshape((whole,) + y.shape[2:]), ys))
+    if whole < count:
+        outputs.append(jax.vmap(fn)(jax.tree.map(lambda x: x[whole:], rows)))
+    return outputs[0] if len(outputs) == 1 else jax.tree.map(lambda *ys: jnp.concatenate(ys), *outputs)
+
+
 def _delayed(config: Config, update_index, step, state):
     """Run `step` when (update_index + 1) % policy_delay == 0; otherwise zeros of its metrics.
     `update_index` must not be batched over seeds (train.py derives it from the chunk clock)."""

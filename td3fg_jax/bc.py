@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import optax
 
 from td3fg_jax import losses, networks
+from td3fg_jax import agent
 from td3fg_jax.agent import make_optimizer
 
 
@@ -50,8 +51,7 @@ def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int, seed
 
     if seed_group == 0:
         return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, 0, 0, 0, 0)), donate_argnums=(0,))
-    return jax.jit(lambda *rows: jax.lax.map(lambda row: one_seed(*row), rows, batch_size=seed_group),
-                   donate_argnums=(0,))
+    return jax.jit(lambda *rows: agent.map_in_groups(lambda row: one_seed(*row), rows, seed_group), donate_argnums=(0,))
 
 
 def evaluate_mse(params_batched, hidden, action_size, obs, actions, count):

@@ -161,8 +161,8 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
 
     if seed_group == 0:
         return jax.jit(jax.vmap(one_seed, in_axes=(0, None)), donate_argnums=(0,))
-    return jax.jit(lambda states, chunk_index: jax.lax.map(lambda s: one_seed(s, chunk_index), states,
-                                                           batch_size=seed_group), donate_argnums=(0,))
+    return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states, seed_group),
+                   donate_argnums=(0,))
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):

@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from probes import small
 from td3fg_jax import agent, buffer, envs, networks
@@ -78,3 +79,15 @@ def test_ibrl_acting_picks_the_higher_q_proposal():
     # evaluation is the same hard choice, without noise, one observation at a time
     greedy = jax.vmap(lambda o: agent.greedy_action(config, nets, state.actor, state.critic, state.generator, o))(obs)
     np.testing.assert_allclose(greedy, chosen, rtol=1e-6)
+
+
+@pytest.mark.parametrize("group", [1, 2, 3])
+def test_map_in_groups_equals_vmap_with_remainder_and_zero_size_leaves(group):
+    """Seeds run in groups must give vmap's answer; MJX states carry zero-size arrays (lax.map's
+    own grouping divides by zero on them), and 5 rows leave a remainder for groups of 2 and 3."""
+    rows = {"x": jnp.arange(5.0 * 3).reshape(5, 3), "empty": jnp.zeros((5, 0, 2)), "n": jnp.arange(5)}
+    fn = lambda r: {"y": jnp.sum(r["x"] ** 2) + r["n"], "empty": r["empty"] * 2.0}
+    got = agent.map_in_groups(fn, rows, group)
+    want = jax.vmap(fn)(rows)
+    np.testing.assert_array_equal(got["y"], want["y"])
+    assert got["empty"].shape == (5, 0, 2)
