@@ -222,7 +222,7 @@ def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6
 # ---- 3. end-to-end training throughput, 4. compile time
 
 
-def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256), seed_group: int = -1):
+def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256), seed_group: int = 0):
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
@@ -341,9 +341,8 @@ def main(argv):
         results["updates"][key] = update_throughput(hidden, 256 if not quick else 32, 10 if quick else 200, repeats)
         results["ceiling"][key] = matmul_ceiling(hidden, 256 if not quick else 32, repeats)
         print(key, results["updates"][key], flush=True)
-    # seed_group -1 is the default (auto: one seed at a time inside the program on a CPU); 0 puts all
-    # seeds in one vmap, what a GPU wants
-    for seeds, group in ([(1, -1), (2, -1), (2, 0)] if quick else [(1, -1), (4, -1), (8, -1), (8, 0)]):
+    # seed_group 0 (the default) vmaps all seeds together; 1 runs them one at a time inside the program
+    for seeds, group in ([(1, 0), (2, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)]):
         key = f"{seeds}/{group}"
         results["end_to_end"][key] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 100,
                                                 2 if quick else 3, hidden=(32, 32) if quick else (256, 512, 256),
@@ -383,9 +382,9 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
                                                              for k, c in r["ceiling"].items()}), "",
               f"## End-to-end training ({'pointmass' if quick else 'ant, mjx'}, TD3fG, 1 env per seed, "
               f"1 update per env step)", "",
-              "`seed_group=-1` is the default: on one CPU device it runs the seeds one at a time inside the "
-              "compiled program (`lax.map`). `seed_group=0` vmaps all seeds together. The last column is the "
-              "cost of the seeds in one program against that many separate single-seed runs (the 1-seed row).",
+              "`seed_group=0`, the default, vmaps all seeds together; `seed_group=1` runs them one at a time "
+              "inside the compiled program. The last column is the cost of the seeds in one program against "
+              "that many separate single-seed runs (the 1-seed row).",
               "", "| seeds in one program | seed_group | env-steps/s, all seeds | per seed | cost / separate runs |",
               "|---|---|---|---|---|"]
     single = next(rate for key, (rate, _) in r["end_to_end"].items() if key.startswith("1/"))

@@ -75,9 +75,9 @@ class Config:
     # Training loop
     seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
     seeds: int = _field(1, "independent seeds, run in one compiled program (vmapped; see seed_group)")
-    seed_group: int = _field(-1, "seeds (sweep rows) vmapped together; the groups run one after another inside the "
-                                 "same compiled program (lax.map). 0 = all in one vmap; -1 = auto: 1 on a single CPU "
-                                 "device, where wide vmaps cost more per seed (benchmarks/RESULTS.md), else 0")
+    seed_group: int = _field(0, "seeds (sweep rows) vmapped together. 0 = all in one vmap (the fastest end to end, on "
+                                "this CPU too: benchmarks/RESULTS.md); k > 0 = groups of k, run one after another "
+                                "inside the same compiled program; 1 makes each seed bitwise equal to a single run")
     num_envs: int = _field(1, "parallel environments per seed")
     total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
@@ -299,8 +299,8 @@ def validate(config: Config, hparams: Hparams) -> None:
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
                 "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
                 "bc_chunk", "critic_ensemble")
-    if config.seed_group < -1:
-        problems.append(f"seed_group={config.seed_group} must be -1 (auto), 0 (all vmapped) or a group size")
+    if config.seed_group < 0:
+        problems.append(f"seed_group={config.seed_group} must be 0 (all vmapped) or a group size")
     for name in positive:
         if getattr(config, name) <= 0:
             problems.append(f"{name} must be positive, got {getattr(config, name)}")

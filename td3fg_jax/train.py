@@ -72,22 +72,19 @@ def row_sharding(count: int):
 
 
 def seed_group_size(config: Config, sharding) -> int:
-    """Rows per vmap group (0 = all): config.seed_group, with auto (-1) resolved for this machine."""
-    if not isinstance(sharding, jax.sharding.SingleDeviceSharding):
-        if config.seed_group > 0:
-            raise ConfigError(f"seed_group={config.seed_group} needs the rows on one device; with the rows sharded "
-                              "over several devices use seed_group=0 (or -1)")
-        return 0
-    if config.seed_group == -1:
-        return 1 if next(iter(sharding.device_set)).platform == "cpu" else 0
+    """Rows per vmap group (0 = all), checked against where the rows live."""
+    if config.seed_group > 0 and not isinstance(sharding, jax.sharding.SingleDeviceSharding):
+        raise ConfigError(f"seed_group={config.seed_group} needs the rows on one device; with the rows sharded "
+                          "over several devices use seed_group=0")
     return config.seed_group
 
 
 def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
     """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds.
 
-    With seed_group = k > 0 the rows run k at a time (lax.map): on a CPU a wide vmap costs more per
-    seed than the seeds one after another, because its working set outgrows the caches."""
+    With seed_group = k > 0 the rows run k at a time, one group after another. A wide vmap's
+    updates cost more per seed on a CPU (its working set outgrows the caches), but it shares the
+    physics and the per-step overheads, and end to end it wins (benchmarks/RESULTS.md)."""
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_step * num_envs
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
