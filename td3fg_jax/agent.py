@@ -156,10 +156,9 @@ def run_if(predicate, step, state):
     """`step(state) -> (state, metrics)` when `predicate`, else `(state, zeros like its metrics)`.
 
     A while loop of 0 or 1 trips rather than `lax.cond`, whose operand would be the whole state
-    (networks, optimiser moments, replay buffer): on XLA:CPU the cond version made a training
-    chunk about 5% slower (benchmarks/NOTES.md, attempt 8), as the loop updates its carry in
-    place. With an unbatched predicate it stays a real branch under vmap, so skipped steps cost
-    nothing.
+    (networks, optimiser moments, replay buffer) and which XLA:CPU may copy; the loop updates its
+    carry in place (benchmarks/NOTES.md, attempt 8). With an unbatched predicate it stays a real
+    branch under vmap, so skipped steps cost nothing.
     """
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(step, state)[1])
     return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32), lambda _, carry: step(carry[0]), (state, zeros))
