@@ -165,10 +165,13 @@ def run_if(predicate, step, state):
 
 
 def map_in_groups(fn, rows, group: int):
-    """vmap(fn)(rows), computed `group` rows at a time, the groups one after another (a scan).
+    """vmap(fn)(rows), computed `group` rows at a time, the groups one after another (a scan);
+    group 0 is the plain vmap.
 
     What lax.map(batch_size=group) does, but it also takes the zero-size arrays in MJX states,
     on which lax.map's reshape divides by zero."""
+    if group == 0:
+        return jax.vmap(fn)(rows)
     count = jax.tree.leaves(rows)[0].shape[0]
     whole = count - count % group
     outputs = []

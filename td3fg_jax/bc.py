@@ -10,8 +10,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from td3fg_jax import losses, networks
-from td3fg_jax import agent
+from td3fg_jax import agent, losses, networks
 from td3fg_jax.agent import make_optimizer
 
 
@@ -49,8 +48,6 @@ def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int, seed
         state, losses_ = jax.lax.scan(minibatch_step, state, None, length=steps)
         return state, jnp.mean(losses_)
 
-    if seed_group == 0:
-        return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, 0, 0, 0, 0)), donate_argnums=(0,))
     return jax.jit(lambda *rows: agent.map_in_groups(lambda row: one_seed(*row), rows, seed_group), donate_argnums=(0,))
 
 

@@ -156,10 +156,8 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
                                                               )).astype(jnp.float32)
         return state, metrics
 
-    if seed_group == 0:
-        return jax.jit(jax.vmap(one_seed, in_axes=(0, None)), donate_argnums=(0,))
-    return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states, seed_group),
-                   donate_argnums=(0,))
+    return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states,
+                                                                   seed_group), donate_argnums=(0,))
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):

@@ -81,7 +81,7 @@ def test_ibrl_acting_picks_the_higher_q_proposal():
     np.testing.assert_allclose(greedy, chosen, rtol=1e-6)
 
 
-@pytest.mark.parametrize("group", [1, 2, 3])
+@pytest.mark.parametrize("group", [0, 1, 2, 3])
 def test_map_in_groups_equals_vmap_with_remainder_and_zero_size_leaves(group):
     """Seeds run in groups must give vmap's answer; MJX states carry zero-size arrays (lax.map's
     own grouping divides by zero on them), and 5 rows leave a remainder for groups of 2 and 3."""

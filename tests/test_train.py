@@ -55,7 +55,7 @@ def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
 @pytest.mark.parametrize("seed_group", [0, 1])
 def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
     """All three seeds in one vmap (0) match a single run to float tolerance; seeds run one at a time
-    inside the program (1, the CPU default) match it bitwise."""
+    inside the program (1) match it bitwise."""
     common = ["method=td3fg_noise", f"demos={pointmass_demos}", f"seed_group={seed_group}"]
     config, hparams = small("seeds=3", *common)
     batched = run_chunks(config, hparams, 2)
