@@ -81,7 +81,9 @@ class Config:
     num_envs: int = _field(1, "parallel environments per seed")
     total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
-    updates_per_step: int = _field(1, "gradient updates per env step of one env (update-to-data ratio)")
+    updates_per_step: float = _field(1.0, "gradient updates per env step (update-to-data ratio). Fractions are fine when "
+                                      "updates_per_step * num_envs is whole: 0.25 with num_envs=16 = 4 updates per 16 "
+                                      "env steps, the many-envs, low-UTD regime that is fastest on a CPU")
     policy_delay: int = _field(2, "critic updates per actor and target update")
     batch_size: int = _field(256, "minibatch size")
     buffer_size: int = _field(50_000, "online replay capacity (transitions per seed)")
@@ -104,6 +106,11 @@ class Config:
     @property
     def iters_per_chunk(self) -> int:
         return self.eval_every // self.num_envs
+
+    @property
+    def updates_per_iter(self) -> int:
+        """Gradient updates after each step of all num_envs envs (validate() makes this whole)."""
+        return round(self.updates_per_step * self.num_envs)
 
 
 @flax.struct.dataclass
@@ -304,6 +311,10 @@ def validate(config: Config, hparams: Hparams) -> None:
     for name in positive:
         if getattr(config, name) <= 0:
             problems.append(f"{name} must be positive, got {getattr(config, name)}")
+    per_iter = config.updates_per_step * config.num_envs
+    if config.updates_per_step > 0 and abs(per_iter - round(per_iter)) > 1e-9:
+        problems.append(f"updates_per_step={config.updates_per_step} times num_envs={config.num_envs} must be a whole "
+                        f"number of updates per env iteration (got {per_iter:g})")
     if config.eval_every % config.num_envs:
         problems.append(f"eval_every={config.eval_every} must be a multiple of num_envs={config.num_envs}")
     if config.total_steps % config.eval_every:

@@ -86,7 +86,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
     updates cost more per seed on a CPU (its working set outgrows the caches), but it shares the
     physics and the per-step overheads, and end to end it wins (benchmarks/RESULTS.md)."""
     iters, num_envs = config.iters_per_chunk, config.num_envs
-    updates_per_iter = config.updates_per_step * num_envs
+    updates_per_iter = config.updates_per_iter
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
     env_step = jax.vmap(lambda s, a: envs.step(env, s, a, config.episode_length))
 

@@ -117,6 +117,16 @@ def test_parallel_envs_and_update_to_data_ratio():
     assert int(trainer.state.buffer.size[0]) == 200
 
 
+def test_fractional_update_to_data_ratio_with_many_envs():
+    config, hparams = small("num_envs=4", "updates_per_step=0.5", "warmup_steps=100")
+    assert config.updates_per_iter == 2
+    trainer = run_chunks(config, hparams, 1)
+    # 50 iterations of 4 envs; warm-up covers 25 of them; each later one does 2 updates
+    assert int(trainer.state.env_steps[0]) == 200 and int(trainer.state.updates[0]) == 25 * 2
+    with pytest.raises(ConfigError, match="whole number of updates"):
+        small("num_envs=4", "updates_per_step=0.3")
+
+
 def test_traced_hyperparameters_vary_per_seed_without_recompiling():
     config, hparams = small("seeds=2")
     trainer = train.Trainer.build(config, hparams)
