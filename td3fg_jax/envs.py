@@ -40,7 +40,10 @@ class BraxEnv:
             self._env = brax_envs.get_environment(name, backend=backend)
 
         self.name = name
-        self.observation_size = int(self._env.observation_size)
+        # Brax's observation_size property runs reset eagerly, op by op: about 1,000 tiny
+        # compilations of the MJX forward pass, 20-50 s on a CPU at every start. Its shape is all we need.
+        abstract_reset = jax.eval_shape(self._env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
+        self.observation_size = int(abstract_reset.obs.shape[-1])
         self.action_size = int(self._env.action_size)
 
     def reset(self, key):
