@@ -11,9 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
-import subprocess
 import sys
-import tempfile
 import time
 
 import jax
@@ -23,6 +21,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from td3fg_jax import agent, buffer, config as C, envs, networks, train  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import compile_time  # noqa: E402
 
 
 def timed(fn, repeats: int):
@@ -292,32 +293,6 @@ def synthetic_demos(env_name: str):
     return demo_io.from_episodes(*arrays, metadata={"source": "random, for benchmarking"})
 
 
-COMPILE_SCRIPT = """
-import time, jax, jax.numpy as jnp
-from td3fg_jax import config as C, train, envs
-train.enable_compilation_cache({cache!r})
-cfg, hp = C.resolve(C.parse_overrides(["env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true"]))
-trainer = train.Trainer.build(cfg, hp)
-start = time.perf_counter()
-lowered = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32))
-compiled = lowered.compile()
-print("COMPILE", time.perf_counter() - start)
-"""
-
-
-def compile_times(env_name: str) -> dict:
-    cache = tempfile.mkdtemp(prefix="td3fg_bench_cache_")
-    result = {}
-    for kind in ("cold", "warm"):
-        script = COMPILE_SCRIPT.format(cache=cache, env=env_name)
-        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=1200,
-                              cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        line = [l for l in done.stdout.splitlines() if l.startswith("COMPILE")]
-        result[kind] = float(line[0].split()[1]) if line else float("nan")
-    return result
-
-
 def main(argv):
     options = dict(a.split("=", 1) for a in argv)
     quick = options.get("quick", "false") == "true"
@@ -351,7 +326,7 @@ def main(argv):
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
                                     quick)
     if not quick:
-        results["compile"]["ant"] = compile_times("ant")
+        results["compile"]["ant"] = compile_time.compile_times("ant")
         results["peers"]["rejax TD3"] = peer_comparison("ant", 200, 5)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results
@@ -393,11 +368,11 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         lines.append(f"| {seeds} | {group} | {rate:,.1f} [{low:,.1f}-{high:,.1f}] | {rate / int(seeds):,.1f} | "
                      f"{single / rate:.2f} |")
     if r["compile"]:
-        lines += ["", "## Compile time of one training chunk (ant, td3, 256-512-256)", "",
-                  "| cache | seconds |", "|---|---|"]
+        lines += ["", "## Compile time of one training chunk", "",
+                  "Fresh processes with their own caches (`benchmarks/compile_time.py`). `run` uses the program "
+                  "cache: a stored jax.export program skips tracing on a warm start.", ""]
         for env, c in r["compile"].items():
-            lines += [f"| cold (empty persistent cache) | {c['cold']:.1f} |",
-                      f"| warm (persistent cache filled) | {c['warm']:.1f} |"]
+            lines += compile_time.table(c, env)
     if r.get("costs"):
         base = r["costs"]["td3"]
         lines += ["", f"## Cost per env step by method ({'pointmass' if quick else 'halfcheetah'}, each preset's "

@@ -88,10 +88,11 @@ def main(argv):
         work = data.metadata.get("work_dir", os.path.join("runs", f"expert_{env_name}"))
         if best_step is not None and os.path.isdir(os.path.join(work, "snapshots")):
             hidden = tuple(data.metadata.get("expert_hidden", demo_pipeline.DemoConfig.expert_hidden))
-            like = networks.init_actor(jax.random.PRNGKey(0), hidden, env.observation_size, env.action_size)
+            learner = data.metadata.get("expert_learner", "td3")
+            like = networks.init_actor(jax.random.PRNGKey(0), hidden, env.observation_size, env.action_size, learner)
             params = demo_pipeline.load_actor_file(os.path.join(work, "snapshots", f"actor_{int(best_step):07d}.npz"),
                                                    like)
-            policy = demo_pipeline.actor_policy(networks.actor_apply(hidden, env.action_size))
+            policy = demo_pipeline.actor_policy(networks.actor_apply(hidden, env.action_size, learner))
             expert_scores = returns_of(env, policy, demo_pipeline.stack(params, episodes), episodes, length)
         all_scores, all_mse = generator_returns(env, data, env_name, bc_steps, episodes,
                                                 ["gen_trajectories=0", "gen_transitions=0"], length)

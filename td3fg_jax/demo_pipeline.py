@@ -46,6 +46,8 @@ class DemoConfig:
     expert_steps: int = _field(300_000, "expert training env steps")
     snapshot_every: int = _field(25_000, "env steps between saved actor snapshots")
     expert_hidden: tuple = _field((256, 256), "expert actor and critic hidden sizes")
+    expert_learner: str = _field("td3", "the expert's learner: td3, or sac (its snapshots act with the squashed "
+                                 "mean)", ("td3", "sac"))
     expert_eval_episodes: int = _field(5, "episodes to score each snapshot")
     expert_args: str = _field("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 "
                               "weight_decay=0 warmup_steps=10000 T1=1e9 ou_sigma=0.1 eval_episodes=5",
@@ -77,7 +79,8 @@ def noise_levels(config: DemoConfig) -> list[float]:
 
 def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume: bool) -> list[str]:
     hidden = ",".join(map(str, config.expert_hidden))
-    return [f"env={config.env}", f"backend={config.backend}", "method=td3", f"seed={config.seed}",
+    return [f"env={config.env}", f"backend={config.backend}", "method=td3", f"learner={config.expert_learner}",
+            f"seed={config.seed}",
             f"episode_length={config.episode_length}", f"actor_hidden={hidden}", f"critic_hidden={hidden}",
             f"total_steps={total_steps}", f"checkpoint_every={config.snapshot_every}",
             f"eval_every={min(5000, config.snapshot_every)}", f"run_dir={run_dir}",
@@ -96,7 +99,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     initial = os.path.join(snapshots_dir, "actor_0000000.npz")
     if not os.path.exists(initial):
         params = networks.init_actor(jax.random.PRNGKey(config.seed), config.expert_hidden, env.observation_size,
-                                     env.action_size)
+                                     env.action_size, config.expert_learner)
         save_actor(initial, params)
     snapshots = [(0, initial)]
     run_dir = os.path.join(work, "run")
@@ -173,7 +176,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
     elif config.source == "expert" or os.path.isdir(config.source):
         if config.source == "expert":
             snapshots = train_expert(config, log)
-            hidden = config.expert_hidden
+            hidden, learner = config.expert_hidden, config.expert_learner
         else:
             from td3fg_jax import train
 
@@ -181,9 +184,11 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]
             save_actor(snapshots[0][1], params)
             with open(os.path.join(config.source, "config.json")) as f:
-                hidden = json.load(f)["config"]["actor_hidden"]
-        actor_fn = networks.actor_apply(tuple(hidden), env.action_size)
-        like = networks.init_actor(jax.random.PRNGKey(0), tuple(hidden), env.observation_size, env.action_size)
+                stored = json.load(f)["config"]
+            hidden, learner = stored["actor_hidden"], stored.get("learner", "td3")
+        actor_fn = networks.actor_apply(tuple(hidden), env.action_size, learner)
+        like = networks.init_actor(jax.random.PRNGKey(0), tuple(hidden), env.observation_size, env.action_size,
+                                   learner)
         actors = {steps: load_actor_file(path, like) for steps, path in snapshots}
         score_key, key = jax.random.split(key)
         scores = {steps: float(deterministic_returns(env, actor_fn, params, score_key, config.expert_eval_episodes,
@@ -195,6 +200,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
         if config.source == "expert":
             provenance["work_dir"] = config.work_dir or os.path.join("runs", f"expert_{config.env}")
             provenance["expert_hidden"] = list(config.expert_hidden)
+            provenance["expert_learner"] = config.expert_learner
             provenance["expert_args"] = config.expert_args
         provenance["tiers"] = {t: [int(s) for s in v] for t, v in tiers.items()}
         chosen, noises = [], []

@@ -243,6 +243,7 @@ def run(argv: list[str]) -> str:
                 generator = train.load_generator(group_dir, train.generator_like(config, env, rows))
             trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator, log=log,
                                           rows=rows)
+            trainer.use_program_cache(log)  # env came from envs.make(config.env, ...)
             if config.uses_generator and generator is None:  # every process: orbax coordinates the write
                 train.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
             ckpt_dir = os.path.join(group_dir, "checkpoints")

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, schedules
+from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, program_cache, schedules
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, shipped_demos_path, to_json
 
 # Incremented each time a function body is traced; the tests use it to catch re-compilation.
@@ -294,6 +294,10 @@ def gather(tree):
     return multihost_utils.process_allgather(tree, tiled=True)
 
 
+# Config fields that only the Python outer loop reads; the traced programs do not depend on them.
+OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every")
+
+
 @dataclasses.dataclass
 class Trainer:
     """Everything a run needs, built once from a config; `train` drives it."""
@@ -337,6 +341,19 @@ class Trainer:
                    chunk=make_chunk(config, env, nets, seed_group_size(config, sharding)),
                    evaluate=make_evaluate(config, env, nets),
                    generator_info=info)
+
+    def use_program_cache(self, log=print) -> bool:
+        """Run the chunk and the evaluator through stored jax.export programs (program_cache.py), so
+        that a later process skips tracing them. Only for an env made from the config: the key
+        names the env by config.env, so a hand-made env would collide. Returns whether it is on."""
+        folder = program_cache.cache_dir()
+        if folder is None or not program_cache.usable():
+            return False
+        identity = {k: v for k, v in dataclasses.asdict(self.config).items() if k not in OUTER_LOOP_ONLY}
+        self.chunk = program_cache.ExportedProgram("chunk", self.chunk, folder, identity, donate_argnums=(0,),
+                                                   log=log)
+        self.evaluate = program_cache.ExportedProgram("evaluate", self.evaluate, folder, identity, log=log)
+        return True
 
     def run_chunk(self, chunk_index: int):
         self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
@@ -562,12 +579,15 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
         log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
             f"({'resuming' if resuming else 'new run'})")
         rows = Rows.for_run(config, hparams)
+        env_from_config = env is None
         env = env if env is not None else envs.make(config.env, config.backend)
         generator = None
         if resuming and config.uses_generator:
             generator = load_generator(run_dir, generator_like(config, env, rows))
         trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log,
                                 rows=rows)
+        if env_from_config:
+            trainer.use_program_cache(log)
         if config.uses_generator and generator is None:
             save_generator(run_dir, trainer.state.generator, trainer.generator_info)
         folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]

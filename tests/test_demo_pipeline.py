@@ -49,3 +49,15 @@ def test_random_source_in_d4rl_format(tmp_path):
                                "quiet=true"]) == 0
     data = demo_io.load(out, 4, 2)
     assert data.num_episodes == 4 and data.metadata["format"] == "d4rl"
+
+
+def test_pipeline_with_a_sac_expert(tmp_path):
+    out = str(tmp_path / "sac.npz")
+    argv = ["env=pointmass", "episode_length=50", "expert_steps=400", "snapshot_every=200", "expert_hidden=16,16",
+            "expert_learner=sac", "episodes=4", f"expert_args={EXPERT} policy_delay=1", f"out={out}",
+            f"work_dir={tmp_path / 'expert'}", "quiet=true"]
+    assert demo_pipeline.main(argv) == 0
+    data = demo_io.load(out, 4, 2)
+    assert data.metadata["expert_learner"] == "sac" and set(data.metadata["snapshot_returns"]) == {"0", "200", "400"}
+    with open(tmp_path / "expert" / "run" / "config.json") as f:
+        assert '"learner": "sac"' in f.read()

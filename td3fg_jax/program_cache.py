@@ -1,0 +1,157 @@
+"""Warm starts without re-tracing: the training chunk and the evaluator kept on disk as jax.export programs.
+
+JAX's persistent cache skips XLA compilation, but every new process still traces the program,
+and tracing the MJX physics is most of a warm start (about 10 s for ant; benchmarks/NOTES.md,
+attempt 10). `ExportedProgram` wraps a jitted function: the first call in a process looks for a
+serialized `jax.export.Exported` of it under a key, exports and stores one if there is none, and
+from then on calls the stored program, so a run and its resumption execute the same program.
+
+The key covers everything the traced program depends on: this package's source, the versions of
+jax, jaxlib, brax, mujoco, flax and optax, the config, the structure, shapes, dtypes, weak types
+and shardings of the arguments, the devices, XLA_FLAGS and the JAX flags that change lowering.
+Callers must not use it for functions that close over anything else (a hand-made env, say).
+
+Set TD3FG_JAX_PROGRAM_CACHE=off to disable it, or to a folder to move it (default
+~/.cache/td3fg_jax/programs). It is used only in single-device, single-process runs; elsewhere
+the wrapped function is called as it is.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import pickle
+from importlib import metadata
+
+import jax
+
+FORMAT = 1  # bump when the file layout below changes
+PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
+
+
+def cache_dir() -> str | None:
+    """The program folder, or None when TD3FG_JAX_PROGRAM_CACHE=off."""
+    setting = os.environ.get("TD3FG_JAX_PROGRAM_CACHE", "")
+    if setting.lower() in ("off", "0", "false", "no"):
+        return None
+    return setting or os.path.expanduser("~/.cache/td3fg_jax/programs")
+
+
+def usable() -> bool:
+    return jax.process_count() == 1 and jax.device_count() == 1
+
+
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """sha256 of every .py file of this package: any code change invalidates every stored program."""
+    root = os.path.dirname(os.path.abspath(__file__))
+    digest = hashlib.sha256()
+    for folder, dirs, files in sorted(os.walk(root)):
+        dirs.sort()
+        for name in sorted(f for f in files if f.endswith(".py")):
+            path = os.path.join(folder, name)
+            digest.update(os.path.relpath(path, root).encode())
+            with open(path, "rb") as f:
+                digest.update(f.read())
+    return digest.hexdigest()
+
+
+def _versions() -> dict:
+    found = {}
+    for name in PACKAGES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def _leaf_signature(leaf) -> list:
+    aval = jax.typeof(leaf)
+    sharding = getattr(leaf, "sharding", None)
+    return [list(aval.shape), str(aval.dtype), bool(getattr(aval, "weak_type", False)), repr(sharding)]
+
+
+def signature(args) -> tuple[list, list]:
+    """(per-argument leaves, per-argument tree structures) of positional arguments."""
+    flat = [jax.tree.flatten(a) for a in args]
+    return [leaves for leaves, _ in flat], [tree for _, tree in flat]
+
+
+def program_key(name: str, identity: dict, leaves: list, trees: list) -> str:
+    described = {
+        "format": FORMAT, "program": name, "identity": identity, "source": source_digest(), "versions": _versions(),
+        "trees": [str(t) for t in trees], "leaves": [[_leaf_signature(x) for x in arg] for arg in leaves],
+        "devices": [str(d.device_kind) for d in jax.devices()], "platform": jax.default_backend(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax_flags": {flag: str(getattr(jax.config, flag, None)) for flag in
+                      ("jax_enable_x64", "jax_default_matmul_precision", "jax_default_prng_impl")},
+    }
+    return hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode()).hexdigest()[:40]
+
+
+class ExportedProgram:
+    """Call `jitted` (positional arguments only) through its exported program, stored under `folder`.
+
+    `identity` (JSON-able) must name whatever `jitted` closes over. `donate_argnums` donates those
+    arguments' buffers, as the wrapped function did."""
+
+    def __init__(self, name: str, jitted, folder: str, identity: dict, donate_argnums: tuple = (), log=print):
+        self.name, self.jitted, self.folder, self.identity = name, jitted, folder, identity
+        self.donate_argnums, self.log = donate_argnums, log
+        self._programs: dict = {}  # key -> (jitted call of the exported program, output structure)
+        self.last_key: str | None = None
+        self.last_source: str | None = None  # "disk" or "exported", for logs and tests
+
+    def __call__(self, *args):
+        leaves, trees = signature(args)
+        key = program_key(self.name, self.identity, leaves, trees)
+        if key not in self._programs:
+            self._programs[key] = self._load_or_export(key, leaves, trees)
+        self.last_key = key
+        call, out_tree = self._programs[key]
+        return jax.tree.unflatten(out_tree, call(*leaves))
+
+    def compile(self, *args):
+        """Load or export the program for these arguments and compile it, without running it (for
+        timing a warm start); returns the compiled executable."""
+        leaves, trees = signature(args)
+        key = program_key(self.name, self.identity, leaves, trees)
+        if key not in self._programs:
+            self._programs[key] = self._load_or_export(key, leaves, trees)
+        self.last_key = key
+        return self._programs[key][0].lower(*leaves).compile()
+
+    def path(self, key: str) -> str:
+        return os.path.join(self.folder, f"{self.name}-{key}.jaxexport")
+
+    def _load_or_export(self, key: str, leaves: list, trees: list):
+        path = self.path(key)
+        if os.path.exists(path):
+            try:
+                with open(path, "rb") as f:
+                    stored = pickle.load(f)
+                exported = jax.export.deserialize(bytearray(stored["exported"]))
+                out_tree = pickle.loads(stored["out_tree"])
+                self.last_source = "disk"
+                return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree
+            except Exception as err:  # a truncated or foreign file: export again and replace it
+                self.log(f"[cache] ignoring unreadable stored program {path} ({type(err).__name__}: {err}); "
+                         "exporting it again")
+        out_tree_box = []
+
+        def flat(*leaf_lists):
+            outputs = self.jitted(*[jax.tree.unflatten(t, l) for t, l in zip(trees, leaf_lists)])
+            out_leaves, out_tree = jax.tree.flatten(outputs)
+            out_tree_box.append(out_tree)
+            return out_leaves
+
+        exported = jax.export.export(jax.jit(flat))(*leaves)
+        os.makedirs(self.folder, exist_ok=True)
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "wb") as f:
+            pickle.dump({"exported": bytes(exported.serialize()), "out_tree": pickle.dumps(out_tree_box[0])}, f)
+        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+        self.last_source = "exported"
+        return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree_box[0]

@@ -1,0 +1,102 @@
+"""The stored-program cache: same results as the plain jitted chunk, no tracing on a hit, a fresh
+key when the program changes, and a damaged file replaced rather than trusted."""
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from probes import small
+from td3fg_jax import program_cache, train
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+
+
+@pytest.fixture
+def program_dir(tmp_path, monkeypatch):
+    folder = tmp_path / "programs"
+    monkeypatch.setenv("TD3FG_JAX_PROGRAM_CACHE", str(folder))
+    return folder
+
+
+def run(config, hparams, chunks=2, cached=False, log=print):
+    trainer = train.Trainer.build(config, hparams, log=log)
+    if cached:
+        assert trainer.use_program_cache(log)
+    for i in range(chunks):
+        metrics = trainer.run_chunk(i)
+    return trainer, metrics, trainer.eval_returns(0)
+
+
+def test_stored_program_equals_plain_chunk_and_skips_tracing(program_dir):
+    config, hparams = small("seeds=2", "warmup_steps=100")
+    plain, plain_metrics, plain_eval = run(config, hparams)
+
+    first, metrics, returns = run(config, hparams, cached=True)
+    assert first.chunk.last_source == "exported" and first.evaluate.last_source == "exported"
+    assert len(list(program_dir.glob("chunk-*.jaxexport"))) == 1
+    assert same(first.state, plain.state) and same(metrics, plain_metrics) and np.array_equal(returns, plain_eval)
+
+    before = dict(train.TRACE_COUNTS)
+    second, metrics, returns = run(config, hparams, cached=True)
+    assert second.chunk.last_source == "disk" and second.evaluate.last_source == "disk"
+    assert train.TRACE_COUNTS["chunk"] == before["chunk"] and train.TRACE_COUNTS["evaluate"] == before["evaluate"]
+    assert same(second.state, plain.state) and np.array_equal(returns, plain_eval)
+
+
+def test_key_changes_with_config_and_with_argument_shapes(program_dir):
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams)
+    trainer.use_program_cache()
+    trainer.run_chunk(0)
+    key = trainer.chunk.last_key
+    other, hp = small("batch_size=16")
+    other_trainer = train.Trainer.build(other, hp)
+    other_trainer.use_program_cache()
+    other_trainer.run_chunk(0)
+    assert other_trainer.chunk.last_key != key
+    wider, hp = small("seeds=3")  # same config fields that matter but for seeds: different leaf shapes
+    leaves_now, trees = program_cache.signature((trainer.state, jnp.asarray(0, jnp.int32)))
+    wider_state = train.Trainer.build(wider, hp).state
+    leaves_wide, trees_wide = program_cache.signature((wider_state, jnp.asarray(0, jnp.int32)))
+    identity = trainer.chunk.identity
+    assert (program_cache.program_key("chunk", identity, leaves_now, trees)
+            != program_cache.program_key("chunk", identity, leaves_wide, trees_wide))
+
+
+def test_damaged_program_file_is_exported_again(program_dir):
+    config, hparams = small()
+    reference, _, _ = run(config, hparams, chunks=1, cached=True)
+    (path,) = program_dir.glob("chunk-*.jaxexport")
+    path.write_bytes(path.read_bytes()[:100])  # truncated
+    messages = []
+    trainer, _, _ = run(config, hparams, chunks=1, cached=True, log=messages.append)
+    assert any("unreadable stored program" in m and str(path) in m for m in messages)
+    assert trainer.chunk.last_source == "exported" and same(trainer.state, reference.state)
+    again, _, _ = run(config, hparams, chunks=1, cached=True)
+    assert again.chunk.last_source == "disk"
+
+
+def test_cli_runs_use_the_cache_and_a_second_run_repeats_the_first(program_dir, tmp_path):
+    config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path / 'a'}")
+    first, history = train.train(config, hparams)
+    assert isinstance(first.chunk, program_cache.ExportedProgram)
+    before = train.TRACE_COUNTS["chunk"]
+    config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path / 'b'}")
+    second, history_b = train.train(config, hparams)
+    assert train.TRACE_COUNTS["chunk"] == before and second.chunk.last_source == "disk"
+    assert same(first.state, second.state)
+
+
+def test_off_switch(monkeypatch):
+    monkeypatch.setenv("TD3FG_JAX_PROGRAM_CACHE", "off")
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams)
+    assert not trainer.use_program_cache() and not isinstance(trainer.chunk, program_cache.ExportedProgram)
