@@ -11,6 +11,7 @@ same table in RESULTS.md). Every measurement is a fresh process with its own tem
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -52,28 +53,51 @@ def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool) -> dict
     return {"compile": float(values["COMPILE"]), "ready": float(values["READY"]), "source": values.get("SOURCE")}
 
 
-def compile_times(env_name: str = "ant") -> dict:
-    """Four fresh processes: plain cold, plain warm, program-cache cold, program-cache warm."""
+def compile_times(env_name: str = "ant", repeats: int = 3) -> dict:
+    """Per path (plain jit, program cache): `repeats` pairs of fresh processes, the first with
+    empty caches (cold), the second with the caches the first filled (warm)."""
     results = {}
     for cached in (False, True):
-        xla_dir = tempfile.mkdtemp(prefix="td3fg_bench_xla_")
-        program_dir = tempfile.mkdtemp(prefix="td3fg_bench_programs_")
-        for kind in ("cold", "warm"):
-            results[("program cache" if cached else "plain jit", kind)] = measure(env_name, xla_dir, program_dir,
-                                                                                cached)
+        path = "program cache" if cached else "plain jit"
+        for _ in range(repeats):
+            xla_dir = tempfile.mkdtemp(prefix="td3fg_bench_xla_")
+            program_dir = tempfile.mkdtemp(prefix="td3fg_bench_programs_")
+            for kind in ("cold", "warm"):
+                results.setdefault((path, kind), []).append(measure(env_name, xla_dir, program_dir, cached))
     return results
 
 
+def _median(runs: list[dict], field: str) -> str:
+    values = sorted(r[field] for r in runs)
+    return f"{statistics.median(values):.1f} [{values[0]:.1f}-{values[-1]:.1f}]"
+
+
 def table(results: dict, env_name: str) -> list[str]:
-    lines = [f"| path ({env_name}, td3, 256-512-256) | caches | compile s | seconds to ready |", "|---|---|---|---|"]
-    for (path, kind), r in results.items():
+    lines = [f"| path ({env_name}, td3, 256-512-256) | caches | compile s | seconds to ready | program from |",
+             "|---|---|---|---|---|"]
+    for (path, kind), runs in results.items():
         caches = "empty" if kind == "cold" else ("XLA cache filled" if path == "plain jit" else
                                                  "XLA cache and stored program filled")
-        lines.append(f"| {path} | {kind}: {caches} | {r['compile']:.1f} | {r['ready']:.1f} |")
+        sources = sorted({r["source"] for r in runs if r.get("source")})
+        lines.append(f"| {path} | {kind}: {caches} | {_median(runs, 'compile')} | {_median(runs, 'ready')} | "
+                     f"{', '.join(sources) or '-'} |")
     return lines
 
 
 if __name__ == "__main__":
+    import run as suite  # the machine description, as in RESULTS.md
+
     options = dict(a.split("=", 1) for a in sys.argv[1:])
     env = options.get("env", "ant")
-    print("\n".join(table(compile_times(env), env)))
+    repeats = int(options.get("repeats", 3))
+    m = suite.machine()
+    lines = ["# Compile time of one training chunk", "",
+             f"Command: `python benchmarks/compile_time.py {' '.join(sys.argv[1:])}`. Machine: {m['cpu']}, "
+             f"{m['cores']} cores, jax {m['jax']}, device {m['device']}, {m['date']}.", "",
+             f"Medians of {repeats} cold/warm pairs of fresh processes; brackets give the min-max range. "
+             "\"seconds to ready\" counts from process start (imports, env, initial state) to a compiled chunk.", "",
+             *table(compile_times(env, repeats), env), ""]
+    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "COMPILE.md"))
+    with open(out, "w") as f:
+        f.write("\n".join(lines))
+    print("\n".join(lines))

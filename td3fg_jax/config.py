@@ -82,7 +82,7 @@ class Config:
     total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
     updates_per_step: float = _field(1.0, "gradient updates per env step (update-to-data ratio). Fractions are fine when "
-                                      "updates_per_step * num_envs is whole: 0.25 with num_envs=16 = 4 updates per 16 "
+                                      "updates_per_step * num_envs is whole: 0.25 with num_envs=20 = 5 updates per 20 "
                                       "env steps, the many-envs, low-UTD regime that is fastest on a CPU")
     policy_delay: int = _field(2, "critic updates per actor and target update")
     batch_size: int = _field(256, "minibatch size")

@@ -22,11 +22,14 @@ import hashlib
 import json
 import os
 import pickle
+import re
 from importlib import metadata
 
 import jax
+import numpy as np
 
 FORMAT = 1  # bump when the file layout below changes
+KEEP = 64  # stored programs kept; the least recently used beyond these are deleted
 PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
 
 
@@ -36,6 +39,16 @@ def cache_dir() -> str | None:
     if setting.lower() in ("off", "0", "false", "no"):
         return None
     return setting or os.path.expanduser("~/.cache/td3fg_jax/programs")
+
+
+def prune(folder: str, keep: int = KEEP) -> None:
+    """Delete all but the `keep` most recently used programs (every code change adds new ones)."""
+    paths = [os.path.join(folder, f) for f in os.listdir(folder) if f.endswith(".jaxexport")]
+    for path in sorted(paths, key=os.path.getmtime)[:-keep]:
+        try:
+            os.remove(path)
+        except OSError:
+            pass
 
 
 def usable() -> bool:
@@ -73,6 +86,29 @@ def _leaf_signature(leaf) -> list:
     return [list(aval.shape), str(aval.dtype), bool(getattr(aval, "weak_type", False)), repr(sharding)]
 
 
+def _stable(value):
+    """A process-independent description of pytree auxiliary data (MJX keeps numpy arrays there,
+    whose default repr is an address)."""
+    array = getattr(value, "array", value)
+    if isinstance(array, np.ndarray):
+        return ["ndarray", array.dtype.str, list(array.shape), hashlib.sha256(np.ascontiguousarray(array)).hexdigest()]
+    if isinstance(value, (tuple, list)):
+        return [_stable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _stable(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(value))
+
+
+def describe_tree(treedef) -> list | str:
+    """The structure of a pytree, node types and auxiliary data included, stable across processes."""
+    data = treedef.node_data()
+    if data is None:
+        return "*"
+    node_type, aux = data
+    return [f"{node_type.__module__}.{node_type.__qualname__}", _stable(aux),
+            [describe_tree(child) for child in treedef.children()]]
+
+
 def signature(args) -> tuple[list, list]:
     """(per-argument leaves, per-argument tree structures) of positional arguments."""
     flat = [jax.tree.flatten(a) for a in args]
@@ -82,13 +118,17 @@ def signature(args) -> tuple[list, list]:
 def program_key(name: str, identity: dict, leaves: list, trees: list) -> str:
     described = {
         "format": FORMAT, "program": name, "identity": identity, "source": source_digest(), "versions": _versions(),
-        "trees": [str(t) for t in trees], "leaves": [[_leaf_signature(x) for x in arg] for arg in leaves],
+        "trees": [describe_tree(t) for t in trees], "leaves": [[_leaf_signature(x) for x in arg] for arg in leaves],
         "devices": [str(d.device_kind) for d in jax.devices()], "platform": jax.default_backend(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "jax_flags": {flag: str(getattr(jax.config, flag, None)) for flag in
                       ("jax_enable_x64", "jax_default_matmul_precision", "jax_default_prng_impl")},
     }
     return hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode()).hexdigest()[:40]
+
+
+class ProgramNotStored(RuntimeError):
+    """The program could not be serialized or written; the caller runs the plain jitted function."""
 
 
 class ExportedProgram:
@@ -103,12 +143,20 @@ class ExportedProgram:
         self._programs: dict = {}  # key -> (jitted call of the exported program, output structure)
         self.last_key: str | None = None
         self.last_source: str | None = None  # "disk" or "exported", for logs and tests
+        self.failed = False  # export or serialization impossible here: call `jitted` itself
 
     def __call__(self, *args):
+        if self.failed:
+            return self.jitted(*args)
         leaves, trees = signature(args)
         key = program_key(self.name, self.identity, leaves, trees)
         if key not in self._programs:
-            self._programs[key] = self._load_or_export(key, leaves, trees)
+            try:
+                self._programs[key] = self._load_or_export(key, leaves, trees)
+            except ProgramNotStored as err:
+                self.log(f"[cache] {err}; running {self.name} without the stored-program cache")
+                self.failed = True
+                return self.jitted(*args)
         self.last_key = key
         call, out_tree = self._programs[key]
         return jax.tree.unflatten(out_tree, call(*leaves))
@@ -134,6 +182,7 @@ class ExportedProgram:
                     stored = pickle.load(f)
                 exported = jax.export.deserialize(bytearray(stored["exported"]))
                 out_tree = pickle.loads(stored["out_tree"])
+                os.utime(path)  # recently used: pruned last
                 self.last_source = "disk"
                 return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree
             except Exception as err:  # a truncated or foreign file: export again and replace it
@@ -148,10 +197,18 @@ class ExportedProgram:
             return out_leaves
 
         exported = jax.export.export(jax.jit(flat))(*leaves)
-        os.makedirs(self.folder, exist_ok=True)
-        tmp = f"{path}.tmp{os.getpid()}"
-        with open(tmp, "wb") as f:
-            pickle.dump({"exported": bytes(exported.serialize()), "out_tree": pickle.dumps(out_tree_box[0])}, f)
-        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+        try:
+            blob = {"exported": bytes(exported.serialize()), "out_tree": pickle.dumps(out_tree_box[0])}
+            os.makedirs(self.folder, exist_ok=True)
+            tmp = f"{path}.tmp{os.getpid()}"
+            with open(tmp, "wb") as f:
+                pickle.dump(blob, f)
+            os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+            prune(self.folder)
+        except (ImportError, OSError, pickle.PicklingError, ValueError) as err:  # e.g. no flatbuffers, read-only disk
+            raise ProgramNotStored(f"could not store {path} ({type(err).__name__}: {err})") from err
         self.last_source = "exported"
+        # Call the program as a later process will read it back, so that both compile the same
+        # module (and the second finds the first's compilation in XLA's cache).
+        exported = jax.export.deserialize(bytearray(blob["exported"]))
         return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree_box[0]

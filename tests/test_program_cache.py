@@ -100,3 +100,47 @@ def test_off_switch(monkeypatch):
     config, hparams = small()
     trainer = train.Trainer.build(config, hparams)
     assert not trainer.use_program_cache() and not isinstance(trainer.chunk, program_cache.ExportedProgram)
+
+
+def test_unstorable_program_falls_back_to_the_plain_chunk(program_dir, monkeypatch):
+    config, hparams = small()
+    plain, _, _ = run(config, hparams, chunks=1)
+
+    def no_flatbuffers(self, *a, **k):
+        raise ImportError("Please install 'flatbuffers' in order to use Exported serialization")
+
+    monkeypatch.setattr(jax.export.Exported, "serialize", no_flatbuffers)
+    messages = []
+    trainer, _, _ = run(config, hparams, chunks=1, cached=True, log=messages.append)
+    assert trainer.chunk.failed and any("without the stored-program cache" in m for m in messages)
+    assert same(trainer.state, plain.state) and not list(program_dir.glob("*.jaxexport"))
+
+
+class _Wrapped:  # like MJX's hashable numpy wrapper: its repr is an address
+    def __init__(self, array):
+        self.array = array
+
+
+class _Node:
+    def __init__(self, leaf, aux):
+        self.leaf, self.aux = leaf, aux
+
+
+jax.tree_util.register_pytree_node(_Node, lambda n: ((n.leaf,), n.aux), lambda aux, children: _Node(children[0], aux))
+
+
+def test_tree_description_is_stable_and_sees_array_metadata():
+    describe = lambda aux: program_cache.describe_tree(jax.tree.structure(_Node(1.0, aux)))  # noqa: E731
+    assert describe((_Wrapped(np.arange(3)), object())) == describe((_Wrapped(np.arange(3)), object()))
+    assert describe((_Wrapped(np.arange(3)),)) != describe((_Wrapped(np.arange(4)),))
+    assert describe((_Wrapped(np.arange(3)),)) != describe((_Wrapped(np.arange(3) + 1),))
+
+
+def test_prune_keeps_the_most_recently_used(tmp_path):
+    for i in range(5):
+        path = tmp_path / f"chunk-{i}.jaxexport"
+        path.write_bytes(b"x")
+        os.utime(path, (1000 + i, 1000 + i))
+    (tmp_path / "other.txt").write_text("kept")
+    program_cache.prune(str(tmp_path), keep=2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chunk-3.jaxexport", "chunk-4.jaxexport", "other.txt"]
