@@ -233,11 +233,13 @@ def demo_regions(config: Config, demos: demo_io.Demos, seeds):
     return jax.tree.map(lambda *x: np.stack(x), *regions), np.asarray(counts, np.int32)
 
 
-def pretrain_generators(config: Config, rows: Rows, env, demos, keys, log=print):
+def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=None, log=print):
+    """BC generators, one per row; `sharding` is the rows' (Trainer.build passes its own)."""
+    sharding = sharding if sharding is not None else row_sharding(len(rows))
     obs, actions, counts = generator_datasets(config, demos, rows.seeds)
     states = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size, env.action_size))(keys)
     train_chunk = bc.make_train_chunk(config.generator_hidden, env.action_size, config.bc_batch_size,
-                                      config.bc_chunk, seed_group_size(config, row_sharding(len(rows))))
+                                      config.bc_chunk, seed_group_size(config, sharding))
     hp = rows.stacked_hparams()
     rate, decay = jnp.asarray(hp.bc_lr), jnp.asarray(hp.weight_decay)
     start = time.time()
@@ -326,16 +328,16 @@ class Trainer:
         needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
         if needs_demos and demos is None:
             demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
+        # Committed (sharded over the local devices), as a restored checkpoint is: committed and
+        # uncommitted inputs compile separately.
+        sharding = row_sharding(len(rows))
         if config.uses_generator and generator_params is None:
-            generator_params, info = pretrain_generators(config, rows, env, demos, bc_keys, log)
+            generator_params, info = pretrain_generators(config, rows, env, demos, bc_keys, sharding, log=log)
         if config.demos_in_replay:
             regions, region_counts = demo_regions(config, demos, rows.seeds)
         if not config.uses_generator:
             generator_params = None
         state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
-        # Commit (sharded over the local devices), as a restored checkpoint is: committed and
-        # uncommitted inputs compile separately.
-        sharding = row_sharding(len(rows))
         state = place_rows(state, sharding)
         return cls(config=config, rows=rows, env=env, nets=nets, state=state,
                    chunk=make_chunk(config, env, nets, seed_group_size(config, sharding)),
