@@ -110,14 +110,15 @@ def traced_with_cond(fn, *args):
         agent.run_if = loop_run_if
 
 
-def branch_structure(repeats: int, steps: int = 200) -> dict:
+def branch_structure(repeats: int, steps: int = 200, seeds: int = 1, update_loop: bool = True) -> dict:
     """Attempt 8: the warm-up and policy-delay branches as lax.cond against 0/1-trip loops, on an ant
-    training chunk (TD3, 256-512-256, batch 256, 1 env, 1 update per env step), timed alternately."""
+    training chunk (TD3, 256-512-256, batch 256, 1 env, 1 update per env step, `seeds` vmapped seeds),
+    timed alternately."""
     from td3fg_jax import config as C
 
     config, hparams = C.resolve(C.parse_overrides([
         "env=ant", "method=td3", "actor_hidden=256,512,256", "critic_hidden=256,512,256", f"eval_every={steps}",
-        f"warmup_steps={steps}", "total_steps=1000000", "quiet=true"]))
+        f"warmup_steps={steps}", "total_steps=1000000", f"seeds={seeds}", "quiet=true"]))
     trainers = {"lax.cond": train.Trainer.build(config, hparams, log=lambda m: None),
                 "0/1-trip loop": train.Trainer.build(config, hparams, log=lambda m: None)}
     traced_with_cond(trainers["lax.cond"].run_chunk, 0)
@@ -132,6 +133,8 @@ def branch_structure(repeats: int, steps: int = 200) -> dict:
                 times[name].append(time.perf_counter() - start)
     chunk = {name: {"median": steps / float(np.median(t)), "low": steps / max(t), "high": steps / min(t)}
              for name, t in times.items()}
+    if not update_loop:
+        return {"chunk": chunk}
     many, state, _ = bench.make_update_loop(HIDDEN, BATCH, UPDATES)
     many_cond, state_cond, _ = bench.make_update_loop(HIDDEN, BATCH, UPDATES)
     traced_with_cond(many_cond, state_cond)
