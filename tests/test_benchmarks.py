@@ -18,3 +18,16 @@ def test_quick_suite_runs(tmp_path):
     text = open(out).read()
     assert "QUICK MODE" in text and "| pointmass | 16 |" in text
     assert results["updates"]["32-32"]["updates_per_s"] > 0
+
+
+def test_compile_time_measures_both_paths_in_fresh_processes():
+    """One cold/warm pair per path on the cheap env: the warm program-cache process loads the
+    stored program, and the Markdown table (RESULTS.md and COMPILE.md print it) names each path."""
+    from benchmarks import compile_time
+
+    results = compile_time.compile_times("pointmass", repeats=1)
+    assert [r["source"] for r in results[("program cache", "cold")]] == ["exported"]
+    assert [r["source"] for r in results[("program cache", "warm")]] == ["disk"]
+    assert all(r["compile"] > 0 and r["ready"] >= r["compile"] for runs in results.values() for r in runs)
+    text = "\n".join(compile_time.table(results, "pointmass"))
+    assert "| program cache | warm: XLA cache and stored program filled |" in text and "| plain jit | cold" in text
