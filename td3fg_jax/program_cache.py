@@ -70,6 +70,7 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
+@functools.lru_cache(maxsize=1)
 def _versions() -> dict:
     found = {}
     for name in PACKAGES:
