@@ -144,3 +144,18 @@ def test_prune_keeps_the_most_recently_used(tmp_path):
     (tmp_path / "other.txt").write_text("kept")
     program_cache.prune(str(tmp_path), keep=2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["chunk-3.jaxexport", "chunk-4.jaxexport", "other.txt"]
+
+
+def test_resume_through_the_cache_equals_an_uninterrupted_run(program_dir, tmp_path):
+    """A restored state has the same signature as a fresh one (so it finds the stored program),
+    and resuming through stored programs reproduces the straight run bitwise."""
+    common = ["seeds=2", "total_steps=800", "checkpoint_every=400"]
+    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
+    straight, rows = train.train(config, hparams)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
+    train.train(config, hparams, stop_after_chunks=3)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
+    resumed, resumed_rows = train.train(config, hparams)
+    assert resumed.chunk.last_source == "disk" and resumed.chunk.last_key == straight.chunk.last_key
+    assert same(straight.state, resumed.state)
+    np.testing.assert_array_equal([r["eval_return"] for r in rows], [r["eval_return"] for r in resumed_rows])
