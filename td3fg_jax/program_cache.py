@@ -147,8 +147,23 @@ class ExportedProgram:
         self.failed = False  # export or serialization impossible here: call `jitted` itself
 
     def __call__(self, *args):
-        if self.failed:
+        program = None if self.failed else self._program_for(args)
+        if program is None:
             return self.jitted(*args)
+        call, out_tree, leaves = program
+        return jax.tree.unflatten(out_tree, call(*leaves))
+
+    def compile(self, *args):
+        """Load or export the program for these arguments and compile it, without running it (for
+        timing a warm start); returns the compiled executable."""
+        program = None if self.failed else self._program_for(args)
+        if program is None:
+            return self.jitted.lower(*args).compile()
+        call, _, leaves = program
+        return call.lower(*leaves).compile()
+
+    def _program_for(self, args):
+        """(call, output structure, flat arguments), or None once storing has proved impossible."""
         leaves, trees = signature(args)
         key = program_key(self.name, self.identity, leaves, trees)
         if key not in self._programs:
@@ -157,20 +172,10 @@ class ExportedProgram:
             except ProgramNotStored as err:
                 self.log(f"[cache] {err}; running {self.name} without the stored-program cache")
                 self.failed = True
-                return self.jitted(*args)
+                return None
         self.last_key = key
         call, out_tree = self._programs[key]
-        return jax.tree.unflatten(out_tree, call(*leaves))
-
-    def compile(self, *args):
-        """Load or export the program for these arguments and compile it, without running it (for
-        timing a warm start); returns the compiled executable."""
-        leaves, trees = signature(args)
-        key = program_key(self.name, self.identity, leaves, trees)
-        if key not in self._programs:
-            self._programs[key] = self._load_or_export(key, leaves, trees)
-        self.last_key = key
-        return self._programs[key][0].lower(*leaves).compile()
+        return call, out_tree, leaves
 
     def path(self, key: str) -> str:
         return os.path.join(self.folder, f"{self.name}-{key}.jaxexport")
