@@ -7,8 +7,10 @@ runs of it. Prints one line per flag set (NOTES.md attempt 12 quotes it).
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compile_time import run_fresh  # noqa: E402
 
 SCRIPT = """
 import time, tempfile
@@ -30,18 +32,13 @@ for i in range(3):
 """
 
 FLAG_SETS = ("", "--xla_backend_optimization_level=1", "--xla_cpu_parallel_codegen_split_count=2")
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 if __name__ == "__main__":
     for flags in FLAG_SETS:
-        environ = dict(os.environ, XLA_FLAGS=flags, TD3FG_JAX_PROGRAM_CACHE="off",
-                       PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])))
-        done = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=environ, cwd=ROOT)
-        lines = [l.split() for l in done.stdout.splitlines() if l.startswith(("COMPILE", "RUN"))]
-        compile_s = [float(v) for k, v in lines if k == "COMPILE"]
-        runs = sorted(float(v) for k, v in lines if k == "RUN")
+        values, stderr = run_fresh(SCRIPT, XLA_FLAGS=flags)
+        compile_s = [float(v) for v in values.get("COMPILE", [])]
+        runs = sorted(float(v) for v in values.get("RUN", []))
         if not compile_s or not runs:
-            print(f"{flags or '(no flags)'}: failed\n{done.stderr[-2000:]}")
+            print(f"{flags or '(no flags)'}: failed\n{stderr[-2000:]}")
             continue
         print(f"{flags or '(no flags)'}: cold compile {compile_s[0]:.1f} s, chunk of 1,000 env steps "
               f"{runs[len(runs) // 2]:.2f} s [{runs[0]:.2f}-{runs[-1]:.2f}]", flush=True)

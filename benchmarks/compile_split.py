@@ -7,8 +7,10 @@ ant, ant's env step with our auto-reset, and the raw MJX step (NOTES.md quotes t
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compile_time import run_fresh  # noqa: E402
 
 SCRIPT = """
 import time, tempfile, sys
@@ -32,15 +34,11 @@ lowered.compile()
 print("COMPILE", time.perf_counter() - start)
 """
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARTS = (("pointmass", "chunk"), ("ant", "chunk"), ("ant", "step+autoreset"), ("ant", "raw MJX step"))
 
 if __name__ == "__main__":
-    environ = dict(os.environ, TD3FG_JAX_PROGRAM_CACHE="off",
-                   PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])))
     for env_name, part in PARTS:
-        done = subprocess.run([sys.executable, "-c", SCRIPT, env_name, part], capture_output=True, text=True,
-                              env=environ, cwd=ROOT)
-        found = [l.split()[1] for l in done.stdout.splitlines() if l.startswith("COMPILE")]
+        values, stderr = run_fresh(SCRIPT, env_name, part)
+        found = values.get("COMPILE")
         print(f"{env_name} {part}: " + (f"{float(found[0]):.1f} s cold compile" if found else
-                                        f"failed\n{done.stderr[-2000:]}"), flush=True)
+                                        f"failed\n{stderr[-2000:]}"), flush=True)

@@ -41,16 +41,29 @@ print("READY", end - started)
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def run_fresh(script: str, *args: str, timeout: int = 1200, **environment: str) -> tuple[dict, str]:
+    """Run `script` in a fresh Python process from the repository root, with this checkout importable,
+    the stored-program cache off unless `environment` sets it, and `environment` added to os.environ.
+    Returns its "KEY value" output lines as {KEY: [value, ...]} and its stderr."""
+    environ = {**os.environ, "TD3FG_JAX_PROGRAM_CACHE": "off",
+               "PYTHONPATH": os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])), **environment}
+    done = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT, env=environ)
+    values: dict = {}
+    for line in done.stdout.splitlines():
+        key, _, value = line.partition(" ")
+        if key.isupper():
+            values.setdefault(key, []).append(value.strip())
+    return values, done.stderr
+
+
 def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool) -> dict:
-    environ = dict(os.environ, TD3FG_JAX_PROGRAM_CACHE=program_dir if cached else "off",
-                   PYTHONPATH=os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])))
-    done = subprocess.run([sys.executable, "-c", SCRIPT.format(xla=xla_dir, env=env_name, cached=cached)],
-                          capture_output=True, text=True, timeout=1200, cwd=ROOT, env=environ)
-    values = dict(line.split(None, 1) for line in done.stdout.splitlines() if line.split(None, 1)[0] in
-                  ("COMPILE", "READY", "SOURCE"))
+    values, stderr = run_fresh(SCRIPT.format(xla=xla_dir, env=env_name, cached=cached),
+                               TD3FG_JAX_PROGRAM_CACHE=program_dir if cached else "off")
     if "COMPILE" not in values:
-        raise RuntimeError(f"compile measurement failed:\n{done.stderr[-3000:]}")
-    return {"compile": float(values["COMPILE"]), "ready": float(values["READY"]), "source": values.get("SOURCE")}
+        raise RuntimeError(f"compile measurement failed:\n{stderr[-3000:]}")
+    return {"compile": float(values["COMPILE"][0]), "ready": float(values["READY"][0]),
+            "source": values["SOURCE"][0] if "SOURCE" in values else None}
 
 
 def compile_times(env_name: str = "ant", repeats: int = 3) -> dict:

@@ -26,7 +26,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import envs, networks
+from td3fg_jax import envs, networks, program_cache
 from td3fg_jax.config import ConfigError, _field
 
 
@@ -222,16 +222,8 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
 
 
 def package_versions() -> dict:
-    from importlib import metadata
-
-    names = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint", "numpy")
-    versions = {}
-    for name in names:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    return versions
+    return dict(program_cache.package_versions(("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax",
+                                                "orbax-checkpoint", "numpy")))
 
 
 def main(argv: list[str]) -> int:

@@ -70,10 +70,11 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
-@functools.lru_cache(maxsize=1)
-def _versions() -> dict:
+@functools.lru_cache(maxsize=4)
+def package_versions(names: tuple = PACKAGES) -> dict:
+    """Installed versions by distribution name (None when not installed); read once per process."""
     found = {}
-    for name in PACKAGES:
+    for name in names:
         try:
             found[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -118,7 +119,7 @@ def signature(args) -> tuple[list, list]:
 
 def program_key(name: str, identity: dict, leaves: list, trees: list) -> str:
     described = {
-        "format": FORMAT, "program": name, "identity": identity, "source": source_digest(), "versions": _versions(),
+        "format": FORMAT, "program": name, "identity": identity, "source": source_digest(), "versions": package_versions(),
         "trees": [describe_tree(t) for t in trees], "leaves": [[_leaf_signature(x) for x in arg] for arg in leaves],
         "devices": [str(d.device_kind) for d in jax.devices()], "platform": jax.default_backend(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),

@@ -1,5 +1,8 @@
-"""Tiny known-answer environments (the env interface of td3fg_jax.envs) and a small-config helper."""
+"""Tiny known-answer environments (the env interface of td3fg_jax.envs), a small-config helper, and
+bitwise comparison of pytrees."""
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from td3fg_jax import config as C
 
@@ -70,3 +73,12 @@ SMALL = ("env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=
 def small(*overrides: str, **kw):
     """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
     return C.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())]))
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def same(a, b):
+    """Bitwise equality of every leaf."""
+    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))

@@ -9,17 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from probes import small
+from probes import leaves, same, small
 from td3fg_jax import checkpoint, demos as demo_io, envs, train
 from td3fg_jax.config import ConfigError
-
-
-def leaves(tree):
-    return [np.asarray(x) for x in jax.tree.leaves(tree)]
-
-
-def same(a, b):
-    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
 
 
 def seed_slice(tree, i):
