@@ -89,10 +89,9 @@ def main(argv):
         if best_step is not None and os.path.isdir(os.path.join(work, "snapshots")):
             hidden = tuple(data.metadata.get("expert_hidden", demo_pipeline.DemoConfig.expert_hidden))
             learner = data.metadata.get("expert_learner", "td3")
-            like = networks.init_actor(jax.random.PRNGKey(0), hidden, env.observation_size, env.action_size, learner)
-            params = demo_pipeline.load_actor_file(os.path.join(work, "snapshots", f"actor_{int(best_step):07d}.npz"),
-                                                   like)
-            policy = demo_pipeline.actor_policy(networks.actor_apply(hidden, env.action_size, learner))
+            actor_fn, like = demo_pipeline.snapshot_actor(env, learner, hidden, data.metadata.get("expert_args", ""))
+            params = demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(work, int(best_step)), like)
+            policy = demo_pipeline.actor_policy(actor_fn)
             expert_scores = returns_of(env, policy, demo_pipeline.stack(params, episodes), episodes, length)
         all_scores, all_mse = generator_returns(env, data, env_name, bc_steps, episodes,
                                                 ["gen_trajectories=0", "gen_transitions=0"], length)

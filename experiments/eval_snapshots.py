@@ -1,6 +1,9 @@
 """Score an expert's actor snapshots deterministically, more episodes than the pipeline uses.
 
     python experiments/eval_snapshots.py runs/expert_ant2 [episodes=20] [learner=td3] [hidden=256,256] [env=ant]
+        [expert_args="..."] [first=STEPS]
+
+`learner` is td3, sac or ppo; `expert_args` sizes the ppo networks (the pipeline's expert_args).
 
 Prints one line per snapshot in WORK_DIR/snapshots: mean ± std, min and max of the episode
 returns (no exploration noise, the same evaluation keys for every snapshot).
@@ -15,7 +18,7 @@ import jax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import demo_pipeline, envs, networks, train  # noqa: E402
+from td3fg_jax import demo_pipeline, envs, train  # noqa: E402
 
 
 def main(argv: list[str]) -> None:
@@ -24,12 +27,14 @@ def main(argv: list[str]) -> None:
     hidden = tuple(int(h) for h in options.get("hidden", "256,256").split(","))
     env = envs.make(options.get("env", "ant"), "mjx")
     train.enable_compilation_cache()
-    actor_fn = networks.actor_apply(hidden, env.action_size, learner)
-    like = networks.init_actor(jax.random.PRNGKey(0), hidden, env.observation_size, env.action_size, learner)
-    for path in sorted(glob.glob(os.path.join(work, "snapshots", "actor_*.npz"))):
+    actor_fn, like = demo_pipeline.snapshot_actor(env, learner, hidden, options.get("expert_args", ""))
+    found = glob.glob(os.path.join(work, "snapshots", "actor_*.npz"))
+    by_steps = sorted((int(os.path.basename(p)[len("actor_"):-len(".npz")]), p) for p in found)
+    for steps, path in by_steps:
+        if steps < int(options.get("first", 0)):
+            continue
         params = demo_pipeline.load_actor_file(path, like)
         r = demo_pipeline.deterministic_returns(env, actor_fn, params, jax.random.PRNGKey(123), episodes, 1000)
-        steps = int(os.path.basename(path)[6:13])
         print(f"| {steps:,} | {r.mean():.1f} ± {r.std():.1f} | {r.min():.0f} | {r.max():.0f} |", flush=True)
 
 

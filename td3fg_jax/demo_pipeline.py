@@ -15,6 +15,7 @@ finished run's seed-0 actor.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -26,7 +27,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import envs, networks, program_cache
+from td3fg_jax import envs, networks, ppo_expert, program_cache
 from td3fg_jax.config import ConfigError, _field
 
 
@@ -46,16 +47,22 @@ class DemoConfig:
     expert_steps: int = _field(300_000, "expert training env steps")
     snapshot_every: int = _field(25_000, "env steps between saved actor snapshots")
     expert_hidden: tuple = _field((256, 256), "expert actor and critic hidden sizes")
-    expert_learner: str = _field("td3", "the expert's learner: td3, or sac (its snapshots act with the squashed "
-                                 "mean)", ("td3", "sac"))
+    expert_learner: str = _field("td3", "the expert's learner: td3, sac (its snapshots act with the squashed "
+                                 "mean), or ppo (Brax's PPO; keys in td3fg_jax/ppo_expert.py)", ("td3", "sac", "ppo"))
     expert_eval_episodes: int = _field(5, "episodes to score each snapshot")
-    expert_args: str = _field("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 "
-                              "weight_decay=0 warmup_steps=10000 T1=1e9 ou_sigma=0.1 eval_episodes=5",
-                              "other trainer keys for the expert run, space-separated key=value")
+    expert_args: str = _field("", "the expert's other keys, space-separated key=value: trainer keys for td3 "
+                              "and sac, PPOConfig keys for ppo; empty = EXPERT_DEFAULTS[expert_learner]")
     quiet: bool = _field(False, "print nothing but errors")
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(DemoConfig)}
+_OFF_POLICY_DEFAULTS = ("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 weight_decay=0 "
+                        "warmup_steps=10000 T1=1e9 ou_sigma=0.1 eval_episodes=5")
+EXPERT_DEFAULTS = {"td3": _OFF_POLICY_DEFAULTS, "sac": _OFF_POLICY_DEFAULTS, "ppo": ""}
+
+
+def expert_args(config: DemoConfig) -> str:
+    return config.expert_args or EXPERT_DEFAULTS[config.expert_learner]
 
 
 def parse(argv: list[str]) -> DemoConfig:
@@ -67,6 +74,8 @@ def parse(argv: list[str]) -> DemoConfig:
         raise ConfigError(f"noise={config.noise!r} must be three numbers")
     if config.expert_steps % config.snapshot_every:
         raise ConfigError(f"expert_steps={config.expert_steps} must be a multiple of snapshot_every")
+    if config.expert_learner == "ppo" and config.source == "expert":
+        ppo_expert.parse(expert_args(config), config.snapshot_every)
     return config
 
 
@@ -85,7 +94,7 @@ def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume:
             f"total_steps={total_steps}", f"checkpoint_every={config.snapshot_every}",
             f"eval_every={min(5000, config.snapshot_every)}", f"run_dir={run_dir}",
             f"resume={'true' if resume else 'false'}", f"quiet={'true' if config.quiet else 'false'}",
-            *config.expert_args.split()]
+            *expert_args(config).split()]
 
 
 def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
@@ -97,6 +106,14 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     os.makedirs(snapshots_dir, exist_ok=True)
     env = envs.make(config.env, config.backend)
     initial = os.path.join(snapshots_dir, "actor_0000000.npz")
+    snapshot_path = functools.partial(snapshot_file, work)
+    if config.expert_learner == "ppo":
+        ppo_config = ppo_expert.parse(expert_args(config), config.snapshot_every)
+        if not os.path.exists(initial):
+            save_actor(initial, ppo_expert.init_params(ppo_config, env, config.seed))
+        ppo_expert.train(ppo_config, env, config.seed, config.episode_length, config.expert_steps,
+                         config.snapshot_every, snapshot_path, save_actor, load_actor_file, log)
+        return [(steps, snapshot_path(steps)) for steps in range(0, config.expert_steps + 1, config.snapshot_every)]
     if not os.path.exists(initial):
         params = networks.init_actor(jax.random.PRNGKey(config.seed), config.expert_hidden, env.observation_size,
                                      env.action_size, config.expert_learner)
@@ -104,7 +121,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     snapshots = [(0, initial)]
     run_dir = os.path.join(work, "run")
     for steps in range(config.snapshot_every, config.expert_steps + 1, config.snapshot_every):
-        path = os.path.join(snapshots_dir, f"actor_{steps:07d}.npz")
+        path = snapshot_path(steps)
         if not os.path.exists(path):
             resume = os.path.exists(os.path.join(run_dir, "config.json"))
             cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume)))
@@ -128,6 +145,20 @@ def load_actor_file(path: str, like):
     with np.load(path) as blob:
         paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
         return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(blob[p]) for p in paths])
+
+
+def snapshot_actor(env, learner: str, hidden, args: str = ""):
+    """(actor(params, obs) -> action, a params tree shaped like the snapshots) for an expert's snapshots;
+    `hidden` sizes the td3/sac actor, `args` (the expert_args) the ppo networks."""
+    if learner == "ppo":
+        ppo_config = ppo_expert.parse(args)
+        return ppo_expert.actor_fn(ppo_config, env), ppo_expert.init_params(ppo_config, env)
+    like = networks.init_actor(jax.random.PRNGKey(0), tuple(hidden), env.observation_size, env.action_size, learner)
+    return networks.actor_apply(tuple(hidden), env.action_size, learner), like
+
+
+def snapshot_file(work_dir: str, steps: int) -> str:
+    return os.path.join(work_dir, "snapshots", f"actor_{steps:07d}.npz")
 
 
 def actor_policy(actor_fn):
@@ -186,9 +217,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             with open(os.path.join(config.source, "config.json")) as f:
                 stored = json.load(f)["config"]
             hidden, learner = stored["actor_hidden"], stored.get("learner", "td3")
-        actor_fn = networks.actor_apply(tuple(hidden), env.action_size, learner)
-        like = networks.init_actor(jax.random.PRNGKey(0), tuple(hidden), env.observation_size, env.action_size,
-                                   learner)
+        actor_fn, like = snapshot_actor(env, learner, hidden, expert_args(config))
         actors = {steps: load_actor_file(path, like) for steps, path in snapshots}
         score_key, key = jax.random.split(key)
         scores = {steps: float(deterministic_returns(env, actor_fn, params, score_key, config.expert_eval_episodes,
@@ -201,7 +230,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             provenance["work_dir"] = config.work_dir or os.path.join("runs", f"expert_{config.env}")
             provenance["expert_hidden"] = list(config.expert_hidden)
             provenance["expert_learner"] = config.expert_learner
-            provenance["expert_args"] = config.expert_args
+            provenance["expert_args"] = expert_args(config)
         provenance["tiers"] = {t: [int(s) for s in v] for t, v in tiers.items()}
         chosen, noises = [], []
         for (tier, members), count, noise in zip(tiers.items(), counts, noise_levels(config)):

@@ -61,3 +61,43 @@ def test_pipeline_with_a_sac_expert(tmp_path):
     assert data.metadata["expert_learner"] == "sac" and set(data.metadata["snapshot_returns"]) == {"0", "200", "400"}
     with open(tmp_path / "expert" / "run" / "config.json") as f:
         assert '"learner": "sac"' in f.read()
+
+
+PPO = "num_envs=8 batch_size=8 num_minibatches=2 unroll_length=5 policy_hidden=16 value_hidden=16"
+
+
+def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path):
+    """Brax's PPO through the pipeline on pointmass: 80 env steps per update, a snapshot every 2 updates."""
+    work = tmp_path / "expert"
+    argv = ["env=pointmass", "episode_length=50", "snapshot_every=160", "expert_learner=ppo", "episodes=4",
+            f"expert_args={PPO}", f"work_dir={work}", "quiet=true"]
+    assert demo_pipeline.main([*argv, "expert_steps=160", f"out={tmp_path / 'a.npz'}"]) == 0
+    first = os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160))
+    assert demo_pipeline.main([*argv, "expert_steps=320", f"out={tmp_path / 'b.npz'}"]) == 0
+    assert os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160)) == first  # resumed, not retrained
+    from td3fg_jax import envs, ppo_expert
+
+    env = envs.make("pointmass")
+    actor, like = demo_pipeline.snapshot_actor(env, "ppo", None, PPO)
+    counts = [int(demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(str(work), s), like)[0].count)
+              for s in (0, 160, 320)]
+    # the observation statistics carry over the resume: 160 env steps of data, then 160 more
+    assert counts == [0, 160, 320]
+    data = demo_io.load(str(tmp_path / "b.npz"), 4, 2)
+    assert data.metadata["expert_learner"] == "ppo" and set(data.metadata["snapshot_returns"]) == {"0", "160", "320"}
+    assert data.metadata["expert_args"] == PPO
+    params = demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(str(work), 320), like)
+    obs = np.random.default_rng(0).normal(size=(16, 4)).astype(np.float32)
+    action = np.asarray(actor(params, obs))
+    assert np.all(np.abs(action) <= 1.0) and np.array_equal(action, np.asarray(actor(params, obs)))
+    assert ppo_expert.PPOConfig().steps_per_update == 1024 * 32 * 5
+
+
+def test_ppo_expert_errors_name_the_key(capsys):
+    base = ["env=pointmass", "expert_learner=ppo", "expert_steps=320", "snapshot_every=160"]
+    assert demo_pipeline.main([*base, "expert_args=num_env=8"]) == 2
+    assert "unknown config key 'num_env'" in capsys.readouterr().err
+    assert demo_pipeline.main([*base, f"expert_args={PPO.replace('unroll_length=5', 'unroll_length=7')}"]) == 2
+    assert "multiple of one PPO update's env steps" in capsys.readouterr().err  # 112 steps per update
+    assert demo_pipeline.main([*base, f"expert_args={PPO.replace('batch_size=8', 'batch_size=3')}"]) == 2
+    assert "must be a multiple of num_envs (8)" in capsys.readouterr().err
