@@ -37,6 +37,7 @@ class TrainState:
     updates: jnp.ndarray  # critic updates so far
     log_temperature: Any = None  # SAC's entropy temperature, as a log (None for TD3)
     temperature_opt: Any = None
+    reset_pool: Any = None  # envs.ResetPool with config.reset_pool > 0: the auto-resets' initial states
 
 # Metrics only the (delayed) actor step produces: averaged over actor steps, not critic steps.
 ACTOR_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep", "entropy", "temperature", "temperature_loss")

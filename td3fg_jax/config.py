@@ -79,6 +79,10 @@ class Config:
                                 "this CPU too: benchmarks/RESULTS.md); k > 0 = groups of k, run one after another "
                                 "inside the same compiled program; 1 makes each seed bitwise equal to a single run")
     num_envs: int = _field(1, "parallel environments per seed")
+    reset_pool: int = _field(0, "0 = every auto-reset runs the env's reset inside the training chunk; K > 0 = it "
+                                "draws one of K initial states made per seed at the start, which takes the reset's "
+                                "physics out of the chunk (a faster cold compile on MJX envs) but makes the "
+                                "initial-state distribution that finite sample. Evaluation always resets exactly")
     total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
     updates_per_step: float = _field(1.0, "gradient updates per env step (update-to-data ratio). Fractions are fine when "
@@ -306,6 +310,8 @@ def validate(config: Config, hparams: Hparams) -> None:
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
                 "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
                 "bc_chunk", "critic_ensemble")
+    if config.reset_pool < 0:
+        problems.append(f"reset_pool={config.reset_pool} must be 0 (exact resets) or a pool size")
     if config.seed_group < 0:
         problems.append(f"seed_group={config.seed_group} must be 0 (all vmapped) or a group size")
     for name in positive:

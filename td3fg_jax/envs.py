@@ -112,8 +112,29 @@ def reset(env, key) -> EnvState:
     return EnvState(physics=physics, obs=obs.astype(jnp.float32), steps=jnp.zeros((), jnp.int32), key=next_key)
 
 
-def step(env, state: EnvState, action, episode_length: int) -> tuple[EnvState, StepResult]:
-    """One env step with auto-reset. Works on one env; vmap it for many."""
+@flax.struct.dataclass
+class ResetPool:
+    """K initial states made ahead by `reset`, leading axis K: auto-resets draw from them instead of
+    running the env's reset, whose physics (MJX's forward pass) then stays out of the compiled step."""
+    physics: Any
+    obs: jnp.ndarray
+
+
+def make_reset_pool(env, key, size: int) -> ResetPool:
+    states = jax.vmap(lambda k: reset(env, k))(jax.random.split(key, size))
+    return ResetPool(physics=states.physics, obs=states.obs)
+
+
+def _draw(pool: ResetPool, key) -> EnvState:
+    draw_key, next_key = jax.random.split(key)
+    index = jax.random.randint(draw_key, (), 0, pool.obs.shape[0])
+    return EnvState(physics=jax.tree.map(lambda x: x[index], pool.physics), obs=pool.obs[index],
+                    steps=jnp.zeros((), jnp.int32), key=next_key)
+
+
+def step(env, state: EnvState, action, episode_length: int, reset_pool: ResetPool | None = None
+         ) -> tuple[EnvState, StepResult]:
+    """One env step with auto-reset (from `reset_pool` when given). Works on one env; vmap it for many."""
     physics, next_obs, reward, terminated = env.step(state.physics, action)
     steps = state.steps + 1
     terminated = terminated.astype(jnp.float32)
@@ -121,7 +142,7 @@ def step(env, state: EnvState, action, episode_length: int) -> tuple[EnvState, S
     result = StepResult(next_obs=next_obs.astype(jnp.float32), reward=reward.astype(jnp.float32),
                         terminated=terminated, truncated=truncated)
     episode_over = jnp.maximum(terminated, truncated) > 0
-    fresh = reset(env, state.key)
+    fresh = reset(env, state.key) if reset_pool is None else _draw(reset_pool, state.key)
     carried = EnvState(physics=physics, obs=result.next_obs, steps=steps, key=fresh.key)
     new_state = jax.tree.map(lambda a, b: jnp.where(episode_over, a, b), fresh, carried)
     return new_state, result

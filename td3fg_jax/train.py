@@ -88,7 +88,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_iter
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
-    env_step = jax.vmap(lambda s, a: envs.step(env, s, a, config.episode_length))
+    env_step = jax.vmap(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool), in_axes=(0, 0, None))
 
     def one_seed(state: agent.TrainState, chunk_index):
         TRACE_COUNTS["chunk"] += 1
@@ -106,7 +106,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
                 lambda: jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0),
                 lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights, action_key))
             # 2. Step every env (auto-reset inside; next_obs is the pre-reset observation)
-            env_state, result = env_step(state.env, action)
+            env_state, result = env_step(state.env, action, state.reset_pool)
             # 3. Store
             stored = buffer.Transition(obs=state.env.obs, action=action, reward=result.reward,
                                        next_obs=result.next_obs, terminated=result.terminated,
@@ -259,8 +259,12 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
     def one_seed(key, hparams, generator, region, region_count):
         init_key, env_key = jax.random.split(key)
         env_state = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(env_key, config.num_envs))
-        return agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
-                                generator, region, region_count)
+        state = agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
+                                 generator, region, region_count)
+        if config.reset_pool:  # its own key stream: the rest of the state is the same with or without a pool
+            state = state.replace(reset_pool=envs.make_reset_pool(env, jax.random.fold_in(env_key, 1),
+                                                                  config.reset_pool))
+        return state
 
     if region_counts is None:
         region_counts = np.zeros((len(rows),), np.int32)

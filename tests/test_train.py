@@ -253,3 +253,29 @@ def test_cli_smoke_run_and_errors(tmp_path):
     assert bad.returncode == 2 and "choose one of" in bad.stderr
     shown = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "help"], capture_output=True, text=True, env=env)
     assert shown.returncode == 0 and "policy_delay" in shown.stdout and "td3fg_replay" in shown.stdout
+
+
+def test_reset_pool_draws_every_auto_reset_from_the_pool_and_resumes(tmp_path):
+    """reset_pool=K: each episode after the first starts from one of the K stored initial states."""
+    common = ["episode_length=20", "reset_pool=3", "total_steps=400", "checkpoint_every=200", "eval_every=100"]
+    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
+    trainer, _ = train.train(config, hparams)
+    state = seed_slice(trainer.state, 0)
+    pool_obs = np.asarray(state.reset_pool.obs)
+    assert pool_obs.shape == (3, 4) and len(np.unique(pool_obs, axis=0)) == 3
+    online = state.buffer.online
+    ends = np.nonzero(np.maximum(np.asarray(online.terminated), np.asarray(online.truncated))[:399])[0]
+    starts = np.asarray(online.obs)[ends + 1]
+    assert len(ends) >= 19
+    assert all(np.any(np.all(pool_obs == s, axis=1)) for s in starts)
+    assert len(np.unique(starts, axis=0)) > 1  # the draws differ
+    # the first episode starts from an exact reset, the same as without a pool
+    without, _ = small("episode_length=20")
+    plain = train.Trainer.build(without, hparams)
+    np.testing.assert_array_equal(np.asarray(online.obs)[0], np.asarray(plain.state.env.obs)[0, 0])
+    # the pool is part of the checkpointed state: a resumed run equals the uninterrupted one
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
+    train.train(config, hparams, stop_after_chunks=3)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
+    resumed, _ = train.train(config, hparams)
+    assert same(trainer.state, resumed.state)
