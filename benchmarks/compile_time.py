@@ -1,7 +1,8 @@
 """Compile time of one training chunk, cold and warm, with and without the stored-program cache.
 
-`python benchmarks/compile_time.py [env=ant]` prints a Markdown table (benchmarks/run.py puts the
-same table in RESULTS.md). Every measurement is a fresh process with its own temporary caches:
+`python benchmarks/compile_time.py [env=ant] [repeats=3] [variants=";reset_pool=256"]` prints a
+Markdown table (benchmarks/run.py puts the same table in RESULTS.md). `variants` lists trainer
+overrides separated by ";" (an empty one = the defaults), measured in turn. Every measurement is a fresh process with its own temporary caches:
   - plain jit: `chunk.lower(...).compile()`, so a warm start still traces; XLA's persistent
     cache skips only the compilation;
   - program cache (what `python -m td3fg_jax.run` does): the first process exports the traced
@@ -23,7 +24,7 @@ import jax.numpy as jnp
 from td3fg_jax import config as C, train
 train.enable_compilation_cache({xla!r})
 cfg, hp = C.resolve(C.parse_overrides(["env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true"]))
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *{extra!r}]))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 if {cached!r}:
     assert trainer.use_program_cache(log=lambda m: None)
@@ -57,8 +58,8 @@ def run_fresh(script: str, *args: str, timeout: int = 1200, **environment: str) 
     return values, done.stderr
 
 
-def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool) -> dict:
-    values, stderr = run_fresh(SCRIPT.format(xla=xla_dir, env=env_name, cached=cached),
+def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool, extra: tuple = ()) -> dict:
+    values, stderr = run_fresh(SCRIPT.format(xla=xla_dir, env=env_name, cached=cached, extra=list(extra)),
                                TD3FG_JAX_PROGRAM_CACHE=program_dir if cached else "off")
     if "COMPILE" not in values:
         raise RuntimeError(f"compile measurement failed:\n{stderr[-3000:]}")
@@ -66,17 +67,20 @@ def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool) -> dict
             "source": values["SOURCE"][0] if "SOURCE" in values else None}
 
 
-def compile_times(env_name: str = "ant", repeats: int = 3) -> dict:
+def compile_times(env_name: str = "ant", repeats: int = 3, variants: tuple = ((),)) -> dict:
     """Per path (plain jit, program cache): `repeats` pairs of fresh processes, the first with
-    empty caches (cold), the second with the caches the first filled (warm)."""
+    empty caches (cold), the second with the caches the first filled (warm). The variants (tuples
+    of trainer overrides) take turns within each repeat, so drift in the machine hits them alike."""
     results = {}
     for cached in (False, True):
         path = "program cache" if cached else "plain jit"
         for _ in range(repeats):
-            xla_dir = tempfile.mkdtemp(prefix="td3fg_bench_xla_")
-            program_dir = tempfile.mkdtemp(prefix="td3fg_bench_programs_")
-            for kind in ("cold", "warm"):
-                results.setdefault((path, kind), []).append(measure(env_name, xla_dir, program_dir, cached))
+            for extra in variants:
+                xla_dir = tempfile.mkdtemp(prefix="td3fg_bench_xla_")
+                program_dir = tempfile.mkdtemp(prefix="td3fg_bench_programs_")
+                for kind in ("cold", "warm"):
+                    results.setdefault((path, " ".join(extra), kind), []).append(
+                        measure(env_name, xla_dir, program_dir, cached, extra))
     return results
 
 
@@ -86,13 +90,13 @@ def _median(runs: list[dict], field: str) -> str:
 
 
 def table(results: dict, env_name: str) -> list[str]:
-    lines = [f"| path ({env_name}, td3, 256-512-256) | caches | compile s | seconds to ready | program from |",
-             "|---|---|---|---|---|"]
-    for (path, kind), runs in results.items():
+    lines = [f"| path ({env_name}, td3, 256-512-256) | overrides | caches | compile s | seconds to ready | "
+             "program from |", "|---|---|---|---|---|---|"]
+    for (path, extra, kind), runs in results.items():
         caches = "empty" if kind == "cold" else ("XLA cache filled" if path == "plain jit" else
                                                  "XLA cache and stored program filled")
         sources = sorted({r["source"] for r in runs if r.get("source")})
-        lines.append(f"| {path} | {kind}: {caches} | {_median(runs, 'compile')} | {_median(runs, 'ready')} | "
+        lines.append(f"| {path} | {extra or '(defaults)'} | {kind}: {caches} | {_median(runs, 'compile')} | {_median(runs, 'ready')} | "
                      f"{', '.join(sources) or '-'} |")
     return lines
 
@@ -103,13 +107,14 @@ if __name__ == "__main__":
     options = dict(a.split("=", 1) for a in sys.argv[1:])
     env = options.get("env", "ant")
     repeats = int(options.get("repeats", 3))
+    variants = tuple(tuple(v.split()) for v in options.get("variants", "").split(";"))
     m = suite.machine()
     lines = ["# Compile time of one training chunk", "",
              f"Command: `python benchmarks/compile_time.py {' '.join(sys.argv[1:])}`. Machine: {m['cpu']}, "
              f"{m['cores']} cores, jax {m['jax']}, device {m['device']}, {m['date']}.", "",
              f"Medians of {repeats} cold/warm pairs of fresh processes; brackets give the min-max range. "
              "\"seconds to ready\" counts from process start (imports, env, initial state) to a compiled chunk.", "",
-             *table(compile_times(env, repeats), env), ""]
+             *table(compile_times(env, repeats, variants), env), ""]
     out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "COMPILE.md"))
     with open(out, "w") as f:
         f.write("\n".join(lines))

@@ -326,7 +326,7 @@ def main(argv):
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
                                     quick)
     if not quick:
-        results["compile"]["ant"] = compile_time.compile_times("ant")
+        results["compile"]["ant"] = compile_time.compile_times("ant", variants=((), ("reset_pool=256",)))
         results["peers"]["rejax TD3"] = peer_comparison("ant", 200, 5)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results

@@ -26,8 +26,9 @@ def test_compile_time_measures_both_paths_in_fresh_processes():
     from benchmarks import compile_time
 
     results = compile_time.compile_times("pointmass", repeats=1)
-    assert [r["source"] for r in results[("program cache", "cold")]] == ["exported"]
-    assert [r["source"] for r in results[("program cache", "warm")]] == ["disk"]
+    assert [r["source"] for r in results[("program cache", "", "cold")]] == ["exported"]
+    assert [r["source"] for r in results[("program cache", "", "warm")]] == ["disk"]
     assert all(r["compile"] > 0 and r["ready"] >= r["compile"] for runs in results.values() for r in runs)
     text = "\n".join(compile_time.table(results, "pointmass"))
-    assert "| program cache | warm: XLA cache and stored program filled |" in text and "| plain jit | cold" in text
+    assert "| program cache | (defaults) | warm: XLA cache and stored program filled |" in text
+    assert "| plain jit | (defaults) | cold" in text
