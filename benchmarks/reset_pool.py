@@ -1,0 +1,62 @@
+"""What `reset_pool=K` buys on an MJX env: the cold compile of a training chunk and its runtime.
+
+`python benchmarks/reset_pool.py [env=ant] [pool=256] [repeats=2]` runs, per setting (one env at
+one update per step, and the many-envs expert setting `num_envs=20 updates_per_step=0.25`) and per
+reset mode (exact resets, then the pool), fresh processes with empty persistent caches, taking
+turns `repeats` times. Each compiles the td3 chunk (256-512-256, 1,000 env steps) and times three
+runs of it. Prints a Markdown table (NOTES.md attempt 13 quotes it).
+"""
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compile_time import run_fresh  # noqa: E402
+
+SCRIPT = """
+import sys, time, tempfile
+import jax, jax.numpy as jnp
+from td3fg_jax import config as C, train
+train.enable_compilation_cache(tempfile.mkdtemp())
+cfg, hp = C.resolve(C.parse_overrides(["method=td3", "eval_every=1000", "total_steps=1000",
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]]))
+trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
+start = time.perf_counter()
+compiled = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32)).compile()
+print("COMPILE", time.perf_counter() - start)
+state = trainer.state
+for i in range(3):
+    start = time.perf_counter()
+    state, _ = compiled(state, jnp.asarray(i, jnp.int32))
+    jax.block_until_ready(state)
+    print("RUN", time.perf_counter() - start)
+"""
+
+SETTINGS = {"1 env, UTD 1": (), "20 envs, UTD 0.25": ("num_envs=20", "updates_per_step=0.25")}
+
+
+def spread(values: list[float]) -> str:
+    values = sorted(values)
+    return f"{statistics.median(values):.1f} [{values[0]:.1f}-{values[-1]:.1f}]"
+
+
+if __name__ == "__main__":
+    options = dict(a.split("=", 1) for a in sys.argv[1:])
+    env, pool, repeats = options.get("env", "ant"), int(options.get("pool", 256)), int(options.get("repeats", 2))
+    results: dict = {}
+    for _ in range(repeats):
+        for setting, extra in SETTINGS.items():
+            for mode in (0, pool):
+                values, stderr = run_fresh(SCRIPT, f"env={env}", f"reset_pool={mode}", *extra)
+                if "COMPILE" not in values:
+                    raise SystemExit(f"failed:\n{stderr[-3000:]}")
+                entry = results.setdefault((setting, mode), {"compile": [], "run": []})
+                entry["compile"].append(float(values["COMPILE"][0]))
+                entry["run"].append(min(float(v) for v in values["RUN"]))
+                print(setting, mode, entry, file=sys.stderr, flush=True)
+    print(f"| {env}, td3 256-512-256 | reset_pool | cold chunk compile s | s per 1,000-step chunk (best of 3) |")
+    print("|---|---|---|---|")
+    for (setting, mode), entry in results.items():
+        print(f"| {setting} | {mode} | {spread(entry['compile'])} | {spread(entry['run'])} |")
