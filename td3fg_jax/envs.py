@@ -120,11 +120,6 @@ class ResetPool:
     obs: jnp.ndarray
 
 
-def make_reset_pool(env, key, size: int) -> ResetPool:
-    states = jax.vmap(lambda k: reset(env, k))(jax.random.split(key, size))
-    return ResetPool(physics=states.physics, obs=states.obs)
-
-
 def _draw(pool: ResetPool, key) -> EnvState:
     draw_key, next_key = jax.random.split(key)
     index = jax.random.randint(draw_key, (), 0, pool.obs.shape[0])

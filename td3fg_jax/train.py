@@ -258,12 +258,18 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
     """The vmapped initial TrainState; `abstract=True` returns only its shapes (nothing is compiled)."""
     def one_seed(key, hparams, generator, region, region_count):
         init_key, env_key = jax.random.split(key)
-        env_state = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(env_key, config.num_envs))
+        reset_keys = jax.random.split(env_key, config.num_envs)
+        if config.reset_pool:  # its own key stream, so the envs start as they would without a pool
+            reset_keys = jnp.concatenate([reset_keys, jax.random.split(jax.random.fold_in(env_key, 1),
+                                                                       config.reset_pool)])
+        # one vmapped reset for the envs and the pool: two would compile the env's reset twice
+        states = jax.vmap(lambda k: envs.reset(env, k))(reset_keys)
+        env_state = jax.tree.map(lambda x: x[:config.num_envs], states)
         state = agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
                                  generator, region, region_count)
-        if config.reset_pool:  # its own key stream: the rest of the state is the same with or without a pool
-            state = state.replace(reset_pool=envs.make_reset_pool(env, jax.random.fold_in(env_key, 1),
-                                                                  config.reset_pool))
+        if config.reset_pool:
+            pool = jax.tree.map(lambda x: x[config.num_envs:], states)
+            state = state.replace(reset_pool=envs.ResetPool(physics=pool.physics, obs=pool.obs))
         return state
 
     if region_counts is None:
