@@ -1,9 +1,10 @@
 """Make sub-optimal demonstration datasets: train an expert, keep snapshots, roll out a mix.
 
 `python -m td3fg_jax.demos env=ant` (the CLI conventions of `run`; `help` lists the keys):
-  1. trains a TD3 expert with this project's trainer, in segments of `snapshot_every` steps,
-     saving the actor after each segment (resumable: finished segments are skipped and the
-     trainer resumes from its checkpoint);
+  1. trains an expert, saving a snapshot every `snapshot_every` env steps: TD3 or SAC with this
+     project's trainer, in segments (resumable: finished segments are skipped and the trainer
+     resumes from its checkpoint), or Brax's PPO (td3fg_jax/ppo_expert.py; resumes from the
+     newest snapshot);
   2. evaluates every snapshot deterministically;
   3. rolls out `episodes` trajectories from a mix of snapshots: the best ones, mediocre ones
      (return near the middle between the untrained actor and the best) and poor ones (the
@@ -105,8 +106,8 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     snapshots_dir = os.path.join(work, "snapshots")
     os.makedirs(snapshots_dir, exist_ok=True)
     env = envs.make(config.env, config.backend)
-    initial = os.path.join(snapshots_dir, "actor_0000000.npz")
     snapshot_path = functools.partial(snapshot_file, work)
+    initial = snapshot_path(0)
     if config.expert_learner == "ppo":
         ppo_config = ppo_expert.parse(expert_args(config), config.snapshot_every)
         if not os.path.exists(initial):
