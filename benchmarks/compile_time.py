@@ -39,6 +39,27 @@ print("COMPILE", end - start)
 print("READY", end - started)
 """
 
+# A fresh process that compiles a td3 chunk (trainer overrides from argv) with an empty persistent
+# cache, then times three runs of it: compile_flags.py and reset_pool.py use it.
+CHUNK_TIMING = """
+import sys, time, tempfile
+import jax, jax.numpy as jnp
+from td3fg_jax import config as C, train
+train.enable_compilation_cache(tempfile.mkdtemp())
+cfg, hp = C.resolve(C.parse_overrides(["method=td3", "eval_every=1000", "total_steps=1000",
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]]))
+trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
+start = time.perf_counter()
+compiled = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32)).compile()
+print("COMPILE", time.perf_counter() - start)
+state = trainer.state
+for i in range(3):
+    start = time.perf_counter()
+    state, _ = compiled(state, jnp.asarray(i, jnp.int32))
+    jax.block_until_ready(state)
+    print("RUN", time.perf_counter() - start)
+"""
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

@@ -13,26 +13,8 @@ import statistics
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from compile_time import run_fresh  # noqa: E402
+from compile_time import CHUNK_TIMING, run_fresh  # noqa: E402
 
-SCRIPT = """
-import sys, time, tempfile
-import jax, jax.numpy as jnp
-from td3fg_jax import config as C, train
-train.enable_compilation_cache(tempfile.mkdtemp())
-cfg, hp = C.resolve(C.parse_overrides(["method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]]))
-trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
-start = time.perf_counter()
-compiled = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32)).compile()
-print("COMPILE", time.perf_counter() - start)
-state = trainer.state
-for i in range(3):
-    start = time.perf_counter()
-    state, _ = compiled(state, jnp.asarray(i, jnp.int32))
-    jax.block_until_ready(state)
-    print("RUN", time.perf_counter() - start)
-"""
 
 SETTINGS = {"1 env, UTD 1": (), "20 envs, UTD 0.25": ("num_envs=20", "updates_per_step=0.25")}
 
@@ -49,7 +31,7 @@ if __name__ == "__main__":
     for _ in range(repeats):
         for setting, extra in SETTINGS.items():
             for mode in (0, pool):
-                values, stderr = run_fresh(SCRIPT, f"env={env}", f"reset_pool={mode}", *extra)
+                values, stderr = run_fresh(CHUNK_TIMING, f"env={env}", f"reset_pool={mode}", *extra)
                 if "COMPILE" not in values:
                     raise SystemExit(f"failed:\n{stderr[-3000:]}")
                 entry = results.setdefault((setting, mode), {"compile": [], "run": []})
