@@ -172,8 +172,7 @@ def train(config: PPOConfig, env, seed: int, episode_length: int, expert_steps: 
             done = steps
     if done >= expert_steps:
         return
-    like = init_params(config, env, seed)
-    restore = load(snapshot_path(done), like) if done else None
+    restore = load(snapshot_path(done), init_params(config, env, seed)) if done else None
     started = time.time()
 
     def on_snapshot(current_step, make_policy, params):
