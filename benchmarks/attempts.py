@@ -146,29 +146,44 @@ FLAG_SCRIPT = """
 import json, sys
 sys.path.insert(0, {here!r}); sys.path.insert(0, {root!r})
 import run as bench
-r = bench.update_throughput({hidden!r}, {batch}, {updates}, {repeats})
-print("RESULT", json.dumps(r))
+import time, jax
+many, state, _ = bench.make_update_loop({hidden!r}, {batch}, {updates})
+jax.block_until_ready(many(state))
+samples = []
+for _ in range({repeats}):
+    start = time.perf_counter()
+    jax.block_until_ready(many(state))
+    samples.append({updates} / (time.perf_counter() - start))
+print("RESULT", json.dumps({{"samples": samples}}))
 """
 
 FLAG_SETS = ["", "--xla_cpu_multi_thread_eigen=false", "--xla_cpu_enable_fast_math=true",
-             "--xla_cpu_use_thunk_runtime=false"]
+             "--xla_cpu_use_thunk_runtime=false",
+             # attempt 15: which library runs the dots (XNNPACK by default here), and the scheduler
+             "--xla_cpu_use_xnnpack=false", "--xla_cpu_use_onednn=true",
+             "--xla_cpu_enable_concurrency_optimized_scheduler=false"]
 
 
-def xla_flags(repeats: int) -> dict:
-    results = {}
-    for flags in FLAG_SETS:
-        script = FLAG_SCRIPT.format(here=HERE, root=os.path.dirname(HERE), hidden=HIDDEN, batch=BATCH,
-                                    updates=UPDATES, repeats=repeats)
-        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900,
-                              env={**os.environ, "XLA_FLAGS": flags})
-        line = [l for l in done.stdout.splitlines() if l.startswith("RESULT")]
-        if line:
-            r = json.loads(line[0][len("RESULT "):])
-            results[flags or "(none)"] = {"median": r["updates_per_s"], "low": r["spread"][0], "high": r["spread"][1]}
-        else:
-            results[flags or "(none)"] = {"error": (done.stderr.strip().splitlines() or ["no output"])[-1][:200]}
-        print("flags", flags, results[flags or "(none)"], flush=True)
-    return results
+def xla_flags(repeats: int, rounds: int = 2) -> dict:
+    """Each flag set in its own fresh process, the sets in turn, `rounds` times over (so drift is
+    spread across the sets). Per set: the median of all timed calls and their min-max."""
+    samples, errors = {flags or "(none)": [] for flags in FLAG_SETS}, {}
+    for _ in range(rounds):
+        for flags in FLAG_SETS:
+            name = flags or "(none)"
+            script = FLAG_SCRIPT.format(here=HERE, root=os.path.dirname(HERE), hidden=HIDDEN, batch=BATCH,
+                                        updates=UPDATES, repeats=repeats)
+            done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900,
+                                  env={**os.environ, "XLA_FLAGS": flags})
+            line = [l for l in done.stdout.splitlines() if l.startswith("RESULT")]
+            if line:
+                samples[name] += json.loads(line[0][len("RESULT "):])["samples"]
+            else:
+                errors[name] = (done.stderr.strip().splitlines() or ["no output"])[-1][:200]
+            print("flags", flags, samples[name][-repeats:], errors.get(name), flush=True)
+    return {name: ({"error": errors[name]} if name in errors else
+                   {"median": float(np.median(s)), "low": min(s), "high": max(s), "processes": rounds})
+            for name, s in samples.items()}
 
 
 def main(argv):
@@ -215,7 +230,7 @@ def main(argv):
               "| chunk | env-steps/s |", "|---|---|"]
     for name, d in donate.items():
         lines.append(f"| {name} | {d['median']:.1f} [{d['low']:.1f}-{d['high']:.1f}] |")
-    lines += ["", "## XLA CPU flags (a fresh process each, run in sequence)", "",
+    lines += ["", "## XLA CPU flags (a fresh process per flag set; the sets in turn, twice over)", "",
               "| XLA_FLAGS | updates/s |", "|---|---|"]
     for name, f in flags.items():
         lines.append(f"| `{name}` | " + (f"{f['median']:.1f} [{f['low']:.1f}-{f['high']:.1f}] |" if "median" in f

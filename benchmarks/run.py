@@ -200,24 +200,65 @@ def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int =
             "flops_per_update": flops, "gflops_per_s": flops * updates / median / 1e9}
 
 
-def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
-    """The best matmul GFLOP/s jit reaches at the update's layer shapes (B x in @ in x out), f32, or
-    with dtype=bfloat16 bf16 operands accumulated in f32."""
+def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
+    """Per layer shape of the update's networks, a jitted matmul loop, its arguments and its FLOPs.
+
+    Each layer (in -> out) is a chain y <- (y @ W) @ W^T, which runs its forward shape
+    B x in @ in x out and its input-gradient shape B x out @ out x in back to back. The loop body
+    is nothing but the two dots. An earlier version added the loop counter to the input each
+    iteration, so that XLA could not hoist the product; that elementwise op cost about a third of
+    the measured rate on this CPU, and so understated the ceiling (benchmarks/NOTES.md, attempt 14).
+    W has orthonormal rows or columns, so y keeps its scale and never reaches denormals or
+    infinities. W and W^T are separate arguments, so XLA cannot multiply them together first."""
     sizes = [obs + act, *hidden, 1]
-    shapes = sorted({(batch, a, b) for a, b in zip(sizes[:-1], sizes[1:])} | {(batch, b, a) for a, b in
-                                                                              zip(sizes[:-1], sizes[1:])})
+    programs = {}
+    for k_, n in sorted(set(zip(sizes[:-1], sizes[1:]))):
+        side = max(k_, n)
+        w = jnp.linalg.qr(jax.random.normal(jax.random.PRNGKey(0), (side, side)))[0][:k_, :n]
+        y = jax.random.normal(jax.random.PRNGKey(1), (batch, k_)).astype(dtype)
+        flops_per_iteration = 2 * (2 * batch * k_ * n)
+        reps = max(1, int(2e9 / flops_per_iteration))  # about 2 GFLOP per timed call
+        product = lambda a, b: jnp.matmul(a, b, preferred_element_type=jnp.float32).astype(dtype)
+        fn = jax.jit(lambda y, w, w_t, reps=reps: jax.lax.fori_loop(0, reps, lambda i, y: product(product(y, w), w_t),
+                                                                     y))
+        programs[f"{batch}x{k_}x{n} and {batch}x{n}x{k_}"] = (fn, (y, w.astype(dtype), w.T.astype(dtype)),
+                                                             flops_per_iteration * reps)
+    return programs
+
+
+def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
+    """The best matmul GFLOP/s jit reaches at the update's layer shapes, per shape pair: f32, or with
+    dtype=bfloat16 bf16 operands accumulated in f32."""
     best = {}
-    for m, k_, n in shapes:
-        x = jax.random.normal(jax.random.PRNGKey(0), (m, k_)).astype(dtype)
-        w = jax.random.normal(jax.random.PRNGKey(1), (k_, n)).astype(dtype)
-        reps = max(1, int(2e9 / (2 * m * k_ * n)))  # about 2 GFLOP per timed call
-        # the input moves each iteration, so XLA cannot hoist the product out of the loop
-        product = lambda a, b: jnp.matmul(a, b, preferred_element_type=jnp.float32)
-        fn = jax.jit(lambda x, w: jax.lax.fori_loop(
-            0, reps, lambda i, acc: acc + product(x + i.astype(x.dtype), w), jnp.zeros((m, n))))
-        median, _ = timed(lambda: fn(x, w), repeats)
-        best[f"{m}x{k_}x{n}"] = 2 * m * k_ * n * reps / median / 1e9
+    for name, (fn, args, flops) in ceiling_programs(hidden, batch, obs, act, dtype).items():
+        median, _ = timed(lambda: fn(*args), repeats)
+        best[name] = flops / median / 1e9
     return best
+
+
+def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
+    """The update loop and the matmul ceiling, timed alternately (update, every shape, update, ...),
+    so that drift on a shared machine moves both. The ratio is taken within each round."""
+    many, state, flops = make_update_loop(hidden, batch, updates, obs, act)
+    programs = ceiling_programs(hidden, batch, obs, act)
+    calls = {"update": lambda: many(state), **{name: (lambda p=p: p[0](*p[1])) for name, p in programs.items()}}
+    work = {"update": flops * updates, **{name: p[2] for name, p in programs.items()}}
+    for call in calls.values():
+        jax.block_until_ready(call())
+    rates = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            jax.block_until_ready(call())
+            rates[name].append(work[name] / (time.perf_counter() - start) / 1e9)
+    ceilings = [max(rates[name][i] for name in programs) for i in range(repeats)]
+    ratios = [u / c for u, c in zip(rates["update"], ceilings)]
+    per_update = [r * 1e9 / flops for r in rates["update"]]
+    return {"updates_per_s": float(np.median(per_update)), "spread": (min(per_update), max(per_update)),
+            "flops_per_update": flops, "gflops_per_s": float(np.median(rates["update"])),
+            "ceiling_gflops_per_s": float(np.median(ceilings)), "ceiling_spread": (min(ceilings), max(ceilings)),
+            "ratio": float(np.median(ratios)), "ratio_spread": (min(ratios), max(ratios)),
+            "per_shape": {name: float(np.median(rates[name])) for name in programs}}
 
 
 # ---- 3. end-to-end training throughput, 4. compile time
@@ -302,7 +343,7 @@ def main(argv):
     info = machine()
     env_names = ["pointmass"] if quick else ["ant", "walker2d", "halfcheetah"]
     batches = [1, 16] if quick else [1, 16, 128]
-    results = {"machine": info, "env_steps": {}, "native": {}, "updates": {}, "ceiling": {}, "end_to_end": {},
+    results = {"machine": info, "env_steps": {}, "native": {}, "updates": {}, "end_to_end": {},
                "compile": {}, "costs": {}, "peers": {}}
     for name in env_names:
         for batch in batches:
@@ -313,8 +354,8 @@ def main(argv):
             results["native"][name] = native_env_steps(name, 1000, repeats)
     for hidden in ([(32, 32)] if quick else [(256, 512, 256), (256, 256)]):
         key = "-".join(map(str, hidden))
-        results["updates"][key] = update_throughput(hidden, 256 if not quick else 32, 10 if quick else 200, repeats)
-        results["ceiling"][key] = matmul_ceiling(hidden, 256 if not quick else 32, repeats)
+        results["updates"][key] = update_against_ceiling(hidden, 256 if not quick else 32, 10 if quick else 200,
+                                                         repeats + 2)
         print(key, results["updates"][key], flush=True)
     # seed_group 0 (the default) vmaps all seeds together; 1 runs them one at a time inside the program
     for seeds, group in ([(1, 0), (2, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)]):
@@ -346,15 +387,19 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
     for env, (rate, (low, high)) in r["native"].items():
         lines.append(f"| {env} | native mujoco, 1 thread | {rate:,.0f} [{low:,.0f}-{high:,.0f}] |")
     lines += ["", "## One TD3fG update (batch 256 unless quick), against the f32 matmul ceiling", "",
+              "The update loop and the matmul ceiling are timed alternately in rounds; each round's ratio is the "
+              "update's GFLOP/s over the best shape's, and the table gives the median and range over rounds. "
+              "The ceiling runs each layer's two dot shapes back to back with nothing else in the loop "
+              "(`ceiling_programs`).", "",
               "| networks | updates/s | GFLOP/update (analytic) | achieved GFLOP/s | best matmul GFLOP/s at these shapes | ratio |",
               "|---|---|---|---|---|---|"]
     for key, u in r["updates"].items():
-        ceiling = max(r["ceiling"][key].values())
         lines.append(f"| {key} | {u['updates_per_s']:,.1f} [{u['spread'][0]:,.1f}-{u['spread'][1]:,.1f}] | "
-                     f"{u['flops_per_update'] / 1e9:.3f} | {u['gflops_per_s']:.1f} | {ceiling:.1f} | "
-                     f"{u['gflops_per_s'] / ceiling:.0%} |")
-    lines += ["", "Matmul GFLOP/s per shape: " + json.dumps({k: {s: round(v, 1) for s, v in c.items()}
-                                                             for k, c in r["ceiling"].items()}), "",
+                     f"{u['flops_per_update'] / 1e9:.3f} | {u['gflops_per_s']:.1f} | "
+                     f"{u['ceiling_gflops_per_s']:.1f} [{u['ceiling_spread'][0]:.1f}-{u['ceiling_spread'][1]:.1f}] | "
+                     f"{u['ratio']:.0%} [{u['ratio_spread'][0]:.0%}-{u['ratio_spread'][1]:.0%}] |")
+    lines += ["", "Matmul GFLOP/s per shape (medians): " + json.dumps(
+        {k: {s: round(v, 1) for s, v in u["per_shape"].items()} for k, u in r["updates"].items()}), "",
               f"## End-to-end training ({'pointmass' if quick else 'ant, mjx'}, TD3fG, 1 env per seed, "
               f"1 update per env step)", "",
               "`seed_group=0`, the default, vmaps all seeds together; `seed_group=1` runs them one at a time "
