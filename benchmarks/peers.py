@@ -21,9 +21,16 @@ def rejax_available() -> str | None:
     return None
 
 
-def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backend: str = "mjx"):
+def rejax_version() -> str:
+    from importlib.metadata import version
+
+    return version("rejax")
+
+
+def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backend: str = "mjx", seeds: int = 1):
     """A compiled rejax TD3 training program over `env_steps` env steps, and a fresh-key runner.
-    Returns (run(seed) -> blocks until done, compile seconds)."""
+    With seeds > 1, the program is rejax's train vmapped over that many keys (its documented way to
+    run seeds in parallel). Returns (run(seed) -> blocks until done, compile seconds)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -51,12 +58,13 @@ def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backe
                            total_timesteps=env_steps + batch_size, eval_freq=env_steps + batch_size,
                            skip_initial_evaluation=True, learning_rate=1e-4, polyak=0.999)
     algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
+    keys = lambda seed: jax.random.split(jax.random.PRNGKey(seed), seeds)
     start = time.perf_counter()
-    compiled = jax.jit(algo.train).lower(jax.random.PRNGKey(0)).compile()
+    compiled = jax.jit(jax.vmap(algo.train)).lower(keys(0)).compile()
     compile_s = time.perf_counter() - start
 
     def run(seed: int):
-        state, _ = compiled(jax.random.PRNGKey(seed))
+        state, _ = compiled(keys(seed))
         jax.block_until_ready(state)
 
     return run, compile_s

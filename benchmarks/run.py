@@ -287,9 +287,11 @@ def _chunk_timing(trainer, repeats):
     return float(np.median(times)), (min(times), max(times))
 
 
-def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256) -> dict:
+def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256,
+                    seeds: int = 1) -> dict:
     """Our TD3 and rejax's TD3 on the same env, sizes, batch and update schedule, timed alternately
-    (ours, theirs, ours, ...) in this process, each over `steps` env steps with updates."""
+    (ours, theirs, ours, ...) in this process, each over `steps` env steps with updates per seed.
+    With seeds > 1 both vmap the seeds in one program; rates count the env steps of all seeds."""
     import peers
 
     missing = peers.rejax_available()
@@ -299,30 +301,30 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-        f"batch_size={batch}", "quiet=true"]))
+        f"batch_size={batch}", "quiet=true", f"seeds={seeds}"]))
     trainer = train.Trainer.build(config, hparams, log=lambda m: None)
     start = time.perf_counter()
     trainer.run_chunk(0)
     ours_first = time.perf_counter() - start
-    theirs_run, theirs_compile = peers.make_rejax_td3(env_name, hidden, batch, steps)
+    theirs_run, theirs_compile = peers.make_rejax_td3(env_name, hidden, batch, steps, seeds=seeds)
     theirs_run(0)
     ours, theirs = [], []
     for i in range(repeats):
         start = time.perf_counter()
         trainer.run_chunk(i + 1)
-        ours.append(steps / (time.perf_counter() - start))
+        ours.append(seeds * steps / (time.perf_counter() - start))
         start = time.perf_counter()
         theirs_run(i + 1)
         # rejax's program also takes `batch` uniform warm-up steps without updates; those are
         # left in its time, which slightly favours neither side's update speed but costs it a little
-        theirs.append(steps / (time.perf_counter() - start))
+        theirs.append(seeds * steps / (time.perf_counter() - start))
         print("peer", i, ours[-1], theirs[-1], flush=True)
     ratios = [o / t for o, t in zip(ours, theirs)]
     return {"ours": float(np.median(ours)), "ours_spread": (min(ours), max(ours)),
             "theirs": float(np.median(theirs)), "theirs_spread": (min(theirs), max(theirs)),
             "ratio": float(np.median(ratios)), "ratio_spread": (min(ratios), max(ratios)),
             "ours_first_chunk_s": ours_first, "theirs_compile_s": theirs_compile, "steps": steps,
-            "sizes": f"{h}, batch {batch}"}
+            "sizes": f"{h}, batch {batch}", "seeds": seeds, "version": peers.rejax_version()}
 
 
 def synthetic_demos(env_name: str):
@@ -368,7 +370,8 @@ def main(argv):
                                     quick)
     if not quick:
         results["compile"]["ant"] = compile_time.compile_times("ant", variants=((), ("reset_pool=256",)))
-        results["peers"]["rejax TD3"] = peer_comparison("ant", 200, 5)
+        for seeds in (1, 8):
+            results["peers"][f"rejax TD3/{seeds}"] = peer_comparison("ant", 200 if seeds == 1 else 50, 5, seeds=seeds)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results
 
@@ -438,11 +441,15 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         if "skipped" in p:
             lines += [f"{name}: skipped, {p['skipped']}.", ""]
             continue
-        lines += [f"ant (mjx), 1 env, 1 seed, {p['sizes']}, 1 critic update per env step, actor and targets every "
-                  f"second; {p['steps']} env steps per timed call, ours and theirs alternating.", "",
+        seeds = p.get("seeds", 1)
+        seeds_text = "1 seed" if seeds == 1 else f"{seeds} seeds vmapped in one program on both sides"
+        lines += [f"### {seeds} seed{'s' if seeds > 1 else ''}", "",
+                  f"ant (mjx), 1 env per seed, {seeds_text}, {p['sizes']}, 1 critic update per env step, actor and "
+                  f"targets every second; {p['steps']} env steps per seed per timed call, ours and theirs alternating. "
+                  "Rates count the env steps of all seeds.", "",
                   "| implementation | env-steps/s |", "|---|---|",
                   f"| td3fg_jax, method=td3 | {p['ours']:,.1f} [{p['ours_spread'][0]:,.1f}-{p['ours_spread'][1]:,.1f}] |",
-                  f"| {name} (rejax 0.1.3) | {p['theirs']:,.1f} [{p['theirs_spread'][0]:,.1f}-"
+                  f"| {name.split('/')[0]} (rejax {p.get('version', '0.1.3')}) | {p['theirs']:,.1f} [{p['theirs_spread'][0]:,.1f}-"
                   f"{p['theirs_spread'][1]:,.1f}] |", "",
                   f"Ours / theirs, per alternating pair: median {p['ratio']:.2f} "
                   f"[{p['ratio_spread'][0]:.2f}-{p['ratio_spread'][1]:.2f}]. First call (compile + run): ours "
