@@ -55,6 +55,20 @@ def alternate(variants: dict, repeats: int) -> dict:
             for name, t in times.items()}
 
 
+def alternate_rates(calls: dict, repeats: int) -> dict:
+    """calls: name -> (thunk, FLOPs per call). Every call once to compile and warm up, then `repeats`
+    rounds of all of them in turn; returns name -> GFLOP/s per round."""
+    for thunk, _ in calls.values():
+        jax.block_until_ready(thunk())
+    rates = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, (thunk, flops) in calls.items():
+            start = time.perf_counter()
+            jax.block_until_ready(thunk())
+            rates[name].append(flops / (time.perf_counter() - start) / 1e9)
+    return rates
+
+
 def sampling_share(repeats: int) -> dict:
     """Time UPDATES minibatch draws alone, against UPDATES full updates: the most that sampling
     once per chunk (instead of once per update) could save."""
@@ -192,8 +206,6 @@ def main(argv):
     train.enable_compilation_cache()
     info = bench.machine()
     flops = bench.td3fg_update_flops(17, 6, HIDDEN, BATCH, 2)
-    ceiling_f32 = max(bench.matmul_ceiling(HIDDEN, BATCH, repeats).values())
-    ceiling_bf16 = max(bench.matmul_ceiling(HIDDEN, BATCH, repeats, dtype=jnp.bfloat16).values())
     variants = {
         "baseline (f32, twin critics fused by vmap)": bench.make_update_loop(HIDDEN, BATCH, UPDATES)[:2],
         "bf16 matmul operands, f32 accumulation": bench.make_update_loop(HIDDEN, BATCH, UPDATES,
@@ -201,7 +213,23 @@ def main(argv):
         "twin critics unfused (two calls)": bench.make_update_loop(HIDDEN, BATCH, UPDATES,
                                                                    patch_nets=unfused_critics)[:2],
     }
-    updates = alternate(variants, repeats)
+    ceilings = {dtype: bench.ceiling_programs(HIDDEN, BATCH, dtype=getattr(jnp, dtype))
+                for dtype in ("float32", "bfloat16")}
+    # the variants and both ceilings in the same rounds, never apart: timed once at the start of this
+    # script, the f32 ceiling read 86 GFLOP/s, where run.py read 164 between updates an hour before
+    calls = {name: (lambda fn=fn, state=state: fn(state), flops * UPDATES) for name, (fn, state) in variants.items()}
+    for dtype, programs in ceilings.items():
+        calls.update({f"{dtype} {shape}": (lambda p=p: p[0](*p[1]), p[2]) for shape, p in programs.items()})
+    rates = alternate_rates(calls, repeats)
+    ceiling_rounds = {dtype: [max(rates[f"{dtype} {shape}"][i] for shape in programs) for i in range(repeats)]
+                      for dtype, programs in ceilings.items()}
+    ceiling_f32, ceiling_bf16 = (float(np.median(ceiling_rounds[d])) for d in ("float32", "bfloat16"))
+    updates = {}
+    for name in variants:
+        per_update = [r * 1e9 / flops for r in rates[name]]
+        ratios = [r / c for r, c in zip(rates[name], ceiling_rounds["float32"])]
+        updates[name] = {"median": float(np.median(per_update)), "low": min(per_update), "high": max(per_update),
+                         "ratio": float(np.median(ratios)), "ratio_low": min(ratios), "ratio_high": max(ratios)}
     print(updates, flush=True)
     share = sampling_share(repeats)
     print(share, flush=True)
@@ -214,14 +242,15 @@ def main(argv):
              f"Command: `python benchmarks/attempts.py`. Machine: {info['cpu']}, {info['cores']} cores, jax "
              f"{info['jax']}, device {info['device']}, {info['date']}. Discussion: `NOTES.md`.", "",
              f"One TD3fG update at 256-512-256, batch 256 (halfcheetah's 17/6 dimensions): {flops / 1e9:.3f} GFLOP "
-             f"(analytic). Matmul ceiling at the update's shapes: f32 {ceiling_f32:.1f} GFLOP/s, bf16 operands "
-             f"{ceiling_bf16:.1f} GFLOP/s.", "",
+             f"(analytic). Matmul ceiling at the update's shapes (`run.ceiling_programs`, timed in the same "
+             f"rounds as the variants; median over rounds of each round's best shape): f32 {ceiling_f32:.1f} "
+             f"GFLOP/s, bf16 operands {ceiling_bf16:.1f} GFLOP/s.", "",
              "## Update variants, timed alternately in one process", "",
-             "| variant | updates/s | achieved GFLOP/s | / f32 ceiling |", "|---|---|---|---|"]
+             "| variant | updates/s | achieved GFLOP/s | / f32 ceiling of the same round |", "|---|---|---|---|"]
     for name, u in updates.items():
         gflops = u["median"] * flops / 1e9
         lines.append(f"| {name} | {u['median']:.1f} [{u['low']:.1f}-{u['high']:.1f}] | {gflops:.1f} | "
-                     f"{gflops / ceiling_f32:.0%} |")
+                     f"{u['ratio']:.0%} [{u['ratio_low']:.0%}-{u['ratio_high']:.0%}] |")
     lines += ["", "## Sampling once per chunk: the bound", "",
               f"{UPDATES} minibatch draws alone take {share['sampling_s'] * 1e3:.1f} ms; {UPDATES} full updates take "
               f"{share['updates_s'] * 1e3:.1f} ms. Sampling is {share['share']:.1%} of an update, the most that "
