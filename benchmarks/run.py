@@ -193,13 +193,6 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
     return many, state, td3fg_update_flops(obs, act, hidden, batch, config.policy_delay)
 
 
-def update_throughput(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6, overrides=()):
-    many, state, flops = make_update_loop(hidden, batch, updates, obs, act, overrides)
-    median, spread = timed(lambda: many(state), repeats)
-    return {"updates_per_s": updates / median, "spread": (updates / spread[1], updates / spread[0]),
-            "flops_per_update": flops, "gflops_per_s": flops * updates / median / 1e9}
-
-
 def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
     """Per layer shape of the update's networks, a jitted matmul loop, its arguments and its FLOPs.
 
@@ -224,16 +217,6 @@ def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.
         programs[f"{batch}x{k_}x{n} and {batch}x{n}x{k_}"] = (fn, (y, w.astype(dtype), w.T.astype(dtype)),
                                                              flops_per_iteration * reps)
     return programs
-
-
-def matmul_ceiling(hidden, batch: int, repeats: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
-    """The best matmul GFLOP/s jit reaches at the update's layer shapes, per shape pair: f32, or with
-    dtype=bfloat16 bf16 operands accumulated in f32."""
-    best = {}
-    for name, (fn, args, flops) in ceiling_programs(hidden, batch, obs, act, dtype).items():
-        median, _ = timed(lambda: fn(*args), repeats)
-        best[name] = flops / median / 1e9
-    return best
 
 
 def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6) -> dict:

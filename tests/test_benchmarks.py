@@ -32,3 +32,26 @@ def test_compile_time_measures_both_paths_in_fresh_processes():
     text = "\n".join(compile_time.table(results, "pointmass"))
     assert "| program cache | (defaults) | warm: XLA cache and stored program filled |" in text
     assert "| plain jit | (defaults) | cold" in text
+
+
+def test_ceiling_chain_keeps_its_scale_and_counts_two_dots_per_iteration():
+    """The ceiling's loop is y <- (y @ W) @ W^T with orthonormal rows or columns in W. At the paper's
+    shapes, y must end where one step puts it (a projection, or the identity), with no growth, decay
+    or denormals over the iterations, which would change the timing; and each program's FLOPs must be
+    the two dots of every iteration."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    programs = bench.ceiling_programs((256, 512, 256), batch=256)
+    assert sorted(programs) == ["256x23x256 and 256x256x23", "256x256x1 and 256x1x256",
+                                "256x256x512 and 256x512x256", "256x512x256 and 256x256x512"]
+    for name, (fn, (y, w, w_t), flops) in programs.items():
+        batch, k, n = map(int, name.split(" and ")[0].split("x"))
+        reps = flops // (2 * 2 * batch * k * n)
+        assert reps >= 1 and flops == reps * 2 * 2 * batch * k * n
+        out = np.asarray(fn(y, w, w_t))
+        once = np.asarray(jnp.matmul(jnp.matmul(y, w), w_t))
+        assert out.shape == y.shape and np.all(np.isfinite(out))
+        assert np.linalg.norm(once) > 1e-3 * np.linalg.norm(y)  # a projection, not a collapse
+        assert 0.95 < np.linalg.norm(out) / np.linalg.norm(once) < 1.05
+        np.testing.assert_allclose(out, once, atol=1e-2 * np.abs(once).max())
