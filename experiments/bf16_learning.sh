@@ -4,6 +4,8 @@
 # else equal, then the report's per-configuration final returns and curve areas with bootstrap CIs.
 # A short run on small networks, to catch a dtype that breaks or slows learning early; it cannot
 # show small differences at the end of a full-length run.
+# The report overwrites the table and plot in experiments/results/bf16_learning.md; the file's
+# hand-written Context section must then be added again.
 # Resumable: rerun the same command and each run continues from its last checkpoint.
 # Usage: [STEPS=20000] bash experiments/bf16_learning.sh [OUT_DIR]
 set -eu

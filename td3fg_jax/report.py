@@ -139,7 +139,8 @@ def write_report(root: str, reps: int = 2000, out: str = "") -> str:
                 cells.append(_cell(max(candidates, key=lambda r: r["final"]["iqm"][0])["final"]["iqm"])
                              if candidates else "-")
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    pngs = plot_curves(root, rows)
+    # the plots go beside the report, named after it, so the report's links work wherever out= puts it
+    pngs = plot_curves(os.path.dirname(os.path.abspath(out)), os.path.splitext(os.path.basename(out))[0], rows)
     lines += ["", "Learning curves (mean over seeds, shaded: min to max): " + ", ".join(
         f"[{os.path.basename(p)}]({os.path.basename(p)})" for p in pngs), ""]
     with open(out + ".tmp", "w") as f:
@@ -148,7 +149,8 @@ def write_report(root: str, reps: int = 2000, out: str = "") -> str:
     return out
 
 
-def plot_curves(root: str, rows: list[dict]) -> list[str]:
+def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
+    """One PNG of learning curves per env, written as folder/<stem>_<env>.png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,7 +171,7 @@ def plot_curves(root: str, rows: list[dict]) -> list[str]:
         ax.set_title(env)
         ax.legend(fontsize=7)
         fig.tight_layout()
-        path = os.path.join(root, f"report_{env}.png")
+        path = os.path.join(folder, f"{stem}_{env}.png")
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)

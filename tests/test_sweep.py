@@ -146,3 +146,9 @@ def test_report_over_plain_runs_gives_methods_by_envs_table(tmp_path):
     finals = [table(tmp_path / "a" / "metrics" / f"seed_{s}.csv")["eval_return"][-1] for s in (0, 1)]
     assert f"{np.mean(finals):.1f} [" in text
     assert (tmp_path / "report_pointmass.png").exists()
+    # elsewhere, the plot goes beside the report and the report links it by that name
+    elsewhere = tmp_path / "results"
+    elsewhere.mkdir()
+    report.write_report(str(tmp_path), reps=300, out=str(elsewhere / "lr_study.md"))
+    assert (elsewhere / "lr_study_pointmass.png").exists()
+    assert "[lr_study_pointmass.png](lr_study_pointmass.png)" in open(elsewhere / "lr_study.md").read()
