@@ -248,15 +248,20 @@ def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: 
 
 
 def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256), seed_group: int = 0):
+    trainer = end_to_end_trainer(env_name, seeds, steps, hidden, seed_group)
+    median, spread = _chunk_timing(trainer, repeats)
+    return seeds * steps / median, (seeds * steps / spread[1], seeds * steps / spread[0])
+
+
+def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 256), seed_group: int = 0):
+    """TD3fG on synthetic demos, `seeds` seeds, chunks of `steps` env steps with an update each."""
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"]))
     demos = synthetic_demos(env_name)
-    trainer = train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
-    median, spread = _chunk_timing(trainer, repeats)
-    return seeds * steps / median, (seeds * steps / spread[1], seeds * steps / spread[0])
+    return train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
 
 
 def _chunk_timing(trainer, repeats):

@@ -75,8 +75,9 @@ class Config:
     # Training loop
     seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
     seeds: int = _field(1, "independent seeds, run in one compiled program (vmapped; see seed_group)")
-    seed_group: int = _field(0, "seeds (sweep rows) vmapped together. 0 = all in one vmap (on this CPU, which of 0 and "
-                                "1 is faster end to end varies between runs: benchmarks/RESULTS.md); k > 0 = groups of k, run one after another "
+    seed_group: int = _field(0, "seeds (sweep rows) vmapped together. 0 = all in one vmap (timed alternately on this "
+                                "CPU, 8 seeds cost 0.99x eight single runs, against 1.02x with 1: "
+                                "benchmarks/seed_scaling.py); k > 0 = groups of k, run one after another "
                                 "inside the same compiled program; 1 makes each seed bitwise equal to a single run")
     num_envs: int = _field(1, "parallel environments per seed")
     reset_pool: int = _field(0, "0 = every auto-reset runs the env's reset inside the training chunk; K > 0 = it "
