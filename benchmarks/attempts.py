@@ -43,30 +43,9 @@ def unfused_critics(nets):
 
 def alternate(variants: dict, repeats: int) -> dict:
     """variants: name -> (fn, state). Each timed call runs UPDATES updates; returns updates/s."""
-    for fn, state in variants.values():
-        jax.block_until_ready(fn(state))  # compile and warm up
-    times = {name: [] for name in variants}
-    for _ in range(repeats):
-        for name, (fn, state) in variants.items():
-            start = time.perf_counter()
-            jax.block_until_ready(fn(state))
-            times[name].append(time.perf_counter() - start)
-    return {name: {"median": UPDATES / float(np.median(t)), "low": UPDATES / max(t), "high": UPDATES / min(t)}
-            for name, t in times.items()}
-
-
-def alternate_rates(calls: dict, repeats: int) -> dict:
-    """calls: name -> (thunk, FLOPs per call). Every call once to compile and warm up, then `repeats`
-    rounds of all of them in turn; returns name -> GFLOP/s per round."""
-    for thunk, _ in calls.values():
-        jax.block_until_ready(thunk())
-    rates = {name: [] for name in calls}
-    for _ in range(repeats):
-        for name, (thunk, flops) in calls.items():
-            start = time.perf_counter()
-            jax.block_until_ready(thunk())
-            rates[name].append(flops / (time.perf_counter() - start) / 1e9)
-    return rates
+    rates = bench.alternating_rates({name: (lambda fn=fn, state=state: fn(state), UPDATES)
+                                     for name, (fn, state) in variants.items()}, repeats)
+    return {name: {"median": float(np.median(r)), "low": min(r), "high": max(r)} for name, r in rates.items()}
 
 
 def sampling_share(repeats: int) -> dict:
@@ -217,10 +196,11 @@ def main(argv):
                 for dtype in ("float32", "bfloat16")}
     # the variants and both ceilings in the same rounds, never apart: timed once at the start of this
     # script, the f32 ceiling read 86 GFLOP/s, where run.py read 164 between updates an hour before
-    calls = {name: (lambda fn=fn, state=state: fn(state), flops * UPDATES) for name, (fn, state) in variants.items()}
+    calls = {name: (lambda fn=fn, state=state: fn(state), flops * UPDATES / 1e9)
+             for name, (fn, state) in variants.items()}
     for dtype, programs in ceilings.items():
-        calls.update({f"{dtype} {shape}": (lambda p=p: p[0](*p[1]), p[2]) for shape, p in programs.items()})
-    rates = alternate_rates(calls, repeats)
+        calls.update({f"{dtype} {shape}": (lambda p=p: p[0](*p[1]), p[2] / 1e9) for shape, p in programs.items()})
+    rates = bench.alternating_rates(calls, repeats)  # GFLOP/s per round
     ceiling_rounds = {dtype: [max(rates[f"{dtype} {shape}"][i] for shape in programs) for i in range(repeats)]
                       for dtype, programs in ceilings.items()}
     ceiling_f32, ceiling_bf16 = (float(np.median(ceiling_rounds[d])) for d in ("float32", "bfloat16"))

@@ -219,21 +219,29 @@ def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.
     return programs
 
 
+def alternating_rates(calls: dict, repeats: int) -> dict:
+    """calls: name -> (thunk, work per call). Every call once to compile and warm up, then `repeats`
+    rounds of all of them in turn, so drift on a shared machine moves them all; returns
+    name -> work per second, one value per round."""
+    for thunk, _ in calls.values():
+        jax.block_until_ready(thunk())
+    rates = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, (thunk, work) in calls.items():
+            start = time.perf_counter()
+            jax.block_until_ready(thunk())
+            rates[name].append(work / (time.perf_counter() - start))
+    return rates
+
+
 def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
     """The update loop and the matmul ceiling, timed alternately (update, every shape, update, ...),
     so that drift on a shared machine moves both. The ratio is taken within each round."""
     many, state, flops = make_update_loop(hidden, batch, updates, obs, act)
     programs = ceiling_programs(hidden, batch, obs, act)
-    calls = {"update": lambda: many(state), **{name: (lambda p=p: p[0](*p[1])) for name, p in programs.items()}}
-    work = {"update": flops * updates, **{name: p[2] for name, p in programs.items()}}
-    for call in calls.values():
-        jax.block_until_ready(call())
-    rates = {name: [] for name in calls}
-    for _ in range(repeats):
-        for name, call in calls.items():
-            start = time.perf_counter()
-            jax.block_until_ready(call())
-            rates[name].append(work[name] / (time.perf_counter() - start) / 1e9)
+    calls = {"update": (lambda: many(state), flops * updates / 1e9),
+             **{name: (lambda p=p: p[0](*p[1]), p[2] / 1e9) for name, p in programs.items()}}
+    rates = alternating_rates(calls, repeats)  # GFLOP/s per round
     ceilings = [max(rates[name][i] for name in programs) for i in range(repeats)]
     ratios = [u / c for u, c in zip(rates["update"], ceilings)]
     per_update = [r * 1e9 / flops for r in rates["update"]]
