@@ -6,10 +6,40 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+@jax.custom_vjp
+def bf16_matmul(x, kernel):
+    """x @ kernel with both operands rounded to bf16, accumulated and returned in f32.
+
+    The backward pass is written out because JAX's own rule for a bf16 dot casts each cotangent
+    back to its operand's dtype: the weight and input gradients came out rounded to bf16 too
+    (about 0.3% relative error on every gradient entering Adam). Here the gradients are f32
+    products of the f32 cotangent with the rounded operands: the exact gradient of the rounded
+    forward pass, with the rounding passed straight through."""
+    return _bf16_matmul_forward(x, kernel)[0]
+
+
+def _bf16_matmul_forward(x, kernel):
+    x16, kernel16 = x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16)
+    y = jax.lax.dot_general(x16, kernel16, (((x.ndim - 1,), (0,)), ((), ())), preferred_element_type=jnp.float32)
+    return y, (x16, kernel16)
+
+
+def _bf16_matmul_backward(residuals, g):
+    x16, kernel16 = residuals
+    x_rounded, kernel_rounded = x16.astype(jnp.float32), kernel16.astype(jnp.float32)
+    dx = jnp.matmul(g, kernel_rounded.T)
+    dkernel = jnp.matmul(x_rounded.reshape(-1, x16.shape[-1]).T, g.reshape(-1, g.shape[-1]))
+    return dx, dkernel
+
+
+bf16_matmul.defvjp(_bf16_matmul_forward, _bf16_matmul_backward)
+
+
 def _bf16_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kwargs):
-    """bf16 operands, f32 accumulation and f32 result: only the matmul's inputs are rounded."""
-    return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dimension_numbers,
-                               preferred_element_type=jnp.float32)
+    """nn.Dense's dot_general hook: Dense contracts the input's last axis with the kernel's first."""
+    if tuple(map(tuple, dimension_numbers[0])) != ((lhs.ndim - 1,), (0,)) or any(dimension_numbers[1]):
+        raise ValueError(f"bf16 matmuls support Dense's x @ kernel only, not dimension numbers {dimension_numbers}")
+    return bf16_matmul(lhs, rhs)
 
 
 def dense(features: int, matmul_dtype: str = "float32", **kwargs) -> nn.Dense:

@@ -137,3 +137,20 @@ def test_ibrl_soft_choice_is_a_boltzmann_draw():
     assert abs(picked.mean() - 1 / (1 + np.exp(-1.0))) < 0.01  # sigmoid(10 * 0.1)
     assert np.asarray(losses.choose_imitation(rl, il, keys, "soft", 0.0)).mean() == pytest.approx(0.5, abs=0.01)
     np.testing.assert_array_equal(losses.choose_imitation(rl, il, keys, "hard", 0.0), np.ones(20_000, bool))
+
+
+def test_bf16_matmul_rounds_operands_only():
+    """bf16 matmuls: forward on rounded operands; the gradients are f32 products with the rounded
+    operands, not themselves rounded to bf16 (JAX's default rule for a bf16 dot rounds them)."""
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    x, w, target = (jax.random.normal(k[0], (2, 64, 48)), 0.1 * jax.random.normal(k[1], (48, 32)),
+                    jax.random.normal(k[2], (2, 64, 32)))
+    dense = networks.dense(32, "bfloat16", use_bias=False)
+    loss = lambda x, w: jnp.sum((dense.apply({"params": {"kernel": w}}, x) - target) ** 2)
+    gx, gw = jax.jit(jax.grad(loss, (0, 1)))(x, w)
+    rounded = lambda a: a.astype(jnp.bfloat16).astype(jnp.float32)
+    hi = jax.lax.Precision.HIGHEST
+    g = 2 * (jnp.matmul(rounded(x), rounded(w), precision=hi) - target)
+    np.testing.assert_allclose(gw, jnp.einsum("bni,bno->io", rounded(x), g, precision=hi), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(gx, jnp.matmul(g, rounded(w).T, precision=hi), rtol=1e-4, atol=1e-4)
+    assert not bool(jnp.all(rounded(gw) == gw)), "weight gradients were rounded to bf16"
