@@ -73,15 +73,14 @@ def donation(repeats: int) -> dict:
     config, hparams = C.resolve(C.parse_overrides([
         "env=pointmass", "method=td3", "eval_every=100", "total_steps=100000", "checkpoint_every=100",
         "warmup_steps=0", "quiet=true", "buffer_size=200000"]))
-    results = {}
+    trainers = {}
     for donate in (True, False):
         trainer = train.Trainer.build(config, hparams, log=lambda m: None)
         if not donate:
             trainer.chunk = jax.jit(trainer.chunk.__wrapped__)  # the same vmapped scan, no donate_argnums
-        median, spread = bench._chunk_timing(trainer, repeats)
-        results["donated" if donate else "not donated"] = {"median": 100 / median, "low": 100 / spread[1],
-                                                           "high": 100 / spread[0]}
-    return results
+        trainers["donated" if donate else "not donated"] = trainer
+    rates = bench.alternating_rates({name: (bench.next_chunk(t), 100) for name, t in trainers.items()}, repeats)
+    return {name: {"median": float(np.median(r)), "low": min(r), "high": max(r)} for name, r in rates.items()}
 
 
 def cond_run_if(predicate, step, state):
@@ -235,7 +234,7 @@ def main(argv):
               f"{UPDATES} minibatch draws alone take {share['sampling_s'] * 1e3:.1f} ms; {UPDATES} full updates take "
               f"{share['updates_s'] * 1e3:.1f} ms. Sampling is {share['share']:.1%} of an update, the most that "
               "drawing all of a chunk's minibatches at once could save.", "",
-              "## Donating the train state (pointmass chunk, 256-512-256, 100 env steps with updates)", "",
+              "## Donating the train state (pointmass chunk, 256-512-256, 100 env steps with updates; timed alternately)", "",
               "| chunk | env-steps/s |", "|---|---|"]
     for name, d in donate.items():
         lines.append(f"| {name} | {d['median']:.1f} [{d['low']:.1f}-{d['high']:.1f}] |")

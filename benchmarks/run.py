@@ -8,6 +8,7 @@ blocked on, each measurement is repeated, and the median and the spread (min-max
 """
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import platform
@@ -140,10 +141,11 @@ COST_METHODS = ("td3", "td3fg", "ddpgfd", "qfilter", "ibrl", "rlpd_cpu", "rlpd")
 
 def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> dict:
     """Per method, at its preset's own sizes: analytic update GFLOP per env step, and the measured
-    wall time per env step of the training chunk (updates and physics; warm-up excluded)."""
+    wall time per env step of the training chunk (updates and physics; warm-up excluded). The
+    methods' chunks are timed alternately in rounds, and each round's ratio to TD3 is kept."""
     env = envs.make(env_name, "mjx")
     demos = synthetic_demos(env_name)
-    results = {}
+    trainers, calls = {}, {}
     for method in (("td3", "rlpd") if quick else COST_METHODS):
         extra = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
         steps = max(env_steps // 10, 1) if method == "rlpd" else env_steps  # rlpd: 200 critic updates per 10 steps
@@ -151,14 +153,19 @@ def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> di
             f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
             f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
             "buffer_size=20000", "replay_demo_transitions=800", *extra]))
-        trainer = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
-        median, spread = _chunk_timing(trainer, repeats)
-        results[method] = {"gflop_per_env_step": method_flops_per_env_step(config, env.observation_size,
+        trainers[method] = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
+        calls[method] = (next_chunk(trainers[method]), steps)
+    rates = alternating_rates(calls, repeats)  # env steps per second, per round
+    results = {}
+    for method, trainer in trainers.items():
+        ms = [1e3 / r for r in rates[method]]
+        per_td3 = [r_td3 / r for r, r_td3 in zip(rates[method], rates["td3"])]
+        results[method] = {"gflop_per_env_step": method_flops_per_env_step(trainer.config, env.observation_size,
                                                                            env.action_size) / 1e9,
-                           "ms_per_env_step": 1e3 * median / steps,
-                           "spread_ms": (1e3 * spread[0] / steps, 1e3 * spread[1] / steps),
-                           "sizes": f"{'-'.join(map(str, config.critic_hidden))}, {config.critic_ensemble} critics, "
-                                    f"UTD {config.updates_per_step}"}
+                           "ms_per_env_step": float(np.median(ms)), "spread_ms": (min(ms), max(ms)),
+                           "x_td3": float(np.median(per_td3)), "x_td3_spread": (min(per_td3), max(per_td3)),
+                           "sizes": f"{'-'.join(map(str, trainer.config.critic_hidden))}, "
+                                    f"{trainer.config.critic_ensemble} critics, UTD {trainer.config.updates_per_step}"}
         print("cost", method, results[method], flush=True)
     return results
 
@@ -219,11 +226,11 @@ def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.
     return programs
 
 
-def alternating_rates(calls: dict, repeats: int) -> dict:
-    """calls: name -> (thunk, work per call). Every call once to compile and warm up, then `repeats`
-    rounds of all of them in turn, so drift on a shared machine moves them all; returns
-    name -> work per second, one value per round."""
-    for thunk, _ in calls.values():
+def alternating_rates(calls: dict, repeats: int, warm_up: bool = True) -> dict:
+    """calls: name -> (thunk, work per call). Every call once to compile and warm up (unless the
+    caller has), then `repeats` rounds of all of them in turn, so drift on a shared machine moves
+    them all; returns name -> work per second, one value per round."""
+    for thunk, _ in calls.values() if warm_up else ():
         jax.block_until_ready(thunk())
     rates = {name: [] for name in calls}
     for _ in range(repeats):
@@ -232,6 +239,13 @@ def alternating_rates(calls: dict, repeats: int) -> dict:
             jax.block_until_ready(thunk())
             rates[name].append(work / (time.perf_counter() - start))
     return rates
+
+
+def next_chunk(trainer, first: int = 0):
+    """A thunk that runs the trainer's next training chunk on each call. Chunks donate their state,
+    so every timed call runs a new chunk rather than repeating one."""
+    index = itertools.count(first)
+    return lambda: trainer.run_chunk(next(index))
 
 
 def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
@@ -255,10 +269,19 @@ def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: 
 # ---- 3. end-to-end training throughput, 4. compile time
 
 
-def end_to_end(env_name: str, seeds: int, steps: int, repeats: int, hidden=(256, 512, 256), seed_group: int = 0):
-    trainer = end_to_end_trainer(env_name, seeds, steps, hidden, seed_group)
-    median, spread = _chunk_timing(trainer, repeats)
-    return seeds * steps / median, (seeds * steps / spread[1], seeds * steps / spread[0])
+def seed_scaling(env_name: str, configs, steps: int, repeats: int, hidden=(256, 512, 256)) -> dict:
+    """End-to-end throughput of each (seeds, seed_group) in `configs`, which must include (1, 0),
+    timed alternately in rounds. Per round, the cost of a configuration against that many separate
+    single-seed runs is t_seeds / (seeds * t_1) = rate_1 / rate_seeds."""
+    trainers = {(seeds, group): end_to_end_trainer(env_name, seeds, steps, hidden, group) for seeds, group in configs}
+    rates = alternating_rates({key: (next_chunk(t), key[0] * steps) for key, t in trainers.items()}, repeats)
+    results = {}
+    for (seeds, group), r in rates.items():
+        costs = [single / rate for single, rate in zip(rates[(1, 0)], r)]
+        results[f"{seeds}/{group}"] = {"rate": float(np.median(r)), "spread": (min(r), max(r)),
+                                       "cost": float(np.median(costs)), "cost_spread": (min(costs), max(costs))}
+        print("e2e", seeds, group, results[f"{seeds}/{group}"], flush=True)
+    return results
 
 
 def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 256), seed_group: int = 0):
@@ -270,17 +293,6 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
         f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"]))
     demos = synthetic_demos(env_name)
     return train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
-
-
-def _chunk_timing(trainer, repeats):
-    """Chunks donate their state, so each timed call runs the next chunk rather than the same one."""
-    trainer.run_chunk(0)  # compile and warm up
-    times = []
-    for i in range(1, repeats + 1):
-        start = time.perf_counter()
-        trainer.run_chunk(i)
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), (min(times), max(times))
 
 
 def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256,
@@ -303,22 +315,27 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
     trainer.run_chunk(0)
     ours_first = time.perf_counter() - start
     theirs_run, theirs_compile = peers.make_rejax_td3(env_name, hidden, batch, steps, seeds=seeds)
+    # rejax's program also initialises its networks and buffer and takes `batch` uniform warm-up
+    # steps without updates. The same program with no training steps times that fixed part, so the
+    # marginal rate below compares training steps alone
+    theirs_fixed_run, _ = peers.make_rejax_td3(env_name, hidden, batch, 0, seeds=seeds)
     theirs_run(0)
-    ours, theirs = [], []
-    for i in range(repeats):
-        start = time.perf_counter()
-        trainer.run_chunk(i + 1)
-        ours.append(seeds * steps / (time.perf_counter() - start))
-        start = time.perf_counter()
-        theirs_run(i + 1)
-        # rejax's program also takes `batch` uniform warm-up steps without updates; those are
-        # left in its time, which slightly favours neither side's update speed but costs it a little
-        theirs.append(seeds * steps / (time.perf_counter() - start))
-        print("peer", i, ours[-1], theirs[-1], flush=True)
+    theirs_fixed_run(0)
+    rates = alternating_rates({"ours": (next_chunk(trainer, 1), seeds * steps),
+                               "theirs": (lambda index=itertools.count(1): theirs_run(next(index)), seeds * steps),
+                               "theirs_fixed": (lambda index=itertools.count(1): theirs_fixed_run(next(index)), 1)},
+                              repeats, warm_up=False)
+    ours, theirs = rates["ours"], rates["theirs"]
+    fixed_s = [1 / r for r in rates["theirs_fixed"]]
+    marginal = [seeds * steps / (seeds * steps / t - f) for t, f in zip(theirs, fixed_s)]
     ratios = [o / t for o, t in zip(ours, theirs)]
+    marginal_ratios = [o / t for o, t in zip(ours, marginal)]
     return {"ours": float(np.median(ours)), "ours_spread": (min(ours), max(ours)),
             "theirs": float(np.median(theirs)), "theirs_spread": (min(theirs), max(theirs)),
             "ratio": float(np.median(ratios)), "ratio_spread": (min(ratios), max(ratios)),
+            "theirs_fixed_s": float(np.median(fixed_s)), "theirs_marginal": float(np.median(marginal)),
+            "marginal_ratio": float(np.median(marginal_ratios)),
+            "marginal_ratio_spread": (min(marginal_ratios), max(marginal_ratios)),
             "ours_first_chunk_s": ours_first, "theirs_compile_s": theirs_compile, "steps": steps,
             "sizes": f"{h}, batch {batch}", "seeds": seeds, "version": peers.rejax_version()}
 
@@ -356,12 +373,10 @@ def main(argv):
                                                          repeats + 2)
         print(key, results["updates"][key], flush=True)
     # seed_group 0 (the default) vmaps all seeds together; 1 runs them one at a time inside the program
-    for seeds, group in ([(1, 0), (2, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)]):
-        key = f"{seeds}/{group}"
-        results["end_to_end"][key] = end_to_end("pointmass" if quick else "ant", seeds, 20 if quick else 100,
-                                                2 if quick else 3, hidden=(32, 32) if quick else (256, 512, 256),
-                                                seed_group=group)
-        print("e2e", key, results["end_to_end"][key], flush=True)
+    results["end_to_end"] = seed_scaling("pointmass" if quick else "ant",
+                                         [(1, 0), (2, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)],
+                                         20 if quick else 100, 2 if quick else 3,
+                                         hidden=(32, 32) if quick else (256, 512, 256))
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,
                                     quick)
     if not quick:
@@ -402,15 +417,16 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
               f"## End-to-end training ({'pointmass' if quick else 'ant, mjx'}, TD3fG, 1 env per seed, "
               f"1 update per env step)", "",
               "`seed_group=0`, the default, vmaps all seeds together; `seed_group=1` runs them one at a time "
-              "inside the compiled program. The last column is the cost of the seeds in one program against "
-              "that many separate single-seed runs (the 1-seed row).",
+              "inside the compiled program. The rows are timed alternately in rounds, in the table's order. "
+              "The last column is, per round, the time of the seeds in one program "
+              "over that many separate single-seed runs (the 1-seed row of the same round): median [range].",
               "", "| seeds in one program | seed_group | env-steps/s, all seeds | per seed | cost / separate runs |",
               "|---|---|---|---|---|"]
-    single = next(rate for key, (rate, _) in r["end_to_end"].items() if key.startswith("1/"))
-    for key, (rate, (low, high)) in r["end_to_end"].items():
+    for key, e in r["end_to_end"].items():
         seeds, group = key.split("/")
-        lines.append(f"| {seeds} | {group} | {rate:,.1f} [{low:,.1f}-{high:,.1f}] | {rate / int(seeds):,.1f} | "
-                     f"{single / rate:.2f} |")
+        lines.append(f"| {seeds} | {group} | {e['rate']:,.1f} [{e['spread'][0]:,.1f}-{e['spread'][1]:,.1f}] | "
+                     f"{e['rate'] / int(seeds):,.1f} | {e['cost']:.2f} [{e['cost_spread'][0]:.2f}-"
+                     f"{e['cost_spread'][1]:.2f}] |")
     if r["compile"]:
         lines += ["", "## Compile time of one training chunk", "",
                   "Fresh processes with their own caches (`benchmarks/compile_time.py`). `run` uses the program "
@@ -422,14 +438,16 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         lines += ["", f"## Cost per env step by method ({'pointmass' if quick else 'halfcheetah'}, each preset's "
                       "own network sizes, 1 seed, 1 env)", "",
                   "Analytic: FLOPs of the gradient updates per env step (`method_flops_per_env_step`). Measured: "
-                  "wall time of a training chunk per env step, updates and physics together, after warm-up.", "",
+                  "wall time of a training chunk per env step, updates and physics together, after warm-up; the "
+                  "methods are timed alternately in rounds, and the last column is the median [range] over rounds "
+                  "of each round's ratio to TD3.", "",
                   "| method | critics, UTD | update GFLOP / env step | x TD3 | measured ms / env step | x TD3 |",
                   "|---|---|---|---|---|---|"]
         for method, c in r["costs"].items():
             lines.append(f"| {method} | {c['sizes']} | {c['gflop_per_env_step']:.3f} | "
                          f"{c['gflop_per_env_step'] / base['gflop_per_env_step']:.2f} | {c['ms_per_env_step']:.1f} "
                          f"[{c['spread_ms'][0]:.1f}-{c['spread_ms'][1]:.1f}] | "
-                         f"{c['ms_per_env_step'] / base['ms_per_env_step']:.2f} |")
+                         f"{c['x_td3']:.2f} [{c['x_td3_spread'][0]:.2f}-{c['x_td3_spread'][1]:.2f}] |")
     lines += ["", "## Peers: end-to-end training on the same work, timed alternately in this run", ""]
     if not r.get("peers"):
         lines += ["Not measured in this run (quick mode, or the benchmark extra is not installed).", ""]
@@ -448,7 +466,13 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
                   f"| {name.split('/')[0]} (rejax {p.get('version', '0.1.3')}) | {p['theirs']:,.1f} [{p['theirs_spread'][0]:,.1f}-"
                   f"{p['theirs_spread'][1]:,.1f}] |", "",
                   f"Ours / theirs, per alternating pair: median {p['ratio']:.2f} "
-                  f"[{p['ratio_spread'][0]:.2f}-{p['ratio_spread'][1]:.2f}]. First call (compile + run): ours "
+                  f"[{p['ratio_spread'][0]:.2f}-{p['ratio_spread'][1]:.2f}]. Each of rejax's calls also "
+                  f"initialises its state and takes {p['sizes'].split('batch ')[1]} uniform warm-up steps per seed; "
+                  f"that fixed part, timed alone in the same rounds (the same program with no training steps), took "
+                  f"{p['theirs_fixed_s']:.2f} s. Without it, theirs runs at {p['theirs_marginal']:,.1f} env-steps/s "
+                  f"and ours / theirs is {p['marginal_ratio']:.2f} [{p['marginal_ratio_spread'][0]:.2f}-"
+                  f"{p['marginal_ratio_spread'][1]:.2f}], a lower bound, since ours keeps its own per-call costs. "
+                  f"First call (compile + run): ours "
                   f"{p['ours_first_chunk_s']:.1f} s; theirs compiled in {p['theirs_compile_s']:.1f} s.", ""]
     with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines))
