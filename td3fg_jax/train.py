@@ -557,9 +557,8 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         log(f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({len(trainer.rows)} runs) | "
             f"ETA {_format_time(seconds_per_chunk * (total_chunks - chunk_index - 1))} | "
             f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
-            f"critic {np.mean(metrics['critic_loss']):.3g} | alpha {np.mean(metrics['alpha']):.2f} "
-            f"beta {np.mean(metrics['beta']):.2f} gamma {np.mean(metrics['gamma']):.2f} "
-            f"delta {np.mean(metrics['delta']):.2f}")
+            f"critic {np.mean(metrics['critic_loss']):.3g} | "
+            + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
         if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
             for folder in folders:
                 write_metrics(folder, history)
@@ -567,6 +566,14 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
             checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
     return history
+
+
+def active_weights(config: Config) -> tuple[str, ...]:
+    """The schedule weights that act in this config, for the progress line: alpha scales the OU
+    noise (SAC explores without it), beta the generator noise, gamma and delta the BC and Q terms
+    of the actor loss."""
+    return (*(("alpha",) if config.learner != "sac" else ()), *(("beta",) if config.generator_noise else ()),
+            *(("gamma", "delta") if config.bc_loss != "none" else ()))
 
 
 def open_log(path: str, quiet: bool):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from probes import leaves, same, small
-from td3fg_jax import checkpoint, demos as demo_io, envs, train
+from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, train
 from td3fg_jax.config import ConfigError
 
 
@@ -279,3 +279,11 @@ def test_reset_pool_draws_every_auto_reset_from_the_pool_and_resumes(tmp_path):
     config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
     resumed, _ = train.train(config, hparams)
     assert same(trainer.state, resumed.state)
+
+
+@pytest.mark.parametrize("method, expected", [("td3", ("alpha",)), ("td3fg", ("alpha", "gamma", "delta")),
+                                              ("td3fg_noise", ("alpha", "beta", "gamma", "delta")),
+                                              ("generator_noise", ("alpha", "beta")), ("rlpd", ())])
+def test_progress_line_shows_only_the_weights_that_act(method, expected):
+    config, _ = C.resolve(C.parse_overrides([f"method={method}"]))
+    assert train.active_weights(config) == expected
