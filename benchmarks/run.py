@@ -298,45 +298,47 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
 def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256,
                     seeds: int = 1) -> dict:
     """Our TD3 and rejax's TD3 on the same env, sizes, batch and update schedule, timed alternately
-    (ours, theirs, ours, ...) in this process, each over `steps` env steps with updates per seed.
-    With seeds > 1 both vmap the seeds in one program; rates count the env steps of all seeds."""
+    in this process. With seeds > 1 both vmap the seeds in one program; rates count the env steps of
+    all seeds.
+
+    Each side runs calls of `steps` and of 2 * `steps` env steps (with updates) per seed. The
+    per-call ratio compares the `steps` calls as they are; rejax's include its per-call start-up
+    (initialising its state and `batch` uniform warm-up steps), ours the chunk's dispatch. The
+    marginal rate, steps / (t_2N - t_N) per round, cancels every per-call cost on both sides: it is
+    the rate of a long run."""
     import peers
 
     missing = peers.rejax_available()
     if missing:
         return {"skipped": f"rejax is not importable ({missing}); install the benchmark extra"}
     h = ",".join(map(str, hidden))
-    config, hparams = C.resolve(C.parse_overrides([
-        f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
-        f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-        f"batch_size={batch}", "quiet=true", f"seeds={seeds}"]))
-    trainer = train.Trainer.build(config, hparams, log=lambda m: None)
-    start = time.perf_counter()
-    trainer.run_chunk(0)
-    ours_first = time.perf_counter() - start
-    theirs_run, theirs_compile = peers.make_rejax_td3(env_name, hidden, batch, steps, seeds=seeds)
-    # rejax's program also initialises its networks and buffer and takes `batch` uniform warm-up
-    # steps without updates. The same program with no training steps times that fixed part, so the
-    # marginal rate below compares training steps alone
-    theirs_fixed_run, _ = peers.make_rejax_td3(env_name, hidden, batch, 0, seeds=seeds)
-    theirs_run(0)
-    theirs_fixed_run(0)
-    rates = alternating_rates({"ours": (next_chunk(trainer, 1), seeds * steps),
-                               "theirs": (lambda index=itertools.count(1): theirs_run(next(index)), seeds * steps),
-                               "theirs_fixed": (lambda index=itertools.count(1): theirs_fixed_run(next(index)), 1)},
-                              repeats, warm_up=False)
-    ours, theirs = rates["ours"], rates["theirs"]
-    fixed_s = [1 / r for r in rates["theirs_fixed"]]
-    marginal = [seeds * steps / (seeds * steps / t - f) for t, f in zip(theirs, fixed_s)]
-    ratios = [o / t for o, t in zip(ours, theirs)]
-    marginal_ratios = [o / t for o, t in zip(ours, marginal)]
-    return {"ours": float(np.median(ours)), "ours_spread": (min(ours), max(ours)),
-            "theirs": float(np.median(theirs)), "theirs_spread": (min(theirs), max(theirs)),
-            "ratio": float(np.median(ratios)), "ratio_spread": (min(ratios), max(ratios)),
-            "theirs_fixed_s": float(np.median(fixed_s)), "theirs_marginal": float(np.median(marginal)),
-            "marginal_ratio": float(np.median(marginal_ratios)),
-            "marginal_ratio_spread": (min(marginal_ratios), max(marginal_ratios)),
-            "ours_first_chunk_s": ours_first, "theirs_compile_s": theirs_compile, "steps": steps,
+    calls, first_s, compile_s = {}, {}, {}
+    for length in (steps, 2 * steps):
+        config, hparams = C.resolve(C.parse_overrides([
+            f"env={env_name}", "method=td3", f"eval_every={length}", f"total_steps={length * (repeats + 2)}",
+            f"checkpoint_every={length}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
+            f"batch_size={batch}", "quiet=true", f"seeds={seeds}"]))
+        trainer = train.Trainer.build(config, hparams, log=lambda m: None)
+        start = time.perf_counter()
+        trainer.run_chunk(0)
+        first_s[f"ours {length}"] = time.perf_counter() - start
+        calls[f"ours {length}"] = (next_chunk(trainer, 1), seeds * length)
+    for length in (steps, 2 * steps):
+        run, compile_s[length] = peers.make_rejax_td3(env_name, hidden, batch, length, seeds=seeds)
+        run(0)
+        calls[f"theirs {length}"] = (lambda run=run, index=itertools.count(1): run(next(index)), seeds * length)
+    rates = alternating_rates(calls, repeats, warm_up=False)
+    seconds = {name: [work / r for r in rates[name]] for name, (_, work) in calls.items()}
+    marginal = {side: [seeds * steps / (long - short) for short, long in
+                       zip(seconds[f"{side} {steps}"], seconds[f"{side} {2 * steps}"])] for side in ("ours", "theirs")}
+    per_call = {side: rates[f"{side} {steps}"] for side in ("ours", "theirs")}
+    ratios = [o / t for o, t in zip(per_call["ours"], per_call["theirs"])]
+    marginal_ratios = [o / t for o, t in zip(marginal["ours"], marginal["theirs"])]
+    summary = lambda xs: (float(np.median(xs)), (min(xs), max(xs)))
+    return {"per_call": {side: summary(r) for side, r in per_call.items()},
+            "marginal": {side: summary(r) for side, r in marginal.items()},
+            "ratio": summary(ratios), "marginal_ratio": summary(marginal_ratios),
+            "ours_first_chunk_s": first_s[f"ours {steps}"], "theirs_compile_s": compile_s[steps], "steps": steps,
             "sizes": f"{h}, batch {batch}", "seeds": seeds, "version": peers.rejax_version()}
 
 
@@ -459,21 +461,23 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         seeds_text = "1 seed" if seeds == 1 else f"{seeds} seeds vmapped in one program on both sides"
         lines += [f"### {seeds} seed{'s' if seeds > 1 else ''}", "",
                   f"ant (mjx), 1 env per seed, {seeds_text}, {p['sizes']}, 1 critic update per env step, actor and "
-                  f"targets every second; {p['steps']} env steps per seed per timed call, ours and theirs alternating. "
-                  "Rates count the env steps of all seeds.", "",
-                  "| implementation | env-steps/s |", "|---|---|",
-                  f"| td3fg_jax, method=td3 | {p['ours']:,.1f} [{p['ours_spread'][0]:,.1f}-{p['ours_spread'][1]:,.1f}] |",
-                  f"| {name.split('/')[0]} (rejax {p.get('version', '0.1.3')}) | {p['theirs']:,.1f} [{p['theirs_spread'][0]:,.1f}-"
-                  f"{p['theirs_spread'][1]:,.1f}] |", "",
-                  f"Ours / theirs, per alternating pair: median {p['ratio']:.2f} "
-                  f"[{p['ratio_spread'][0]:.2f}-{p['ratio_spread'][1]:.2f}]. Each of rejax's calls also "
-                  f"initialises its state and takes {p['sizes'].split('batch ')[1]} uniform warm-up steps per seed; "
-                  f"that fixed part, timed alone in the same rounds (the same program with no training steps), took "
-                  f"{p['theirs_fixed_s']:.2f} s. Without it, theirs runs at {p['theirs_marginal']:,.1f} env-steps/s "
-                  f"and ours / theirs is {p['marginal_ratio']:.2f} [{p['marginal_ratio_spread'][0]:.2f}-"
-                  f"{p['marginal_ratio_spread'][1]:.2f}], a lower bound, since ours keeps its own per-call costs. "
-                  f"First call (compile + run): ours "
-                  f"{p['ours_first_chunk_s']:.1f} s; theirs compiled in {p['theirs_compile_s']:.1f} s.", ""]
+                  f"targets every second. Each side runs calls of {p['steps']} and of {2 * p['steps']} env steps per "
+                  "seed, all four timed alternately in rounds. Rates count the env steps of all seeds.", "",
+                  f"| implementation | per call of {p['steps']} steps, env-steps/s | marginal (long-run) env-steps/s |",
+                  "|---|---|---|"]
+        label = {"ours": "td3fg_jax, method=td3", "theirs": f"{name.split('/')[0]} (rejax {p['version']})"}
+        for side in ("ours", "theirs"):
+            (call, (call_lo, call_hi)), (marg, (marg_lo, marg_hi)) = p["per_call"][side], p["marginal"][side]
+            lines.append(f"| {label[side]} | {call:,.1f} [{call_lo:,.1f}-{call_hi:,.1f}] | "
+                         f"{marg:,.1f} [{marg_lo:,.1f}-{marg_hi:,.1f}] |")
+        (ratio, (lo, hi)), (m_ratio, (m_lo, m_hi)) = p["ratio"], p["marginal_ratio"]
+        lines += ["", f"**Ours / theirs, marginal (the rate of a long run): {m_ratio:.2f} [{m_lo:.2f}-{m_hi:.2f}]**, "
+                      f"per round. Per call of {p['steps']} steps: {ratio:.2f} [{lo:.2f}-{hi:.2f}]; those calls "
+                      "include rejax's per-call start-up (initialising its state and taking "
+                      f"{p['sizes'].split('batch ')[1]} uniform warm-up steps per seed), which a long run pays once. "
+                      "The marginal rate is steps / (t_2N - t_N) per round, which cancels every per-call cost on both "
+                      f"sides. First call (compile + run): ours {p['ours_first_chunk_s']:.1f} s; theirs compiled in "
+                      f"{p['theirs_compile_s']:.1f} s.", ""]
     with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines))
     os.replace(out + ".tmp", out)

@@ -1,22 +1,7 @@
 #!/usr/bin/env bash
 # Does reset_pool=256 (auto-resets draw one of 256 initial states made per seed at the start;
-# benchmarks/NOTES.md attempt 13) change learning? TD3 on halfcheetah with exact resets and with the
-# pool, on the same four seeds (vmapped), everything else equal (the settings of bf16_learning.sh),
-# then the report's final returns and curve areas with bootstrap CIs.
-# A short run, to catch gross breakage early; it cannot show small differences at full length.
-# The report overwrites the table and plot in experiments/results/reset_pool_learning.md; the file's
-# hand-written Context section must then be added again.
-# Resumable: rerun the same command and each run continues from its last checkpoint.
-# Usage: [STEPS=20000] bash experiments/reset_pool_learning.sh [OUT_DIR]
-set -eu
-out=${1:-runs/reset_pool_learning}
-steps=${STEPS:-20000}
-common="env=halfcheetah method=td3 seeds=4 total_steps=$steps eval_every=5000 eval_episodes=5 checkpoint_every=5000 actor_hidden=256,256 critic_hidden=256,256 quiet=true"
-for pool in 0 256; do
-  dir="$out/reset_pool_$pool"
-  if [ -f "$dir/config.json" ]; then resume="resume=true"; else resume=""; fi
-  start=$(date +%s)
-  python -m td3fg_jax.run $common reset_pool=$pool run_dir="$dir" $resume
-  echo "reset_pool=$pool: $(( $(date +%s) - start )) s wall"
-done
-python -m td3fg_jax.report "$out" out=experiments/results/reset_pool_learning.md
+# benchmarks/NOTES.md attempt 13) change learning? Exact resets and the pool on the same four seeds,
+# everything else equal (experiments/compare_setting.sh gives the settings); results in
+# experiments/results/reset_pool_learning.md. Resumable.
+# Usage: [STEPS=20000] [OUT_DIR=runs/reset_pool_learning] bash experiments/reset_pool_learning.sh
+exec bash "$(dirname "$0")/compare_setting.sh" reset_pool_learning reset_pool reset_pool_ 0 256
