@@ -70,8 +70,8 @@ class Config:
     critic_hidden: tuple = _field((256, 512, 256), "critic hidden sizes (ReLU)")
     generator_hidden: tuple = _field((256, 512, 256), "generator hidden sizes (tanh)")
     matmul_dtype: str = _field("float32", "operand dtype of the networks' matmuls in training and acting: float32, or "
-                                          "bfloat16 (f32 parameters and accumulation; the generator's BC pretraining "
-                                          "stays f32)", ("float32", "bfloat16"))
+                                          "bfloat16 (f32 parameters, accumulation and gradients; the generator's BC "
+                                          "pretraining stays f32)", ("float32", "bfloat16"))
     # Training loop
     seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
     seeds: int = _field(1, "independent seeds, run in one compiled program (vmapped; see seed_group)")
