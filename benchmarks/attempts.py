@@ -41,11 +41,16 @@ def unfused_critics(nets):
                           target_critic=critic)
 
 
+def median_low_high(rates: dict) -> dict:
+    """name -> per-round rates, as name -> {median, low, high}."""
+    return {name: {"median": float(np.median(r)), "low": min(r), "high": max(r)} for name, r in rates.items()}
+
+
 def alternate(variants: dict, repeats: int) -> dict:
     """variants: name -> (fn, state). Each timed call runs UPDATES updates; returns updates/s."""
     rates = bench.alternating_rates({name: (lambda fn=fn, state=state: fn(state), UPDATES)
                                      for name, (fn, state) in variants.items()}, repeats)
-    return {name: {"median": float(np.median(r)), "low": min(r), "high": max(r)} for name, r in rates.items()}
+    return median_low_high(rates)
 
 
 def sampling_share(repeats: int) -> dict:
@@ -80,7 +85,7 @@ def donation(repeats: int) -> dict:
             trainer.chunk = jax.jit(trainer.chunk.__wrapped__)  # the same vmapped scan, no donate_argnums
         trainers["donated" if donate else "not donated"] = trainer
     rates = bench.alternating_rates({name: (bench.next_chunk(t), 100) for name, t in trainers.items()}, repeats)
-    return {name: {"median": float(np.median(r)), "low": min(r), "high": max(r)} for name, r in rates.items()}
+    return median_low_high(rates)
 
 
 def cond_run_if(predicate, step, state):

@@ -273,7 +273,9 @@ def seed_scaling(env_name: str, configs, steps: int, repeats: int, hidden=(256, 
     """End-to-end throughput of each (seeds, seed_group) in `configs`, which must include (1, 0),
     timed alternately in rounds. Per round, the cost of a configuration against that many separate
     single-seed runs is t_seeds / (seeds * t_1) = rate_1 / rate_seeds."""
-    trainers = {(seeds, group): end_to_end_trainer(env_name, seeds, steps, hidden, group) for seeds, group in configs}
+    demos = synthetic_demos(env_name)
+    trainers = {(seeds, group): end_to_end_trainer(env_name, seeds, steps, hidden, group, demos)
+                for seeds, group in configs}
     rates = alternating_rates({key: (next_chunk(t), key[0] * steps) for key, t in trainers.items()}, repeats)
     results = {}
     for (seeds, group), r in rates.items():
@@ -284,14 +286,16 @@ def seed_scaling(env_name: str, configs, steps: int, repeats: int, hidden=(256, 
     return results
 
 
-def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 256), seed_group: int = 0):
-    """TD3fG on synthetic demos, `seeds` seeds, chunks of `steps` env steps with an update each."""
+def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 256), seed_group: int = 0,
+                       demos=None):
+    """TD3fG on synthetic demos (made here unless given), `seeds` seeds, chunks of `steps` env steps
+    with an update each."""
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"]))
-    demos = synthetic_demos(env_name)
+    demos = synthetic_demos(env_name) if demos is None else demos
     return train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
 
 
@@ -339,7 +343,7 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
             "marginal": {side: summary(r) for side, r in marginal.items()},
             "ratio": summary(ratios), "marginal_ratio": summary(marginal_ratios),
             "ours_first_chunk_s": first_s[f"ours {steps}"], "theirs_compile_s": compile_s[steps], "steps": steps,
-            "sizes": f"{h}, batch {batch}", "seeds": seeds, "version": peers.rejax_version()}
+            "sizes": f"{h}, batch {batch}", "batch": batch, "seeds": seeds, "version": peers.rejax_version()}
 
 
 def synthetic_demos(env_name: str):
@@ -474,7 +478,7 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
         lines += ["", f"**Ours / theirs, marginal (the rate of a long run): {m_ratio:.2f} [{m_lo:.2f}-{m_hi:.2f}]**, "
                       f"per round. Per call of {p['steps']} steps: {ratio:.2f} [{lo:.2f}-{hi:.2f}]; those calls "
                       "include rejax's per-call start-up (initialising its state and taking "
-                      f"{p['sizes'].split('batch ')[1]} uniform warm-up steps per seed), which a long run pays once. "
+                      f"{p['batch']} uniform warm-up steps per seed), which a long run pays once. "
                       "The marginal rate is steps / (t_2N - t_N) per round, which cancels every per-call cost on both "
                       f"sides. First call (compile + run): ours {p['ours_first_chunk_s']:.1f} s; theirs compiled in "
                       f"{p['theirs_compile_s']:.1f} s.", ""]
