@@ -165,23 +165,44 @@ def run_if(predicate, step, state):
     return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32), lambda _, carry: step(carry[0]), (state, zeros))
 
 
+def vmap_rows(fn, in_axes=0):
+    """jax.vmap(fn, in_axes) over leading axes (in_axes: 0 or None per argument), except that an
+    axis of size 1 is dropped and `fn` runs unbatched, its outputs given the axis back.
+
+    XLA:CPU compiles a size-1 batch axis into slower code than none at all: with one seed, a TD3
+    update at 256-512-256 ran 7% slower under it, a SAC update with LayerNorm critics 50% slower,
+    and a halfcheetah MJX step 3.5x slower (benchmarks/NOTES.md, attempt 18). One seed and one env
+    per seed are the common case, so every per-seed and per-env map goes through here."""
+    def mapped(*args):
+        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+        if any(axis not in (0, None) for axis in axes):
+            raise ValueError(f"vmap_rows maps leading axes only (in_axes 0 or None), not {in_axes}")
+        sizes = {leaf.shape[0] for arg, axis in zip(args, axes) if axis == 0 for leaf in jax.tree.leaves(arg)}
+        if sizes != {1}:
+            return jax.vmap(fn, tuple(axes))(*args)
+        rows = [arg if axis is None else jax.tree.map(lambda x: x[0], arg) for arg, axis in zip(args, axes)]
+        return jax.tree.map(lambda y: jnp.asarray(y)[None], fn(*rows))
+
+    return mapped
+
+
 def map_in_groups(fn, rows, group: int):
     """vmap(fn)(rows), computed `group` rows at a time, the groups one after another (a scan);
-    group 0 is the plain vmap.
+    group 0 is the plain vmap. Both go through `vmap_rows`, so groups of 1 run unbatched.
 
     What lax.map(batch_size=group) does, but it also takes the zero-size arrays in MJX states,
     on which lax.map's reshape divides by zero."""
     if group == 0:
-        return jax.vmap(fn)(rows)
+        return vmap_rows(fn)(rows)
     count = jax.tree.leaves(rows)[0].shape[0]
     whole = count - count % group
     outputs = []
     if whole:
         grouped = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), rows)
-        _, ys = jax.lax.scan(lambda _, xs: (None, jax.vmap(fn)(xs)), None, grouped)
+        _, ys = jax.lax.scan(lambda _, xs: (None, vmap_rows(fn)(xs)), None, grouped)
         outputs.append(jax.tree.map(lambda y: y.reshape((whole,) + y.shape[2:]), ys))
     if whole < count:
-        outputs.append(jax.vmap(fn)(jax.tree.map(lambda x: x[whole:], rows)))
+        outputs.append(vmap_rows(fn)(jax.tree.map(lambda x: x[whole:], rows)))
     return outputs[0] if len(outputs) == 1 else jax.tree.map(lambda *ys: jnp.concatenate(ys), *outputs)
 
 

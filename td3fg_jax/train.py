@@ -88,7 +88,8 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_iter
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
-    env_step = jax.vmap(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool), in_axes=(0, 0, None))
+    env_step = agent.vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool),
+                               in_axes=(0, 0, None))
 
     def one_seed(state: agent.TrainState, chunk_index):
         TRACE_COUNTS["chunk"] += 1
@@ -180,9 +181,9 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
                                                length=config.episode_length)
             return total
 
-        return jax.vmap(episode)(jax.random.split(key, config.eval_episodes))
+        return agent.vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
 
-    return jax.jit(jax.vmap(one_seed))
+    return jax.jit(agent.vmap_rows(one_seed))
 
 
 # --------------------------------------------------------------------------------------------

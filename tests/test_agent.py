@@ -91,3 +91,23 @@ def test_map_in_groups_equals_vmap_with_remainder_and_zero_size_leaves(group):
     want = jax.vmap(fn)(rows)
     np.testing.assert_array_equal(got["y"], want["y"])
     assert got["empty"].shape == (5, 0, 2)
+
+
+@pytest.mark.parametrize("rows", [1, 3])
+def test_vmap_rows_runs_one_row_unbatched_and_matches_vmap(rows):
+    """A size-1 axis is dropped before `fn` is traced (XLA:CPU compiles it into slower code), and the
+    answer, with its axis given back, is vmap's; an in_axes=None argument passes through whole."""
+    seen = []
+
+    def fn(x, shared, empty):
+        seen.append(isinstance(x, jax.core.Tracer))  # called eagerly here: a tracer only under vmap
+        return {"y": jnp.sum(x * shared), "empty": empty * 2.0, "scalar": 1.0}
+
+    x, shared, empty = jnp.arange(rows * 3.0).reshape(rows, 3), jnp.array([1.0, 2.0, 3.0]), jnp.zeros((rows, 0))
+    got = agent.vmap_rows(fn, in_axes=(0, None, 0))(x, shared, empty)
+    assert seen == [rows > 1]
+    want = jax.vmap(fn, in_axes=(0, None, 0))(x, shared, empty)
+    np.testing.assert_array_equal(got["y"], want["y"])
+    assert got["empty"].shape == (rows, 0) and got["scalar"].shape == (rows,)
+    with pytest.raises(ValueError, match="leading axes"):
+        agent.vmap_rows(fn, in_axes=(1, None, 0))(x, shared, empty)
