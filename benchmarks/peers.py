@@ -27,10 +27,17 @@ def rejax_version() -> str:
     return version("rejax")
 
 
-def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backend: str = "mjx", seeds: int = 1):
-    """A compiled rejax TD3 training program over `env_steps` env steps, and a fresh-key runner.
-    With seeds > 1, the program is rejax's train vmapped over that many keys (its documented way to
-    run seeds in parallel). Returns (run(seed) -> blocks until done, compile seconds)."""
+def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backend: str = "mjx", seeds: int = 1,
+                   buffer_size: int = 10_000):
+    """rejax's TD3 as a long run spends its time, through rejax's own resume path
+    (`train(train_state=...)`):
+    - `start(seed)` initialises the state and takes rejax's `batch_size` uniform warm-up steps
+      (its fill_buffer), one iteration past them, so that every later step trains;
+    - `advance(state)` continues from a state for `env_steps` env steps per seed, each with its
+      critic update, donating the state.
+    With seeds > 1 both are vmapped over that many keys (rejax's documented way to run seeds in
+    parallel); one seed runs unbatched, as rejax's own examples do (`jax.jit(algo.train)`).
+    Returns (start, advance, seconds to compile advance)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -53,18 +60,27 @@ def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backe
             return {"actor": actor, "critic": critic}
 
     env = Brax2GymnaxEnv(brax_envs.create(env_name, backend=backend, episode_length=1000))
-    algo = SizedTD3.create(env=env, hidden=hidden, num_envs=1, batch_size=batch_size, num_epochs=1,
-                           policy_delay=2, fill_buffer=batch_size, buffer_size=max(10_000, env_steps + batch_size),
-                           total_timesteps=env_steps + batch_size, eval_freq=env_steps + batch_size,
-                           skip_initial_evaluation=True, learning_rate=1e-4, polyak=0.999)
-    algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
-    keys = lambda seed: jax.random.split(jax.random.PRNGKey(seed), seeds)
-    start = time.perf_counter()
-    compiled = jax.jit(jax.vmap(algo.train)).lower(keys(0)).compile()
-    compile_s = time.perf_counter() - start
+    policy_delay = 2
 
-    def run(seed: int):
-        state, _ = compiled(keys(seed))
-        jax.block_until_ready(state)
+    def algorithm(total_steps: int):
+        algo = SizedTD3.create(env=env, hidden=hidden, num_envs=1, batch_size=batch_size, num_epochs=1,
+                               policy_delay=policy_delay, fill_buffer=batch_size, buffer_size=buffer_size,
+                               total_timesteps=total_steps, eval_freq=total_steps, skip_initial_evaluation=True,
+                               learning_rate=1e-4, polyak=0.999)
+        return algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
 
-    return run, compile_s
+    warm, trained = algorithm(batch_size + policy_delay), algorithm(env_steps)
+    batched = (lambda f: f) if seeds == 1 else jax.vmap
+    keys = (lambda seed: jax.random.PRNGKey(seed)) if seeds == 1 else \
+        (lambda seed: jax.random.split(jax.random.PRNGKey(seed), seeds))
+    start_program = jax.jit(batched(lambda key: warm.train(key)[0]))
+    advance_program = jax.jit(batched(lambda state: trained.train(train_state=state)[0]), donate_argnums=0)
+
+    def start(seed: int):
+        return jax.block_until_ready(start_program(keys(seed)))
+
+    state = start(0)
+    begin = time.perf_counter()
+    compiled = advance_program.lower(state).compile()
+    compile_s = time.perf_counter() - begin
+    return start, (lambda state: compiled(state)), compile_s

@@ -63,7 +63,8 @@ def mjx_env_steps(name: str, batch: int, steps: int, repeats: int):
     @jax.jit
     def rollout(physics, actions):
         def body(physics, action):
-            physics, obs, reward, done = jax.vmap(env.step)(physics, action)
+            # as the trainer maps envs: a batch of 1 runs unbatched (NOTES attempt 18)
+            physics, obs, reward, done = agent.vmap_rows(env.step)(physics, action)
             return physics, reward
 
         return jax.lax.scan(body, physics, actions)[1]
@@ -300,49 +301,47 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
 
 
 def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 256), batch: int = 256,
-                    seeds: int = 1) -> dict:
-    """Our TD3 and rejax's TD3 on the same env, sizes, batch and update schedule, timed alternately
-    in this process. With seeds > 1 both vmap the seeds in one program; rates count the env steps of
-    all seeds.
-
-    Each side runs calls of `steps` and of 2 * `steps` env steps (with updates) per seed. The
-    per-call ratio compares the `steps` calls as they are; rejax's include its per-call start-up
-    (initialising its state and `batch` uniform warm-up steps), ours the chunk's dispatch. The
-    marginal rate, steps / (t_2N - t_N) per round, cancels every per-call cost on both sides: it is
-    the rate of a long run."""
+                    seeds: int = 1, buffer_size: int = 10_000) -> dict:
+    """Our TD3 and rejax's TD3 on the same env, sizes, batch, buffer and update schedule, timed
+    alternately in rounds in this process, as a long run spends its time: every timed call
+    continues training from the state the previous call left, for `steps` env steps per seed with
+    a critic update each (ours: the trainer's next chunk; theirs: rejax's train(train_state=...)).
+    Neither side's start-up is in the timed calls; rejax's (initialising its state and `batch`
+    uniform warm-up steps per seed) is timed once and reported beside. With seeds > 1 both vmap
+    the seeds in one program; rates count the env steps of all seeds."""
     import peers
 
     missing = peers.rejax_available()
     if missing:
         return {"skipped": f"rejax is not importable ({missing}); install the benchmark extra"}
     h = ",".join(map(str, hidden))
-    calls, first_s, compile_s = {}, {}, {}
-    for length in (steps, 2 * steps):
-        config, hparams = C.resolve(C.parse_overrides([
-            f"env={env_name}", "method=td3", f"eval_every={length}", f"total_steps={length * (repeats + 2)}",
-            f"checkpoint_every={length}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-            f"batch_size={batch}", "quiet=true", f"seeds={seeds}"]))
-        trainer = train.Trainer.build(config, hparams, log=lambda m: None)
-        start = time.perf_counter()
-        trainer.run_chunk(0)
-        first_s[f"ours {length}"] = time.perf_counter() - start
-        calls[f"ours {length}"] = (next_chunk(trainer, 1), seeds * length)
-    for length in (steps, 2 * steps):
-        run, compile_s[length] = peers.make_rejax_td3(env_name, hidden, batch, length, seeds=seeds)
-        run(0)
-        calls[f"theirs {length}"] = (lambda run=run, index=itertools.count(1): run(next(index)), seeds * length)
-    rates = alternating_rates(calls, repeats, warm_up=False)
-    seconds = {name: [work / r for r in rates[name]] for name, (_, work) in calls.items()}
-    marginal = {side: [seeds * steps / (long - short) for short, long in
-                       zip(seconds[f"{side} {steps}"], seconds[f"{side} {2 * steps}"])] for side in ("ours", "theirs")}
-    per_call = {side: rates[f"{side} {steps}"] for side in ("ours", "theirs")}
-    ratios = [o / t for o, t in zip(per_call["ours"], per_call["theirs"])]
-    marginal_ratios = [o / t for o, t in zip(marginal["ours"], marginal["theirs"])]
+    config, hparams = C.resolve(C.parse_overrides([
+        f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 3)}",
+        f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
+        f"batch_size={batch}", f"buffer_size={buffer_size}", "quiet=true", f"seeds={seeds}"]))
+    trainer = train.Trainer.build(config, hparams, log=lambda m: None)
+    begin = time.perf_counter()
+    trainer.run_chunk(0)
+    ours_first_s = time.perf_counter() - begin
+    start, advance, theirs_compile_s = peers.make_rejax_td3(env_name, hidden, batch, steps, seeds=seeds,
+                                                            buffer_size=buffer_size)
+    begin = time.perf_counter()
+    theirs = {"state": start(1)}
+    theirs_start_s = time.perf_counter() - begin
+
+    def theirs_next():
+        theirs["state"] = advance(theirs["state"])
+        return theirs["state"]
+
+    jax.block_until_ready(trainer.run_chunk(1))  # one untimed call each after compiling
+    jax.block_until_ready(theirs_next())
+    rates = alternating_rates({"ours": (next_chunk(trainer, 2), seeds * steps),
+                               "theirs": (theirs_next, seeds * steps)}, repeats, warm_up=False)
+    ratios = [o / t for o, t in zip(rates["ours"], rates["theirs"])]
     summary = lambda xs: (float(np.median(xs)), (min(xs), max(xs)))
-    return {"per_call": {side: summary(r) for side, r in per_call.items()},
-            "marginal": {side: summary(r) for side, r in marginal.items()},
-            "ratio": summary(ratios), "marginal_ratio": summary(marginal_ratios),
-            "ours_first_chunk_s": first_s[f"ours {steps}"], "theirs_compile_s": compile_s[steps], "steps": steps,
+    return {"rates": {side: summary(r) for side, r in rates.items()}, "ratio": summary(ratios),
+            "ours_first_chunk_s": ours_first_s, "theirs_compile_s": theirs_compile_s,
+            "theirs_start_s": theirs_start_s, "steps": steps, "repeats": repeats, "buffer_size": buffer_size,
             "sizes": f"{h}, batch {batch}", "batch": batch, "seeds": seeds, "version": peers.rejax_version()}
 
 
@@ -388,7 +387,7 @@ def main(argv):
     if not quick:
         results["compile"]["ant"] = compile_time.compile_times("ant", variants=((), ("reset_pool=256",)))
         for seeds in (1, 8):
-            results["peers"][f"rejax TD3/{seeds}"] = peer_comparison("ant", 200 if seeds == 1 else 50, 5, seeds=seeds)
+            results["peers"][f"rejax TD3/{seeds}"] = peer_comparison("ant", 200 if seeds == 1 else 50, 7, seeds=seeds)
     write_results(out, results, quick, " ".join(["python benchmarks/run.py", *argv]))
     return results
 
@@ -400,7 +399,9 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
              f"{m['device']}, {m['date']}." + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), "",
              "Medians of repeated timed calls after a warm-up call; brackets give the min-max range.", "",
              "## Environment steps per second (mjx backend; native MuJoCo on the same model and solver settings)",
-             "", "| env | batch | env-steps/s |", "|---|---|---|"]
+             "", "The envs are vmapped, except that a batch of 1 runs unbatched, as the trainer runs one env "
+             "(`agent.vmap_rows`; under a size-1 vmap, halfcheetah and walker2d step 2-3x slower: "
+             "`SIZE_ONE_VMAP.md`).", "", "| env | batch | env-steps/s |", "|---|---|---|"]
     for key, (rate, (low, high)) in r["env_steps"].items():
         env, batch = key.split("/B=")
         lines.append(f"| {env} | {batch} | {rate:,.0f} [{low:,.0f}-{high:,.0f}] |")
@@ -462,26 +463,25 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
             lines += [f"{name}: skipped, {p['skipped']}.", ""]
             continue
         seeds = p.get("seeds", 1)
-        seeds_text = "1 seed" if seeds == 1 else f"{seeds} seeds vmapped in one program on both sides"
+        seeds_text = "1 seed, unbatched on both sides" if seeds == 1 else \
+            f"{seeds} seeds vmapped in one program on both sides"
         lines += [f"### {seeds} seed{'s' if seeds > 1 else ''}", "",
-                  f"ant (mjx), 1 env per seed, {seeds_text}, {p['sizes']}, 1 critic update per env step, actor and "
-                  f"targets every second. Each side runs calls of {p['steps']} and of {2 * p['steps']} env steps per "
-                  "seed, all four timed alternately in rounds. Rates count the env steps of all seeds.", "",
-                  f"| implementation | per call of {p['steps']} steps, env-steps/s | marginal (long-run) env-steps/s |",
-                  "|---|---|---|"]
+                  f"ant (mjx), 1 env per seed, {seeds_text}, {p['sizes']}, replay buffer {p['buffer_size']:,}, "
+                  "1 critic update per env step, actor and targets every second. Every timed call continues "
+                  f"training from the state the previous call left, for {p['steps']} env steps per seed, as a long "
+                  f"run does; the two sides' calls alternate, {p['repeats']} rounds. Rates count the env steps of "
+                  "all seeds.", "",
+                  "| implementation | env-steps/s, median [range] over rounds |", "|---|---|"]
         label = {"ours": "td3fg_jax, method=td3", "theirs": f"{name.split('/')[0]} (rejax {p['version']})"}
         for side in ("ours", "theirs"):
-            (call, (call_lo, call_hi)), (marg, (marg_lo, marg_hi)) = p["per_call"][side], p["marginal"][side]
-            lines.append(f"| {label[side]} | {call:,.1f} [{call_lo:,.1f}-{call_hi:,.1f}] | "
-                         f"{marg:,.1f} [{marg_lo:,.1f}-{marg_hi:,.1f}] |")
-        (ratio, (lo, hi)), (m_ratio, (m_lo, m_hi)) = p["ratio"], p["marginal_ratio"]
-        lines += ["", f"**Ours / theirs, marginal (the rate of a long run): {m_ratio:.2f} [{m_lo:.2f}-{m_hi:.2f}]**, "
-                      f"per round. Per call of {p['steps']} steps: {ratio:.2f} [{lo:.2f}-{hi:.2f}]; those calls "
-                      "include rejax's per-call start-up (initialising its state and taking "
-                      f"{p['batch']} uniform warm-up steps per seed), which a long run pays once. "
-                      "The marginal rate is steps / (t_2N - t_N) per round, which cancels every per-call cost on both "
-                      f"sides. First call (compile + run): ours {p['ours_first_chunk_s']:.1f} s; theirs compiled in "
-                      f"{p['theirs_compile_s']:.1f} s.", ""]
+            rate, (lo, hi) = p["rates"][side]
+            lines.append(f"| {label[side]} | {rate:,.1f} [{lo:,.1f}-{hi:,.1f}] |")
+        ratio, (lo, hi) = p["ratio"]
+        lines += ["", f"**Ours / theirs: {ratio:.2f} [{lo:.2f}-{hi:.2f}]**, the median [range] of each round's "
+                      "ratio. Not timed: each side's start-up. Ours compiled and ran its first chunk in "
+                      f"{p['ours_first_chunk_s']:.1f} s; theirs compiled in {p['theirs_compile_s']:.1f} s, and "
+                      f"its start (initialising its state and {p['batch']} uniform warm-up steps per seed), compiled "
+                      f"beforehand, took {p['theirs_start_s']:.2f} s.", ""]
     with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines))
     os.replace(out + ".tmp", out)
