@@ -76,8 +76,8 @@ class Config:
     seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
     seeds: int = _field(1, "independent seeds, run in one compiled program (vmapped; see seed_group)")
     seed_group: int = _field(0, "seeds (sweep rows) vmapped together. 0 = all in one vmap (timed alternately on this "
-                                "CPU, 8 seeds cost 0.99x eight single runs, against 1.02x with 1: "
-                                "benchmarks/seed_scaling.py); k > 0 = groups of k, run one after another "
+                                "CPU, 8 seeds cost 0.97x eight single runs, against 0.95x with 1: "
+                                "benchmarks/RESULTS.md); k > 0 = groups of k, run one after another "
                                 "inside the same compiled program; 1 makes each seed bitwise equal to a single run")
     num_envs: int = _field(1, "parallel environments per seed")
     reset_pool: int = _field(0, "0 = every auto-reset runs the env's reset inside the training chunk; K > 0 = it "
