@@ -137,15 +137,19 @@ class ExportedProgram:
     """Call `jitted` (positional arguments only) through its exported program, stored under `folder`.
 
     `identity` (JSON-able) must name whatever `jitted` closes over. `donate_argnums` donates those
-    arguments' buffers, as the wrapped function did."""
+    arguments' buffers, and `compiler_options` are its XLA options, as the wrapped function had them."""
 
-    def __init__(self, name: str, jitted, folder: str, identity: dict, donate_argnums: tuple = (), log=print):
+    def __init__(self, name: str, jitted, folder: str, identity: dict, donate_argnums: tuple = (), log=print,
+                 compiler_options: dict | None = None):
         self.name, self.jitted, self.folder, self.identity = name, jitted, folder, identity
-        self.donate_argnums, self.log = donate_argnums, log
+        self.donate_argnums, self.log, self.compiler_options = donate_argnums, log, compiler_options or {}
         self._programs: dict = {}  # key -> (jitted call of the exported program, output structure)
         self.last_key: str | None = None
         self.last_source: str | None = None  # "disk" or "exported", for logs and tests
         self.failed = False  # export or serialization impossible here: call `jitted` itself
+
+    def _jit(self, exported):
+        return jax.jit(exported.call, donate_argnums=self.donate_argnums, compiler_options=self.compiler_options)
 
     def __call__(self, *args):
         program = None if self.failed else self._program_for(args)
@@ -191,14 +195,17 @@ class ExportedProgram:
                 out_tree = pickle.loads(stored["out_tree"])
                 os.utime(path)  # recently used: pruned last
                 self.last_source = "disk"
-                return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree
+                return self._jit(exported), out_tree
             except Exception as err:  # a truncated or foreign file: export again and replace it
                 self.log(f"[cache] ignoring unreadable stored program {path} ({type(err).__name__}: {err}); "
                          "exporting it again")
         out_tree_box = []
 
+        # The function itself, not its jit: a nested jit may not carry compiler options.
+        function = getattr(self.jitted, "__wrapped__", self.jitted)
+
         def flat(*leaf_lists):
-            outputs = self.jitted(*[jax.tree.unflatten(t, l) for t, l in zip(trees, leaf_lists)])
+            outputs = function(*[jax.tree.unflatten(t, l) for t, l in zip(trees, leaf_lists)])
             out_leaves, out_tree = jax.tree.flatten(outputs)
             out_tree_box.append(out_tree)
             return out_leaves
@@ -218,4 +225,4 @@ class ExportedProgram:
         # Call the program as a later process will read it back, so that both compile the same
         # module (and the second finds the first's compilation in XLA's cache).
         exported = jax.export.deserialize(bytearray(blob["exported"]))
-        return jax.jit(exported.call, donate_argnums=self.donate_argnums), out_tree_box[0]
+        return self._jit(exported), out_tree_box[0]

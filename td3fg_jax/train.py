@@ -158,7 +158,17 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
         return state, metrics
 
     return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states,
-                                                                   seed_group), donate_argnums=(0,))
+                                                                   seed_group), donate_argnums=(0,),
+                   compiler_options=chunk_compiler_options())
+
+
+def chunk_compiler_options() -> dict:
+    """XLA options for the training chunk. On CPU, copy insertion with region analysis: without it,
+    XLA copied the replay ring's sampled columns on every env step, because the step both writes
+    the new rows and gathers a minibatch from the ring. That cost O(capacity) per step: about 9 ms
+    per env step on halfcheetah at a 1M-row ring (benchmarks/NOTES.md, attempt 19). The option
+    only removes copies; the results are bitwise the same (tested)."""
+    return {"xla_cpu_copy_insertion_use_region_analysis": True} if jax.default_backend() == "cpu" else {}
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):
@@ -364,7 +374,7 @@ class Trainer:
             return False
         identity = {k: v for k, v in dataclasses.asdict(self.config).items() if k not in OUTER_LOOP_ONLY}
         self.chunk = program_cache.ExportedProgram("chunk", self.chunk, folder, identity, donate_argnums=(0,),
-                                                   log=log)
+                                                   log=log, compiler_options=chunk_compiler_options())
         self.evaluate = program_cache.ExportedProgram("evaluate", self.evaluate, folder, identity, log=log)
         return True
 
