@@ -169,10 +169,10 @@ def vmap_rows(fn, in_axes=0):
     """jax.vmap(fn, in_axes) over leading axes (in_axes: 0 or None per argument), except that an
     axis of size 1 is dropped and `fn` runs unbatched, its outputs given the axis back.
 
-    XLA:CPU compiles a size-1 batch axis into slower code than none at all: with one seed, a TD3
-    update at 256-512-256 ran 7% slower under it, a SAC update with LayerNorm critics 50% slower,
-    and a halfcheetah MJX step 3.5x slower (benchmarks/NOTES.md, attempt 18). One seed and one env
-    per seed are the common case, so every per-seed and per-env map goes through here."""
+    XLA:CPU compiles a size-1 batch axis into slower code than none at all: under it, a SAC update
+    with LayerNorm critics ran 1.56x slower, a halfcheetah MJX step 2.8x slower, and a halfcheetah
+    TD3 training chunk 1.15x slower (benchmarks/SIZE_ONE_VMAP.md, NOTES attempt 18). One seed and
+    one env per seed are the common case, so every per-seed and per-env map goes through here."""
     def mapped(*args):
         axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
         if any(axis not in (0, None) for axis in axes):
