@@ -73,14 +73,15 @@ def make_rejax_td3(env_name: str, hidden, batch_size: int, env_steps: int, backe
     batched = (lambda f: f) if seeds == 1 else jax.vmap
     keys = (lambda seed: jax.random.PRNGKey(seed)) if seeds == 1 else \
         (lambda seed: jax.random.split(jax.random.PRNGKey(seed), seeds))
-    start_program = jax.jit(batched(lambda key: warm.train(key)[0]))
-    advance_program = jax.jit(batched(lambda state: trained.train(train_state=state)[0]), donate_argnums=0)
+    start_jit = jax.jit(batched(lambda key: warm.train(key)[0]))
+    state_shapes = jax.eval_shape(start_jit, keys(0))  # so that advance compiles without a start run
+    start_program = start_jit.lower(keys(0)).compile()
+    begin = time.perf_counter()
+    advance = jax.jit(batched(lambda state: trained.train(train_state=state)[0]), donate_argnums=0
+                      ).lower(state_shapes).compile()
+    compile_s = time.perf_counter() - begin
 
     def start(seed: int):
         return jax.block_until_ready(start_program(keys(seed)))
 
-    state = start(0)
-    begin = time.perf_counter()
-    compiled = advance_program.lower(state).compile()
-    compile_s = time.perf_counter() - begin
-    return start, (lambda state: compiled(state)), compile_s
+    return start, advance, compile_s

@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as R  # noqa: E402
 
-from td3fg_jax import config as C, envs, train  # noqa: E402
+from td3fg_jax import envs, train  # noqa: E402
 
 
 def ring_copies(trainer, capacity: int) -> int:
@@ -34,19 +34,13 @@ def ring_copies(trainer, capacity: int) -> int:
 
 
 def main(argv):
-    options = dict(a.split("=", 1) for a in argv)
-    quick = options.get("quick", "false") == "true"
-    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "RING_COPIES.md"))
-    train.enable_compilation_cache()
+    quick, out = R.script_options(argv, "RING_COPIES.md")
     env_name, steps, repeats = ("pointmass", 20, 2) if quick else ("halfcheetah", 50, 4)
     sizes = (1_001, 20_001) if quick else (1_001, 50_001, 1_000_001)  # odd sizes, to find them in the HLO
     env = envs.make(env_name, "mjx")
     calls, copies = {}, {}
     for size in sizes:
-        config, hparams = C.resolve(C.parse_overrides([
-            f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
-            f"checkpoint_every={steps}", "warmup_steps=0", "quiet=true", f"buffer_size={size}",
-            *(["actor_hidden=32,32", "critic_hidden=32,32"] if quick else [])]))
+        config, hparams = R.method_config(env_name, "td3", steps, repeats + 2, quick, f"buffer_size={size}")
         for label in ("with the option (the package)", "without it"):
             patch = mock.patch.object(train, "chunk_compiler_options", (lambda: {}) if label == "without it"
                                       else train.chunk_compiler_options)
@@ -56,11 +50,8 @@ def main(argv):
                 trainer.run_chunk(0)
             calls[(size, label)] = (R.next_chunk(trainer, 1), steps)
     rates = R.alternating_rates(calls, repeats, warm_up=False)
-    info = R.machine()
-    lines = ["# XLA:CPU copying the replay ring every env step (NOTES attempt 19)", "",
-             f"Command: `python benchmarks/ring_copies.py{' ' + ' '.join(argv) if argv else ''}`. Machine: "
-             f"{info['cpu']}, {info['cores']} cores, jax {info['jax']}, device {info['device']}, {info['date']}."
-             + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), "",
+    lines = [*R.results_header("XLA:CPU copying the replay ring every env step (NOTES attempt 19)",
+                               " ".join(["python benchmarks/ring_copies.py", *argv]), R.machine(), quick),
              f"TD3 on {env_name}, 1 seed, 1 env, one update per env step, chunks of {steps} env steps timed "
              f"alternately in {repeats} rounds; medians [min-max]. The option is "
              "`xla_cpu_copy_insertion_use_region_analysis`. The last column is, per round, the time without the "

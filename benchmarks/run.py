@@ -51,6 +51,22 @@ def machine() -> dict:
             "platform": jax.default_backend(), "date": time.strftime("%Y-%m-%d")}
 
 
+def script_options(argv, results_file: str):
+    """From a benchmark script's key=value arguments: whether quick=true, and where its results go
+    (out=..., else `results_file` beside this script). Also turns on the compilation cache."""
+    options = dict(a.split("=", 1) for a in argv)
+    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), results_file))
+    train.enable_compilation_cache()
+    return options.get("quick", "false") == "true", out
+
+
+def results_header(title: str, command: str, info: dict, quick: bool) -> list:
+    """A results file's title and its command-and-machine line."""
+    return [f"# {title}", "",
+            f"Command: `{command}`. Machine: {info['cpu']}, {info['cores']} cores, jax {info['jax']}, device "
+            f"{info['device']}, {info['date']}." + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), ""]
+
+
 # ---- 1. environment steps
 
 
@@ -140,6 +156,16 @@ def method_flops_per_env_step(config, obs: int, act: int) -> float:
 COST_METHODS = ("td3", "td3fg", "ddpgfd", "qfilter", "ibrl", "rlpd_cpu", "rlpd")
 
 
+def method_config(env_name: str, method: str, steps: int, chunks: int, quick: bool, *overrides: str):
+    """A method as the cost benchmarks train it: its preset's sizes (32-32 in quick mode), `chunks`
+    chunks of `steps` env steps, no warm-up, a 20k-row ring and 800 demo transitions; then `overrides`."""
+    tiny = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
+    return C.resolve(C.parse_overrides([
+        f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * chunks}",
+        f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
+        "buffer_size=20000", "replay_demo_transitions=800", *tiny, *overrides]))
+
+
 def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> dict:
     """Per method, at its preset's own sizes: analytic update GFLOP per env step, and the measured
     wall time per env step of the training chunk (updates and physics; warm-up excluded). The
@@ -148,12 +174,8 @@ def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> di
     demos = synthetic_demos(env_name)
     trainers, calls = {}, {}
     for method in (("td3", "rlpd") if quick else COST_METHODS):
-        extra = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
         steps = max(env_steps // 10, 1) if method == "rlpd" else env_steps  # rlpd: 200 critic updates per 10 steps
-        config, hparams = C.resolve(C.parse_overrides([
-            f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
-            f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
-            "buffer_size=20000", "replay_demo_transitions=800", *extra]))
+        config, hparams = method_config(env_name, method, steps, repeats + 2, quick)
         trainers[method] = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
         calls[method] = (next_chunk(trainers[method]), steps)
     rates = alternating_rates(calls, repeats)  # env steps per second, per round
@@ -355,10 +377,7 @@ def synthetic_demos(env_name: str):
 
 
 def main(argv):
-    options = dict(a.split("=", 1) for a in argv)
-    quick = options.get("quick", "false") == "true"
-    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "RESULTS.md"))
-    train.enable_compilation_cache()
+    quick, out = script_options(argv, "RESULTS.md")
     repeats = 2 if quick else 5
     info = machine()
     env_names = ["pointmass"] if quick else ["ant", "walker2d", "halfcheetah"]
@@ -394,9 +413,7 @@ def main(argv):
 
 def write_results(out: str, r: dict, quick: bool, command: str) -> None:
     m = r["machine"]
-    lines = ["# Benchmark results", "",
-             f"Command: `{command}`. Machine: {m['cpu']}, {m['cores']} cores, jax {m['jax']}, device "
-             f"{m['device']}, {m['date']}." + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), "",
+    lines = [*results_header("Benchmark results", command, m, quick),
              "Medians of repeated timed calls after a warm-up call; brackets give the min-max range.", "",
              "## Environment steps per second (mjx backend; native MuJoCo on the same model and solver settings)",
              "", "The envs are vmapped, except that a batch of 1 runs unbatched, as the trainer runs one env "

@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as R  # noqa: E402
 
-from td3fg_jax import agent, config as C, envs, train  # noqa: E402
+from td3fg_jax import agent, envs, train  # noqa: E402
 
 
 def plain_vmap(fn, in_axes=0):
@@ -73,11 +73,7 @@ def chunks(env_name: str, methods, steps: int, repeats: int, quick: bool) -> dic
     demos = R.synthetic_demos(env_name)
     calls = {}
     for method in methods:
-        extra = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
-        config, hparams = C.resolve(C.parse_overrides([
-            f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * (repeats + 2)}",
-            f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
-            "buffer_size=20000", "replay_demo_transitions=800", *extra]))
+        config, hparams = R.method_config(env_name, method, steps, repeats + 2, quick)  # as method_costs
         for label in ("unbatched", "vmap1"):
             with mock.patch.object(agent, "vmap_rows", plain_vmap if label == "vmap1" else agent.vmap_rows):
                 trainer = train.Trainer.build(config, hparams, env=env, demos=demos, log=lambda m: None)
@@ -87,21 +83,15 @@ def chunks(env_name: str, methods, steps: int, repeats: int, quick: bool) -> dic
 
 
 def main(argv):
-    options = dict(a.split("=", 1) for a in argv)
-    quick = options.get("quick", "false") == "true"
-    out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "SIZE_ONE_VMAP.md"))
-    train.enable_compilation_cache()
+    quick, out = R.script_options(argv, "SIZE_ONE_VMAP.md")
     repeats = 2 if quick else 5
     results = {"update loop": update_loops(quick, repeats),
                "env step": env_steps(["pointmass"] if quick else ["ant", "walker2d", "halfcheetah"],
                                      20 if quick else 200, repeats),
                "chunk": chunks("pointmass" if quick else "halfcheetah", ("td3", "rlpd_cpu"), 10 if quick else 100,
                                repeats, quick)}
-    info = R.machine()
-    lines = ["# A vmap over a size-1 axis, against none (NOTES attempt 18)", "",
-             f"Command: `python benchmarks/size_one_vmap.py{' ' + ' '.join(argv) if argv else ''}`. Machine: "
-             f"{info['cpu']}, {info['cores']} cores, jax {info['jax']}, device {info['device']}, {info['date']}."
-             + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), "",
+    lines = [*R.results_header("A vmap over a size-1 axis, against none (NOTES attempt 18)",
+                               " ".join(["python benchmarks/size_one_vmap.py", *argv]), R.machine(), quick),
              "Each pair is timed alternately in rounds in one process; medians [min-max] over rounds. The last "
              "column is, per round, the unbatched rate over the size-1 vmap's. The chunk rows are the trainer as "
              "built (`agent.vmap_rows`) against the same chunk with plain `jax.vmap` (1 seed, 1 env, "
