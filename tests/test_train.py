@@ -289,20 +289,23 @@ def test_progress_line_shows_only_the_weights_that_act(method, expected):
     assert train.active_weights(config) == expected
 
 
-def test_chunk_writes_the_ring_in_place_and_the_option_changes_no_result(monkeypatch):
+@pytest.mark.parametrize("overrides", [(), ("seeds=2",), ("method=ddpgfd", "num_envs=2")])
+def test_chunk_writes_the_ring_in_place_and_the_option_changes_no_result(monkeypatch, pointmass_demos, overrides):
     """Each env step writes the ring and then samples it. Without region-analysis copy insertion,
     XLA:CPU copied the ring's sampled columns on every step (O(capacity) per step); the chunk is
     compiled with it (`train.chunk_compiler_options`), which must leave no ring-sized copy in the
-    compiled chunk and change no result."""
+    compiled chunk and change no result. One seed with one env is where XLA made the copies; vmapped
+    seeds and several envs with a demo region showed none even without the option, and are checked
+    so that they stay that way."""
     import re
 
     if jax.default_backend() != "cpu":
         pytest.skip("the option and the copies are XLA:CPU's")
     capacity = 4099  # a size nothing else in the chunk has
-    config, hparams = small(f"buffer_size={capacity}", "warmup_steps=20")
+    config, hparams = small(f"buffer_size={capacity}", "warmup_steps=20", f"demos={pointmass_demos}", *overrides)
     trainer = train.Trainer.build(config, hparams)
     text = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32)).compile().as_text()
-    copies = [line for line in text.splitlines() if re.search(r"= f32\[(1,)?%d[\],].* copy\(" % capacity, line)]
+    copies = [line for line in text.splitlines() if re.search(r"= f32\[(\d+,)?%d[\],].* copy\(" % capacity, line)]
     assert not copies, copies[:3]
     with_option = run_chunks(config, hparams, 2)
     monkeypatch.setattr(train, "chunk_compiler_options", lambda: {})
