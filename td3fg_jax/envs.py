@@ -137,7 +137,11 @@ def step(env, state: EnvState, action, episode_length: int, reset_pool: ResetPoo
     result = StepResult(next_obs=next_obs.astype(jnp.float32), reward=reward.astype(jnp.float32),
                         terminated=terminated, truncated=truncated)
     episode_over = jnp.maximum(terminated, truncated) > 0
-    fresh = reset(env, state.key) if reset_pool is None else _draw(reset_pool, state.key)
-    carried = EnvState(physics=physics, obs=result.next_obs, steps=steps, key=fresh.key)
-    new_state = jax.tree.map(lambda a, b: jnp.where(episode_over, a, b), fresh, carried)
+    # The key advances as `reset` would advance it, whether or not this episode ended.
+    carried = EnvState(physics=physics, obs=result.next_obs, steps=steps, key=jax.random.split(state.key)[1])
+    start_episode = (lambda: reset(env, state.key)) if reset_pool is None else (lambda: _draw(reset_pool, state.key))
+    # A loop of 0 or 1 trips, not a select between the stepped and a fresh state: the reset (for
+    # MJX a full forward pass) then runs only on steps where an episode ends. Under vmap the trip
+    # count is batched, so it runs when any env's episode ends, and keeps only those envs' resets.
+    new_state = jax.lax.fori_loop(0, episode_over.astype(jnp.int32), lambda _, s: start_episode(), carried)
     return new_state, result

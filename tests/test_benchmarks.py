@@ -55,3 +55,14 @@ def test_ceiling_chain_keeps_its_scale_and_counts_two_dots_per_iteration():
         assert np.linalg.norm(once) > 1e-3 * np.linalg.norm(y)  # a projection, not a collapse
         assert 0.95 < np.linalg.norm(out) / np.linalg.norm(once) < 1.05
         np.testing.assert_allclose(out, once, atol=1e-2 * np.abs(once).max())
+
+
+def test_gpu_seeds_script_runs_at_tiny_sizes(tmp_path):
+    """The Python half of the prepared GPU check (benchmarks/gpu_check.sh), on this machine: device
+    time is scarce, so it must not be the first place this code runs."""
+    from benchmarks import gpu_seeds
+
+    out = str(tmp_path / "GPU_SEEDS.md")
+    gpu_seeds.main(["quick=true", f"out={out}"])
+    rows = [line for line in open(out).read().splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")]
+    assert len(rows) == 2 and rows[0].endswith("| 1.00 [1.00-1.00] |")

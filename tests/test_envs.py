@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from probes import Counter, TwoStep
+from probes import Counter, TwoStep, leaves
 from td3fg_jax import envs
 
 
@@ -59,3 +59,75 @@ def test_auto_reset_draws_fresh_initial_states():
         state, _ = step(state)
         state, _ = step(state)
     assert not np.allclose(starts[0], starts[1]) and not np.allclose(starts[1], starts[2])
+
+
+def select_reference_step(env, state, action, episode_length):
+    """The auto-reset as a select between the stepped state and a fresh one, computed every step:
+    what envs.step did before its reset moved into a loop of 0 or 1 trips."""
+    physics, next_obs, reward, terminated = env.step(state.physics, action)
+    steps = state.steps + 1
+    terminated = terminated.astype(jnp.float32)
+    truncated = jnp.logical_and(steps >= episode_length, terminated == 0).astype(jnp.float32)
+    fresh = envs.reset(env, state.key)
+    carried = envs.EnvState(physics=physics, obs=next_obs.astype(jnp.float32), steps=steps, key=fresh.key)
+    over = jnp.maximum(terminated, truncated) > 0
+    return jax.tree.map(lambda a, b: jnp.where(over, a, b), fresh, carried), (next_obs, reward, terminated, truncated)
+
+
+def assert_states_match(a, b, exact: bool):
+    """Integer leaves (episode clocks, keys) equal; float leaves bitwise when `exact`, else to f32 rounding."""
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(leaves(a), leaves(b)):
+        if exact or not np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_array_equal(x, y)
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-4)
+
+
+def test_auto_reset_loop_equals_a_select_between_stepped_and_fresh_states():
+    """Vmapped envs whose episodes end at different steps (random actions on pointmass terminate
+    some, the time limit truncates the rest): bitwise the states of the select. For MJX, XLA fuses
+    the reset's forward pass differently inside the loop, so its accelerations (qacc and the
+    forces behind them, about 1e-6 apart) agree to rounding; positions, velocities, observations,
+    clocks and keys are bitwise equal."""
+    for env, count, episode_length, steps in ((envs.make("pointmass"), 16, 9, 30), (envs.make("halfcheetah"), 1, 3, 7)):
+        exact = env.name == "pointmass"
+        states = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), count))
+        actions = 3.0 * jax.random.normal(jax.random.PRNGKey(2), (steps, count, env.action_size))
+        ours = jax.jit(jax.vmap(lambda s, a: envs.step(env, s, a, episode_length)))
+        reference = jax.jit(jax.vmap(lambda s, a: select_reference_step(env, s, a, episode_length)))
+        a, b, resets = states, states, 0
+        for action in actions:
+            a, result = ours(a, action)
+            b, expected = reference(b, action)
+            assert_states_match(a, b, exact)
+            if not exact:  # what the agent sees next, and the positions and velocities behind it: bitwise too
+                physics_a, physics_b = a.physics.pipeline_state, b.physics.pipeline_state
+                for x, y in ((a.obs, b.obs), (physics_a.qpos, physics_b.qpos), (physics_a.qvel, physics_b.qvel)):
+                    np.testing.assert_array_equal(x, y)
+            assert_states_match((result.next_obs, result.reward, result.terminated, result.truncated), expected, True)
+            resets += int(np.sum(np.maximum(result.terminated, result.truncated)))
+        assert 0 < resets < count * steps  # some episodes ended, not all at every step
+
+
+class CountingResets(Counter):
+    """Counter whose reset reports each time it runs, to the host."""
+    calls = 0
+
+    def reset(self, key):
+        jax.debug.callback(self.count)
+        return super().reset(key)
+
+    @classmethod
+    def count(cls):
+        cls.calls += 1
+
+
+def test_auto_reset_runs_the_env_reset_only_when_an_episode_ends():
+    env = CountingResets()
+    state = envs.reset(env, jax.random.PRNGKey(0))
+    CountingResets.calls = 0
+    body = lambda s, _: (envs.step(env, s, jnp.zeros(1), 3)[0], None)
+    jax.block_until_ready(jax.jit(lambda s: jax.lax.scan(body, s, None, length=7)[0])(state))
+    jax.effects_barrier()
+    assert CountingResets.calls == 2  # at steps 3 and 6, not on all 7 steps
