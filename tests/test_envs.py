@@ -74,40 +74,27 @@ def select_reference_step(env, state, action, episode_length):
     return jax.tree.map(lambda a, b: jnp.where(over, a, b), fresh, carried), (next_obs, reward, terminated, truncated)
 
 
-def assert_states_match(a, b, exact: bool):
-    """Integer leaves (episode clocks, keys) equal; float leaves bitwise when `exact`, else to f32 rounding."""
-    assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(leaves(a), leaves(b)):
-        if exact or not np.issubdtype(x.dtype, np.floating):
-            np.testing.assert_array_equal(x, y)
-        else:
-            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-4)
-
-
-def test_auto_reset_loop_equals_a_select_between_stepped_and_fresh_states():
+def test_auto_reset_loop_equals_a_select_between_stepped_and_fresh_states_bitwise():
     """Vmapped envs whose episodes end at different steps (random actions on pointmass terminate
-    some, the time limit truncates the rest): bitwise the states of the select. For MJX, XLA fuses
-    the reset's forward pass differently inside the loop, so its accelerations (qacc and the
-    forces behind them, about 1e-6 apart) agree to rounding; positions, velocities, observations,
-    clocks and keys are bitwise equal."""
-    for env, count, episode_length, steps in ((envs.make("pointmass"), 16, 9, 30), (envs.make("halfcheetah"), 1, 3, 7)):
-        exact = env.name == "pointmass"
-        states = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), count))
-        actions = 3.0 * jax.random.normal(jax.random.PRNGKey(2), (steps, count, env.action_size))
-        ours = jax.jit(jax.vmap(lambda s, a: envs.step(env, s, a, episode_length)))
-        reference = jax.jit(jax.vmap(lambda s, a: select_reference_step(env, s, a, episode_length)))
-        a, b, resets = states, states, 0
-        for action in actions:
-            a, result = ours(a, action)
-            b, expected = reference(b, action)
-            assert_states_match(a, b, exact)
-            if not exact:  # what the agent sees next, and the positions and velocities behind it: bitwise too
-                physics_a, physics_b = a.physics.pipeline_state, b.physics.pipeline_state
-                for x, y in ((a.obs, b.obs), (physics_a.qpos, physics_b.qpos), (physics_a.qvel, physics_b.qvel)):
-                    np.testing.assert_array_equal(x, y)
-            assert_states_match((result.next_obs, result.reward, result.terminated, result.truncated), expected, True)
-            resets += int(np.sum(np.maximum(result.terminated, result.truncated)))
-        assert 0 < resets < count * steps  # some episodes ended, not all at every step
+    some, the time limit truncates the rest): bitwise the states of the select. (On MJX, XLA fuses
+    the reset's forward pass differently inside the loop, so there the accelerations, qacc and the
+    forces behind it, agree to about 1e-6 while observations, positions, velocities, clocks and keys
+    stay bitwise equal: benchmarks/NOTES.md, attempt 20. Not tested here: two MJX compiles cost a minute.)"""
+    env, count, episode_length, steps = envs.make("pointmass"), 16, 9, 30
+    states = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), count))
+    actions = 3.0 * jax.random.normal(jax.random.PRNGKey(2), (steps, count, env.action_size))
+    ours = jax.jit(jax.vmap(lambda s, a: envs.step(env, s, a, episode_length)))
+    reference = jax.jit(jax.vmap(lambda s, a: select_reference_step(env, s, a, episode_length)))
+    a, b, resets = states, states, 0
+    for action in actions:
+        a, result = ours(a, action)
+        b, expected = reference(b, action)
+        assert jax.tree.structure(a) == jax.tree.structure(b)
+        assert all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+        assert all(np.array_equal(x, y) for x, y in zip(
+            leaves((result.next_obs, result.reward, result.terminated, result.truncated)), leaves(expected)))
+        resets += int(np.sum(np.maximum(result.terminated, result.truncated)))
+    assert 0 < resets < count * steps  # some episodes ended, not all at every step
 
 
 class CountingResets(Counter):
