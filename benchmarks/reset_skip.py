@@ -68,16 +68,11 @@ def main(argv):
              "select's time over the package's.", "",
              "| env | chunk | envs | auto-reset | env-steps/s | select / package |", "|---|---|---|---|---|---|"]
     for (env_name, what, num_envs, label), r in rates.items():
-        ratio = ""
-        if label.startswith("reset every"):
-            ours = rates[(env_name, what, num_envs, "reset when an episode ends (the package)")]
-            ratios = [o / s for o, s in zip(ours, r)]
-            ratio = "%.2fx [%.2f-%.2f]" % (np.median(ratios), min(ratios), max(ratios))
+        ours = rates[(env_name, what, num_envs, "reset when an episode ends (the package)")]
+        ratio = R.per_round_ratio(ours, r) if label.startswith("reset every") else ""
         lines.append(f"| {env_name} | {what} | {num_envs} | {label} | {np.median(r):,.0f} [{min(r):,.0f}-{max(r):,.0f}]"
                      f" | {ratio} |")
-    with open(out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    R.write_lines(out, lines)
 
 
 if __name__ == "__main__":

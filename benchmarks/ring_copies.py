@@ -62,15 +62,10 @@ def main(argv):
         with_it, without = rates[(size, "with the option (the package)")], rates[(size, "without it")]
         for label, r in (("with the option (the package)", with_it), ("without it", without)):
             ms = [1e3 / x for x in r]
-            ratio = ""
-            if label == "without it":
-                ratios = [w / o for w, o in zip(with_it, without)]
-                ratio = "%.2fx [%.2f-%.2f]" % (np.median(ratios), min(ratios), max(ratios))
+            ratio = R.per_round_ratio(with_it, without) if label == "without it" else ""
             lines.append(f"| {size:,} | {label} | {copies[(size, label)]} | {np.median(ms):.2f} "
                          f"[{min(ms):.2f}-{max(ms):.2f}] | {ratio} |")
-    with open(out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    R.write_lines(out, lines)
 
 
 if __name__ == "__main__":

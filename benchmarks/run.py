@@ -67,6 +67,19 @@ def results_header(title: str, command: str, info: dict, quick: bool) -> list:
             f"{info['device']}, {info['date']}." + (" QUICK MODE: tiny sizes, not a measurement." if quick else ""), ""]
 
 
+def per_round_ratio(numerators, denominators) -> str:
+    """'median x [min-max]' of the per-round ratios of two rate lists timed in the same rounds."""
+    ratios = [a / b for a, b in zip(numerators, denominators)]
+    return "%.2fx [%.2f-%.2f]" % (np.median(ratios), min(ratios), max(ratios))
+
+
+def write_lines(out: str, lines: list) -> None:
+    """Write a results file and print it."""
+    with open(out, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 # ---- 1. environment steps
 
 

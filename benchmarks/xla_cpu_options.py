@@ -55,9 +55,7 @@ def main(argv):
         ratios = [x / b for x, b in zip(r, base)]
         lines.append(f"| {name} | {' | '.join(map(str, counts[name]))} | {np.median(r):.1f} [{min(r):.1f}-{max(r):.1f}] | "
                      f"{np.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}] |")
-    with open(out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    R.write_lines(out, lines)
 
 
 if __name__ == "__main__":
