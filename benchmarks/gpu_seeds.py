@@ -39,9 +39,7 @@ def write(out, argv, info, quick, compile_s, times, steps):
         lines.append(f"| {seeds} | {compile_s[seeds]:.1f} | {np.median(ms):.1f} [{min(ms):.1f}-{max(ms):.1f}] | "
                      f"{np.median(rates):,.0f} [{min(rates):,.0f}-{max(rates):,.0f}] | "
                      f"{np.median(costs):.2f} [{min(costs):.2f}-{max(costs):.2f}] |")
-    with open(out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines), flush=True)
+    R.write_lines(out, lines)
 
 
 def main(argv):

@@ -48,7 +48,7 @@ def main(argv):
     cases = [("warm-up steps only", 1, 200), ("warm-up steps only", 16, 800), ("one update per env step", 1, 50)]
     if quick:
         cases = [(what, envs_, 16) for what, envs_, _ in cases]  # env steps per chunk, all envs
-    calls, resets = {}, {}
+    calls = {}
     for env_name in env_names:
         env = envs.make(env_name, "mjx")
         for what, num_envs, steps in cases:

@@ -74,10 +74,12 @@ def per_round_ratio(numerators, denominators) -> str:
 
 
 def write_lines(out: str, lines: list) -> None:
-    """Write a results file and print it."""
-    with open(out, "w") as f:
+    """Write a results file (atomically: scripts that rewrite theirs every round may be cut off
+    mid-run) and print it."""
+    with open(out + ".tmp", "w") as f:
         f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    os.replace(out + ".tmp", out)
+    print("\n".join(lines), flush=True)
 
 
 # ---- 1. environment steps

@@ -102,9 +102,7 @@ def main(argv):
             gain = "%.2fx [%.2f-%.2f]" % r["gain"] if "gain" in r else ""
             lines.append(f"| {section} | {name} | {r['rate']:,.1f} [{r['spread'][0]:,.1f}-{r['spread'][1]:,.1f}] "
                          f"{r['unit']} | {gain} |")
-    with open(out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    R.write_lines(out, lines)
     return results
 
 
