@@ -77,8 +77,8 @@ def select_reference_step(env, state, action, episode_length):
 def test_auto_reset_loop_equals_a_select_between_stepped_and_fresh_states_bitwise():
     """Vmapped envs whose episodes end at different steps (random actions on pointmass terminate
     some, the time limit truncates the rest): bitwise the states of the select. (On MJX, XLA fuses
-    the reset's forward pass differently inside the loop, so there the accelerations, qacc and the
-    forces behind it, agree to about 1e-6 while observations, positions, velocities, clocks and keys
+    the reset's forward pass differently inside the loop, so there the accelerations and the forces
+    behind them differ slightly (qacc by up to 2e-5) while observations, positions, velocities, clocks and keys
     stay bitwise equal: benchmarks/NOTES.md, attempt 20. Not tested here: two MJX compiles cost a minute.)"""
     env, count, episode_length, steps = envs.make("pointmass"), 16, 9, 30
     states = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), count))
