@@ -131,6 +131,8 @@ class Hparams:
     target_noise_clip: float = _field(0.3, "clip of target policy smoothing noise")
     ou_theta: float = _field(0.15, "OU mean reversion (the paper's theta in the OU process)")
     ou_sigma: float = _field(0.2, "OU noise scale")
+    ou_dt: float = _field(0.01, "OU time step: n += theta (mu - n) dt + sigma sqrt(dt) N(0,1); 0.01 as the authors' "
+                                "code (keras-rl), 1 for rougher noise")
     explore_noise_clip: float = _field(0.6, "clip of the summed exploration noise (alpha*OU + beta*generator)")
     T1: float = _field(6e5, "alpha(t) = max(1 - t/T1, 0): OU-noise weight")
     T2: float = _field(3e5, "beta(t) = max(1 - t/T2, 0): generator-noise weight")

@@ -58,7 +58,7 @@ class DemoConfig:
 
 FIELDS = {f.name: f for f in dataclasses.fields(DemoConfig)}
 _OFF_POLICY_DEFAULTS = ("actor_lr=3e-4 critic_lr=3e-4 tau=0.005 target_noise=0.2 target_noise_clip=0.5 weight_decay=0 "
-                        "warmup_steps=10000 T1=1e9 ou_sigma=0.1 eval_episodes=5")
+                        "warmup_steps=10000 T1=1e9 ou_sigma=0.1 ou_dt=1 eval_episodes=5")
 EXPERT_DEFAULTS = {"td3": _OFF_POLICY_DEFAULTS, "sac": _OFF_POLICY_DEFAULTS, "ppo": ""}
 
 

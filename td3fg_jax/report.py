@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import warnings
 
 import numpy as np
 
@@ -27,16 +28,77 @@ def find_runs(root: str) -> list[str]:
     return sorted(found)
 
 
+class RunUnreadable(ValueError):
+    """A run folder whose config.json or metrics cannot be read; the report skips it."""
+
+
 def load_run(folder: str) -> dict:
-    with open(os.path.join(folder, "config.json")) as f:
-        stored = json.load(f)
-    curves = {}
+    """A run's config, per-seed evaluation curves, generator returns and whether it has finished.
+    Raises RunUnreadable naming the file that is damaged."""
+    path = os.path.join(folder, "config.json")
+    try:
+        with open(path) as f:
+            stored = json.load(f)
+        config, hparams = stored["config"], stored["hparams"]
+        env, method, total_steps = config["env"], config["method"], float(config["total_steps"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise RunUnreadable(f"{path}: not a readable run config ({type(err).__name__}: {err})") from None
+    curves, generator = {}, {}
     for name in sorted(os.listdir(os.path.join(folder, "metrics"))):
-        if name.startswith("seed_") and name.endswith(".csv"):
-            table = np.genfromtxt(os.path.join(folder, "metrics", name), delimiter=",", names=True, ndmin=1)
-            if len(table):
-                curves[int(name[5:-4])] = (np.asarray(table["env_steps"], float), np.asarray(table["eval_return"], float))
-    return {"folder": folder, "config": stored["config"], "hparams": stored["hparams"], "curves": curves}
+        if not (name.startswith("seed_") and name.endswith(".csv")):
+            continue
+        csv = os.path.join(folder, "metrics", name)
+        try:
+            seed = int(name[5:-4])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # genfromtxt warns on an empty file; we say it below
+                table = np.genfromtxt(csv, delimiter=",", names=True, ndmin=1)
+            if table.dtype.names is None or "env_steps" not in table.dtype.names or "eval_return" not in table.dtype.names:
+                raise ValueError("no env_steps/eval_return header")
+        except ValueError as err:
+            raise RunUnreadable(f"{csv}: not a metrics table ({err})") from None
+        if len(table):
+            curves[seed] = (np.asarray(table["env_steps"], float), np.asarray(table["eval_return"], float))
+            if "generator_return" in table.dtype.names and np.isfinite(table["generator_return"][0]):
+                generator[seed] = float(table["generator_return"][0])
+    finished = bool(curves) and min(c[0][-1] for c in curves.values()) >= total_steps
+    return {"folder": folder, "config": config, "hparams": hparams, "curves": curves, "generator": generator,
+            "env": env, "method": method, "finished": finished}
+
+
+def steps_to_reach(steps: np.ndarray, returns: np.ndarray, threshold: float) -> tuple[float, bool]:
+    """The env steps of the first evaluation at or above `threshold`, and whether it was reached.
+    A seed that never reaches it is censored at its last evaluation's steps."""
+    hits = np.nonzero(returns >= threshold)[0]
+    return (float(steps[hits[0]]), True) if len(hits) else (float(steps[-1]), False)
+
+
+def parse_thresholds(text: str) -> dict | float | str:
+    """`generator`, a number for every env, or `env:number,env:number`."""
+    if text == "generator":
+        return text
+    try:
+        if ":" not in text:
+            return float(text)
+        return {env: float(value) for env, value in (item.split(":", 1) for item in text.split(","))}
+    except ValueError:
+        raise SystemExit(f"error: threshold={text!r}: give `generator`, a number, or env:number,env:number") from None
+
+
+def env_thresholds(runs: list[dict], spec) -> dict:
+    """{env: threshold}. `generator`: per env, the median over its runs with a generator of their
+    mean generator return (the median, so that a control with another generator does not move it)."""
+    envs = sorted({r["env"] for r in runs})
+    if isinstance(spec, float):
+        return {env: spec for env in envs}
+    if isinstance(spec, dict):
+        return {env: spec[env] for env in envs if env in spec}
+    result = {}
+    for env in envs:
+        means = [np.mean(list(r["generator"].values())) for r in runs if r["env"] == env and r["generator"]]
+        if means:
+            result[env] = float(np.median(means))
+    return result
 
 
 def area_under_curve(steps: np.ndarray, returns: np.ndarray) -> float:
@@ -91,20 +153,38 @@ def configuration_name(run: dict, root: str) -> str:
     return relative if relative != "." else os.path.basename(os.path.abspath(run["folder"]))
 
 
-def summarise(root: str, reps: int = 2000) -> tuple[list[dict], str]:
-    rows, engine = [], ""
-    for run in map(load_run, find_runs(root)):
-        if not run["curves"]:
+def summarise(root: str, reps: int = 2000, threshold="generator") -> tuple[list[dict], str, dict]:
+    """Rows of the table, the statistics engine's name, and the per-env thresholds used."""
+    runs, engine = [], ""
+    for folder in find_runs(root):
+        try:
+            run = load_run(folder)
+        except RunUnreadable as err:
+            print(f"warning: skipped {err}", file=sys.stderr)
             continue
-        finals = np.array([curve[1][-1] for curve in run["curves"].values()])
-        aucs = np.array([area_under_curve(*curve) for curve in run["curves"].values()])
+        if run["curves"]:
+            runs.append(run)
+    thresholds = env_thresholds(runs, threshold)
+    rows = []
+    for run in runs:
+        curves = list(run["curves"].values())
+        finals = np.array([curve[1][-1] for curve in curves])
+        aucs = np.array([area_under_curve(*curve) for curve in curves])
         final_stats, engine = interval_estimates(finals[:, None], reps)
         auc_stats, _ = interval_estimates(aucs[:, None], reps)
-        steps = min(curve[0][-1] for curve in run["curves"].values())
-        rows.append({"name": configuration_name(run, root), "env": run["config"]["env"],
-                     "method": run["config"]["method"], "seeds": len(finals), "steps": steps,
-                     "final": final_stats, "auc": auc_stats, "run": run})
-    return rows, engine
+        reach = None
+        if run["env"] in thresholds:
+            reached = [steps_to_reach(*curve, thresholds[run["env"]]) for curve in curves]
+            reach_stats, _ = interval_estimates(np.array([s for s, _ in reached])[:, None], reps)
+            reach = {"stats": reach_stats, "reached": sum(hit for _, hit in reached), "of": len(reached)}
+        generator = np.array(list(run["generator"].values())) if run["generator"] else None
+        steps = min(curve[0][-1] for curve in curves)
+        rows.append({"name": configuration_name(run, root), "env": run["env"], "method": run["method"],
+                     "seeds": len(finals), "steps": steps, "finished": run["finished"],
+                     "final": final_stats, "auc": auc_stats, "reach": reach,
+                     "generator": None if generator is None else (float(generator.mean()), float(generator.std())),
+                     "run": run})
+    return rows, engine, thresholds
 
 
 def _cell(stat) -> str:
@@ -112,21 +192,36 @@ def _cell(stat) -> str:
     return f"{point:.1f} [{low:.1f}, {high:.1f}]"
 
 
-def write_report(root: str, reps: int = 2000, out: str = "") -> str:
-    rows, engine = summarise(root, reps)
+def _steps_cell(stat) -> str:
+    point, low, high = stat
+    return f"{point:,.0f} [{low:,.0f}, {high:,.0f}]"
+
+
+def write_report(root: str, reps: int = 2000, out: str = "", threshold="generator") -> str:
+    rows, engine, thresholds = summarise(root, reps, threshold)
     if not rows:
         raise SystemExit(f"error: no run folders with metrics under {root}")
     out = out or os.path.join(root, "report.md")
+    reach_text = ("none (no threshold given and no run has a generator)" if not thresholds else
+                  ", ".join(f"{env} {value:.1f}" for env, value in thresholds.items()))
     lines = [f"# Report: {root}", "",
-             f"Per configuration, over seeds: final deterministic evaluation return, and the area under the "
-             f"evaluation curve (its mean over env steps). IQM and mean with 95% stratified-bootstrap "
-             f"confidence intervals ({reps} resamples, percentile method; statistics: {engine}).", "",
-             "| configuration | env | method | seeds | env steps | final IQM | final mean | AUC IQM | AUC mean |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"Per configuration, over seeds: final deterministic evaluation return, the area under the "
+             f"evaluation curve (its mean over env steps, the step-0 evaluation included where the run has one), "
+             f"and the env steps to the first evaluation at or above a threshold (thresholds: {reach_text}; a seed "
+             f"that never reaches it counts at its last evaluation, and `reached` says how many did). IQM and mean "
+             f"with 95% stratified-bootstrap confidence intervals ({reps} resamples, percentile method; statistics: "
+             f"{engine}). `generator`: the frozen generator's deterministic return (mean ± std over seeds).", "",
+             "| configuration | env | method | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+             "AUC mean | steps to threshold, IQM | reached |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
-        lines.append(f"| {row['name']} | {row['env']} | {row['method']} | {row['seeds']} | {row['steps']:,.0f} | "
+        steps = f"{row['steps']:,.0f}" + ("" if row["finished"] else " (in progress)")
+        generator = "-" if row["generator"] is None else f"{row['generator'][0]:.1f} ± {row['generator'][1]:.1f}"
+        reach = ("-", "-") if row["reach"] is None else (_steps_cell(row["reach"]["stats"]["iqm"]),
+                                                         f"{row['reach']['reached']}/{row['reach']['of']}")
+        lines.append(f"| {row['name']} | {row['env']} | {row['method']} | {row['seeds']} | {steps} | {generator} | "
                      f"{_cell(row['final']['iqm'])} | {_cell(row['final']['mean'])} | {_cell(row['auc']['iqm'])} | "
-                     f"{_cell(row['auc']['mean'])} |")
+                     f"{_cell(row['auc']['mean'])} | {reach[0]} | {reach[1]} |")
     envs = sorted({r["env"] for r in rows})
     methods = list(dict.fromkeys(r["method"] for r in rows))
     if len(envs) > 1 or len(methods) > 1:
@@ -166,6 +261,10 @@ def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
             returns = np.stack([c[1][:length] for c in curves])
             ax.plot(steps, returns.mean(axis=0), color=f"C{color % 10}", label=row["name"])
             ax.fill_between(steps, returns.min(axis=0), returns.max(axis=0), color=f"C{color % 10}", alpha=0.15)
+        generators = [row["generator"][0] for row in rows if row["env"] == env and row["generator"] is not None]
+        if generators:
+            level = float(np.median(generators))
+            ax.axhline(level, color="black", ls="--", lw=1, label=f"generator (median of runs' means: {level:.0f})")
         ax.set_xlabel("env steps")
         ax.set_ylabel("deterministic evaluation return")
         ax.set_title(env)
@@ -178,14 +277,31 @@ def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
     return paths
 
 
+USAGE = ("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE] [threshold=generator|NUMBER|ENV:NUMBER,...]\n"
+         "  DIR: a sweep folder or any folder of run folders; writes DIR/report.md (or FILE) and one PNG of\n"
+         "  learning curves per env beside it. threshold sets the return whose first crossing 'steps to\n"
+         "  threshold' counts (default: per env, the median generator return of its runs).")
+
+
 def main(argv: list[str]) -> int:
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print(USAGE)
+        return 0
     paths = [a for a in argv if "=" not in a]
     options = dict(a.split("=", 1) for a in argv if "=" in a)
-    unknown = set(options) - {"reps", "out"}
+    unknown = set(options) - {"reps", "out", "threshold"}
     if len(paths) != 1 or unknown:
-        print("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE]", file=sys.stderr)
+        print(USAGE if not unknown else f"error: unknown key(s) {sorted(unknown)}\n{USAGE}", file=sys.stderr)
         return 2
-    out = write_report(paths[0], int(options.get("reps", 2000)), options.get("out", ""))
+    if not os.path.isdir(paths[0]):
+        print(f"error: {paths[0]} is not a folder\n{USAGE}", file=sys.stderr)
+        return 2
+    try:
+        reps = int(options.get("reps", 2000))
+    except ValueError:
+        print(f"error: reps={options['reps']!r} is not a whole number", file=sys.stderr)
+        return 2
+    out = write_report(paths[0], reps, options.get("out", ""), parse_thresholds(options.get("threshold", "generator")))
     print(open(out).read())
     return 0
 

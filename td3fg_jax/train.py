@@ -100,7 +100,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
             warm = global_iter < warmup_iters
             key, action_key, ou_key, update_key = jax.random.split(state.key, 4)
             weights = schedules.weights_at(state.env_steps, hp)
-            ou = noise.ou_step(state.ou, ou_key, hp.ou_theta, hp.ou_sigma)
+            ou = noise.ou_step(state.ou, ou_key, hp.ou_theta, hp.ou_sigma, hp.ou_dt)
             # 1. Act: uniform random during warm-up, then policy + scheduled noise
             action = jax.lax.cond(
                 warm,
@@ -172,17 +172,26 @@ def chunk_compiler_options() -> dict:
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):
-    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]."""
+    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes].
 
-    def one_seed(actor_params, critic_params, generator_params, key):
+    `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
+    the actor, on the same episodes: one compiled program serves both."""
+
+    def one_seed(actor_params, critic_params, generator_params, key, of_generator):
         TRACE_COUNTS["evaluate"] += 1
+
+        def policy(obs):
+            action = agent.greedy_action(config, nets, actor_params, critic_params, generator_params, obs)
+            if generator_params is None:
+                return action
+            return jnp.where(of_generator, nets.generator(generator_params, obs), action)
 
         def episode(key):
             physics, obs = env.reset(key)
 
             def step(carry, _):
                 physics, obs, alive, total = carry
-                action = agent.greedy_action(config, nets, actor_params, critic_params, generator_params, obs)
+                action = policy(obs)
                 physics, obs, reward, terminated = env.step(physics, action)
                 total = total + jnp.where(alive, reward, 0.0)
                 return (physics, obs, alive & (terminated == 0), total), None
@@ -193,7 +202,7 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
 
         return agent.vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
 
-    return jax.jit(agent.vmap_rows(one_seed))
+    return jax.jit(agent.vmap_rows(one_seed, in_axes=(0, 0, 0, 0, None)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -317,6 +326,11 @@ def gather(tree):
     return multihost_utils.process_allgather(tree, tiled=True)
 
 
+# RNG streams of the evaluation episodes: chunk k's evaluation uses fold_in(fold_in(seed key,
+# EVAL_STREAM), k); the step-0 evaluation (initial actor and generator) uses INITIAL_EVAL_INDEX.
+EVAL_STREAM = 0xE7A1
+INITIAL_EVAL_INDEX = 0x7FFFFFFF
+
 # Config fields that only the Python outer loop reads; the traced programs do not depend on them.
 OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every")
 
@@ -382,16 +396,20 @@ class Trainer:
         self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
         return gather(metrics)
 
-    def eval_returns(self, eval_index: int) -> np.ndarray:
-        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 0xE7A1), eval_index))(self.rows.keys())
+    def eval_returns(self, eval_index: int, of_generator: bool = False) -> np.ndarray:
+        """[rows, eval_episodes] deterministic returns of the actor (or the generator); the episodes
+        depend only on the row's seed and `eval_index`."""
+        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), eval_index))(self.rows.keys())
         keys = place_rows(keys, row_sharding(len(self.rows)))
-        return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys)))
+        return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys,
+                                               jnp.asarray(of_generator))))
 
 
 # --------------------------------------------------------------------------------------------
 # The outer loop: run folder, logging, checkpoints
 
-METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "train_return", "train_episodes",
+METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
+                  "train_episodes",
                   "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
                   "entropy", "temperature", "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
 
@@ -518,6 +536,10 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     mean, std = returns.mean(axis=1), returns.std(axis=1)
     ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seeds)")
     ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
+    generator = np.asarray(history[0].get("generator_return", [np.nan] * (max(rows) + 1)))[rows]
+    if np.all(np.isfinite(generator)):
+        ax.axhline(float(generator.mean()), color="C3", ls="--", lw=1.2,
+                   label=f"generator (mean of {len(rows)}: {generator.mean():.0f})")
     ax.set_xlabel("env steps")
     ax.set_ylabel("deterministic evaluation return")
     ax.set_title(f"{folder.config.env} / {folder.config.method}")
@@ -539,6 +561,9 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
     """The impure outer loop: chunk, NaN check, evaluate, log, write outputs, checkpoint."""
     config = trainer.config
     history = list(history or [])
+    if start_chunk == 0 and not history:
+        history.append(initial_evaluation(trainer, folders, log))
+    generator_return = history[0].get("generator_return", np.full(len(trainer.rows), np.nan, np.float32))
     total_chunks = config.total_steps // config.eval_every
     chunks_per_checkpoint = config.checkpoint_every // config.eval_every
     chunk_times = []
@@ -560,7 +585,7 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         returns = trainer.eval_returns(chunk_index)
         entry = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
         entry.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
-                     wall_s=np.full(len(trainer.rows), chunk_seconds))
+                     generator_return=generator_return, wall_s=np.full(len(trainer.rows), chunk_seconds))
         history.append(entry)
         chunk_times.append(chunk_seconds)
         seconds_per_chunk = float(np.median(chunk_times[1:] or chunk_times))
@@ -577,6 +602,48 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
             checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
     return history
+
+
+def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> dict:
+    """The step-0 row: the initial actor and, where the method has one, the frozen generator,
+    evaluated deterministically on the same episodes. The generator's return is also written to
+    each folder's generator.json and repeated in every later row of the CSVs."""
+    rows = len(trainer.rows)
+    nan = np.full(rows, np.nan, np.float32)
+    actor = trainer.eval_returns(INITIAL_EVAL_INDEX)
+    entry = {c: nan for c in METRIC_COLUMNS}
+    weights = jax.device_get(schedules.weights_at(0, trainer.rows.stacked_hparams()))
+    entry.update(env_steps=np.zeros(rows, np.float32), updates=np.zeros(rows, np.float32),
+                 eval_return=actor.mean(axis=1).astype(np.float32), eval_return_std=actor.std(axis=1).astype(np.float32),
+                 alpha=np.asarray(weights.alpha, np.float32), beta=np.asarray(weights.beta, np.float32),
+                 gamma=np.asarray(weights.gamma, np.float32), delta=np.asarray(weights.delta, np.float32),
+                 wall_s=np.zeros(rows, np.float32))
+    message = f"step 0 | initial actor eval {actor.mean():.1f} ± {actor.mean(axis=1).std():.1f}"
+    if trainer.config.uses_generator:
+        generator = trainer.eval_returns(INITIAL_EVAL_INDEX, of_generator=True)
+        entry["generator_return"] = generator.mean(axis=1).astype(np.float32)
+        message += f" | generator eval {generator.mean():.1f} ± {generator.mean(axis=1).std():.1f}"
+        if jax.process_index() == 0:
+            for folder in folders:
+                write_generator_returns(folder, {seed: (float(generator[r].mean()), float(generator[r].std()))
+                                                 for r, seed in zip(folder.rows, folder.seeds)})
+    log(message)
+    return entry
+
+
+def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
+    """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
+    path = os.path.join(folder.path, "generator.json")
+    info = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            info = json.load(f)
+    info["generator_return_per_seed"] = {str(seed): mean for seed, (mean, _) in returns.items()}
+    info["generator_return_std_per_seed"] = {str(seed): std for seed, (_, std) in returns.items()}
+    info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))
+    with open(path + ".tmp", "w") as f:
+        json.dump(info, f, indent=2)
+    os.replace(path + ".tmp", path)
 
 
 def active_weights(config: Config) -> tuple[str, ...]:

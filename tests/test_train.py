@@ -160,11 +160,11 @@ def test_resume_equals_uninterrupted_run(tmp_path, pointmass_demos):
     config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
     resumed, resumed_rows = train.train(config, hparams)
     assert same(straight.state, resumed.state)
-    assert len(resumed_rows) == len(rows) == 4
-    for name in ("eval_return", "critic_loss"):
+    assert len(resumed_rows) == len(rows) == 5  # the step-0 row and 4 chunks
+    for name in ("eval_return", "critic_loss", "generator_return"):
         np.testing.assert_array_equal([r[name] for r in rows], [r[name] for r in resumed_rows])
     lines = open(tmp_path / "interrupted" / "metrics" / "seed_1.csv").read().splitlines()
-    assert len(lines) == 5  # header + 4 rows, none duplicated by the resume
+    assert len(lines) == 6  # header + 5 rows, none duplicated by the resume
     for name in ("config.json", "curve.png", "log.txt", "generator.json"):
         assert (tmp_path / "straight" / name).exists()
 
@@ -177,7 +177,7 @@ def test_unfinished_checkpoint_write_is_ignored(tmp_path):
     assert checkpoint.latest_step(str(tmp_path / "checkpoints")) == 400
     config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "resume=true")
     trainer, rows = train.train(config, hparams)
-    assert int(trainer.state.env_steps[0]) == 600 and len(rows) == 3
+    assert int(trainer.state.env_steps[0]) == 600 and len(rows) == 4
 
 
 def test_existing_run_is_not_overwritten(tmp_path):
@@ -311,3 +311,52 @@ def test_chunk_writes_the_ring_in_place_and_the_option_changes_no_result(monkeyp
     monkeypatch.setattr(train, "chunk_compiler_options", lambda: {})
     without_option = run_chunks(config, hparams, 2)
     assert same(with_option.state, without_option.state)
+
+
+def test_step_zero_row_and_the_generators_return_on_the_actors_episodes(tmp_path, pointmass_demos, monkeypatch):
+    """Every run starts with a step-0 evaluation of the initial actor; a run with a generator also
+    evaluates the generator there, on the same episodes. BC + fine-tune's initial actor is a copy of
+    the generator, so the two step-0 returns must be equal, bitwise."""
+    import matplotlib.axes
+
+    lines_drawn = []
+    original = matplotlib.axes.Axes.axhline
+    monkeypatch.setattr(matplotlib.axes.Axes, "axhline",
+                        lambda self, y=0, *a, **k: lines_drawn.append(y) or original(self, y, *a, **k))
+    messages = []
+    common = ["seeds=2", "total_steps=400", "checkpoint_every=400", f"demos={pointmass_demos}"]
+    config, hparams = small("method=bc_finetune", *common, f"run_dir={tmp_path / 'bc'}")
+    monkeypatch.setattr(train, "open_log", lambda path, quiet: (messages.append, open(os.devnull, "w")))
+    train.train(config, hparams)
+    for seed in (0, 1):
+        rows = np.genfromtxt(tmp_path / "bc" / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)
+        assert rows["env_steps"][0] == 0 and rows["updates"][0] == 0 and len(rows) == 3
+        assert np.isfinite(rows["eval_return"][0])
+        assert rows["generator_return"][0] == np.float32(rows["eval_return"][0])
+        assert np.all(rows["generator_return"] == rows["generator_return"][0])  # repeated on every row
+        assert rows["alpha"][0] == 1.0 and np.isnan(rows["critic_loss"][0])
+    stored = json.load(open(tmp_path / "bc" / "generator.json"))
+    assert set(stored["generator_return_per_seed"]) == {"0", "1"} and "bc_mse_per_seed" in stored
+    assert any(m.startswith("step 0 |") and "generator eval" in m for m in messages)
+    assert stored["generator_return"] in [pytest.approx(y) for y in lines_drawn]  # drawn in curve.png
+
+    # TD3 has no generator: the step-0 row is there, its generator column is nan, no line is drawn
+    lines_drawn.clear()
+    config, hparams = small("method=td3", *common, f"run_dir={tmp_path / 'td3'}")
+    train.train(config, hparams)
+    rows = np.genfromtxt(tmp_path / "td3" / "metrics" / "seed_0.csv", delimiter=",", names=True)
+    assert rows["env_steps"][0] == 0 and np.all(np.isnan(rows["generator_return"])) and not lines_drawn
+    assert not (tmp_path / "td3" / "generator.json").exists()
+
+
+def test_generator_evaluation_is_the_generator_and_not_the_actor(pointmass_demos):
+    """For TD3fG the actor starts random, so the two step-0 evaluations differ; the generator's is
+    the same whether the actor has trained or not (the generator is frozen)."""
+    config, hparams = small("method=td3fg", "seeds=2", f"demos={pointmass_demos}")
+    trainer = train.Trainer.build(config, hparams)
+    before = trainer.eval_returns(train.INITIAL_EVAL_INDEX, of_generator=True)
+    actor = trainer.eval_returns(train.INITIAL_EVAL_INDEX)
+    assert not np.array_equal(before, actor)
+    trainer.run_chunk(0)
+    trainer.run_chunk(1)
+    np.testing.assert_array_equal(trainer.eval_returns(train.INITIAL_EVAL_INDEX, of_generator=True), before)

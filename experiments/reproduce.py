@@ -1,0 +1,328 @@
+"""The paper's comparison (Table I) on Brax, as one resumable command.
+
+    python experiments/reproduce.py                      # run (or continue) every stage, in order
+    python experiments/reproduce.py --only halfcheetah   # only the cells of one env (several: repeat)
+    python experiments/reproduce.py --report-only        # rewrite reproduction.md from what has run
+    python experiments/reproduce.py --list               # the cells, their status and their commands
+
+Each cell (env, method or control) is one `python -m td3fg_jax.sweep` with `seeds=5`, whose
+folder is runs/reproduction/<env>/<cell>. A cell whose sweep has finished is skipped; one that was
+interrupted resumes from its last checkpoint (`resume=true`), so rerunning this command after a
+stop continues where it stopped. After every cell, `experiments/results/reproduction.md` and the
+learning-curve PNGs beside it are rewritten from `td3fg_jax.report`'s statistics; with --commit
+they are also committed, so partial results are never lost. The reading of the results is kept
+from the existing file (its "## Reading" section is hand-written and survives a rewrite).
+
+The settings every cell shares are in SHARED below, and the per-env budgets in BUDGET; the
+schedules scale with the budget as the issue asks: T1 = 0.8 and T2 = T3 = 0.4 of it (the
+paper's 6e5 and 3e5 of 750k would be T1 = 0.8, T2 = T3 = 0.4). Every method gets the same OU
+schedule (T1), OU time step and warm-up, so no difference between methods is a difference in
+exploration. `PAPER_SCALE` holds the paper's own settings (750k steps, 256-512-256), for a GPU.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUNS = os.path.join(ROOT, "runs", "reproduction")
+RESULTS = os.path.join(ROOT, "experiments", "results")
+OUT = os.path.join(RESULTS, "reproduction.md")
+
+SEEDS = 5
+BUDGET = {"halfcheetah": 50_000, "walker2d": 50_000, "ant": 50_000}
+HIDDEN = "64,64"
+SHARED = [f"seeds={SEEDS}", f"actor_hidden={HIDDEN}", f"critic_hidden={HIDDEN}", f"generator_hidden={HIDDEN}",
+          "eval_every=5000", "eval_episodes=5", "checkpoint_every=10000", "quiet=true",
+          # the generator's input for the main comparison: every demo (see GENERATOR_INPUT below)
+          "gen_trajectories=0", "gen_transitions=0"]
+GENERATOR_INPUT = ("all 100 shipped trajectories (`gen_trajectories=0 gen_transitions=0`). The paper's reading, "
+                   "640 transitions of 10 random trajectories, gives halfcheetah a generator no better than a "
+                   "random policy (demo_quality.md: -254.5 against -286.6), which tests nothing about learning "
+                   "from a generator; it is run as a control on halfcheetah (`td3fg_paper_input`).")
+PAPER_SCALE = ["seeds=5", "total_steps=750000", "T1=600000", "T2=300000", "T3=300000", "eval_every=25000",
+               "eval_episodes=10", "checkpoint_every=50000", "quiet=true"]
+
+MAIN_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "ibrl")
+ABLATIONS = ("td3fg_noise", "generator_noise", "qfilter", "td3fg_replay")
+# name -> (method, extra keys): the two controls that separate the generator from the schedule,
+# the paper's generator input, and the paper's network size.
+CONTROLS = {
+    "td3fg_untrained_generator": ("td3fg", ["bc_steps=0"]),
+    "td3fg_delta_only": ("td3fg", ["c_bc=0"]),
+    "td3fg_paper_input": ("td3fg", ["gen_trajectories=10", "gen_transitions=640"]),
+}
+PAPER_SIZE = {"td3_256-512-256": "td3", "td3fg_256-512-256": "td3fg"}
+
+# Paper's Table I (MuJoCo v2, 750k steps): method -> (ant, halfcheetah, walker2d)
+PAPER = {"td3": (2375.99, 5102.00, 2319.36), "bc_finetune": (3960.82, 5274.89, 1943.60),
+         "ddpgfd": (4194.04, -115.85, 4213.81), "td3fg": (4704.44, 7601.85, 4065.45),
+         "qfilter": (1809.60, 1631.40, 3155.78), "td3fg_replay": (4110.68, 3615.32, 4047.55),
+         "generator_noise": (1824.43, 5527.34, 2411.00), "td3fg_noise": (4494.95, 6913.96, 3662.40)}
+PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
+
+
+def schedule(env: str) -> list[str]:
+    steps = BUDGET[env]
+    return [f"total_steps={steps}", f"T1={int(0.8 * steps)}", f"T2={int(0.4 * steps)}", f"T3={int(0.4 * steps)}"]
+
+
+def cells() -> list[dict]:
+    """Every cell in the order it runs: stage 1 (Table I's rows and IBRL) on halfcheetah, walker2d,
+    then ant, with halfcheetah's controls after its main rows; stage 2: the ablations."""
+    found = []
+
+    def add(stage, env, name, method, extra=()):
+        args = [f"env={env}", f"method={method}", *SHARED, *schedule(env), *extra]
+        found.append({"stage": stage, "env": env, "name": name, "method": method, "args": args,
+                      "dir": os.path.join(RUNS, env, name)})
+
+    for env in ("halfcheetah", "walker2d", "ant"):
+        for method in MAIN_METHODS:
+            add(1, env, method, method)
+        if env == "halfcheetah":
+            for name, (method, extra) in CONTROLS.items():
+                add(1, env, name, method, extra)
+    for env in ("halfcheetah", "walker2d", "ant"):
+        for method in ABLATIONS:
+            add(2, env, method, method)
+    for name, method in PAPER_SIZE.items():
+        add(3, "halfcheetah", name, method, ["actor_hidden=256,512,256", "critic_hidden=256,512,256",
+                                            "generator_hidden=256,512,256"])
+    return found
+
+
+def status(cell: dict) -> str:
+    if os.path.exists(os.path.join(cell["dir"], "_groups", "group_00", "DONE")):
+        return "done"
+    return "started" if os.path.exists(os.path.join(cell["dir"], "sweep.json")) else "not started"
+
+
+def command(cell: dict, resume: bool) -> list[str]:
+    return [sys.executable, "-m", "td3fg_jax.sweep", *cell["args"], f"sweep_dir={cell['dir']}",
+            *(["resume=true"] if resume else [])]
+
+
+def run_cell(cell: dict) -> bool:
+    state = status(cell)
+    if state == "done":
+        return True
+    os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
+    log_path = cell["dir"] + ".out"
+    started = time.time()
+    with open(log_path, "a") as log:
+        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(command(cell, state == 'started'))}\n")
+        log.flush()
+        done = subprocess.run(command(cell, state == "started"), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    elapsed = time.time() - started
+    with open(cell["dir"] + ".seconds", "a") as f:  # one file per cell: two queues may run at once
+        f.write(f"{elapsed:.1f}\n")
+    print(f"[reproduce] {cell['env']}/{cell['name']}: exit {done.returncode} after {elapsed:.0f}s (log: {log_path})",
+          flush=True)
+    return done.returncode == 0
+
+
+def wall_seconds(cell: dict) -> float:
+    """The cell's wall time so far, summed over its (resumed) invocations."""
+    path = cell["dir"] + ".seconds"
+    return sum(float(x) for x in open(path).read().split()) if os.path.exists(path) else 0.0
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"
+
+
+def kept_reading() -> str:
+    if not os.path.exists(OUT):
+        return "## Reading\n\n(Not written yet.)\n"
+    text = open(OUT).read()
+    return text[text.index("## Reading"):] if "## Reading" in text else "## Reading\n\n(Not written yet.)\n"
+
+
+def write_results() -> None:
+    """reproduction.md and the curve PNGs, from every cell that has metrics."""
+    sys.path.insert(0, ROOT)
+    import numpy as np
+
+    from td3fg_jax import report
+
+    all_cells = cells()
+    by_dir = {c["dir"]: c for c in all_cells}
+    runs, rows = [], []
+    for cell in all_cells:
+        for folder in report.find_runs(cell["dir"]) if os.path.isdir(cell["dir"]) else []:
+            try:
+                run = report.load_run(folder)
+            except report.RunUnreadable as err:
+                print(f"warning: skipped {err}", file=sys.stderr)
+                continue
+            if run["curves"]:
+                runs.append((cell, run))
+    # The threshold, stated before any run: the mean step-0 return of the td3fg cell's generators.
+    thresholds = {}
+    for cell, run in runs:
+        if cell["name"] == "td3fg" and run["generator"]:
+            thresholds[cell["env"]] = float(np.mean(list(run["generator"].values())))
+    for cell, run in runs:
+        curves = list(run["curves"].values())
+        finals = np.array([c[1][-1] for c in curves])
+        aucs = np.array([report.area_under_curve(*c) for c in curves])
+        final, engine = report.interval_estimates(finals[:, None], 2000)
+        auc, _ = report.interval_estimates(aucs[:, None], 2000)
+        reach = None
+        if cell["env"] in thresholds:
+            hits = [report.steps_to_reach(*c, thresholds[cell["env"]]) for c in curves]
+            stats, _ = report.interval_estimates(np.array([s for s, _ in hits])[:, None], 2000)
+            reach = (stats, sum(h for _, h in hits), len(hits))
+        generator = np.array(list(run["generator"].values())) if run["generator"] else None
+        rows.append({"cell": cell, "run": run, "final": final, "auc": auc, "reach": reach, "engine": engine,
+                     "generator": generator, "steps": min(c[0][-1] for c in curves), "seeds": len(curves),
+                     "wall": wall_seconds(cell)})
+    lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
+             f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine()}. "
+             f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+             "## Settings", "",
+             f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`).",
+             f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed: what this "
+             f"2-core CPU finishes for all cells in a few hours (about 10 minutes per cell of five seeds, "
+             f"measured). The paper's 750k steps at 256-512-256 take hours per seed here.",
+             f"- **Schedules, scaled with the budget:** T1 = 0.8, T2 = T3 = 0.4 of it; c_bc 3, theta 0.2. The same "
+             f"OU noise (theta 0.15, sigma 0.2, dt 0.01), clip 0.6, and 1,000 uniform warm-up steps for every "
+             f"method.",
+             f"- **Networks:** {HIDDEN.replace(',', '-')} for actor, critics and generator, every method alike "
+             f"(the paper's 256-512-256 is cell `td3*_256-512-256`, stage 3). Other settings are the package "
+             f"defaults (Adam 1e-4, L2 1e-4, tau 0.001, batch 256, 50k replay, BC 50k steps at batch 640).",
+             f"- **Generator input:** {GENERATOR_INPUT}",
+             "- **Evaluation:** deterministic, 5 episodes per seed every 5,000 env steps, and at step 0.",
+             "- **Statistics:** IQM and mean over seeds with 95% stratified-bootstrap CIs "
+             f"({rows[0]['engine'] if rows else 'rliable'}, 2,000 resamples). AUC: the evaluation curve's mean "
+             "over env steps, step 0 included. Steps to threshold: env steps to the first evaluation at or "
+             "above the threshold fixed before the runs, **the td3fg cell's mean generator return** in that env "
+             "(a seed that never reaches it counts at its last evaluation; `reached` says how many did).", ""]
+    if thresholds:
+        lines += ["Thresholds: " + ", ".join(f"{e} {v:.1f}" for e, v in thresholds.items()), ""]
+    for env in ("halfcheetah", "walker2d", "ant"):
+        env_rows = [r for r in rows if r["cell"]["env"] == env]
+        pending = [c for c in all_cells if c["env"] == env and status(c) != "done"]
+        if not env_rows and not pending:
+            continue
+        lines += [f"## {env}", "",
+                  "| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+                  "steps to threshold, IQM | reached | wall |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in env_rows:
+            cell = r["cell"]
+            progress = "" if status(cell) == "done" else " (running)"
+            gen = "-" if r["generator"] is None else f"{r['generator'].mean():.0f} ± {r['generator'].std():.0f}"
+            reach = ("-", "-") if r["reach"] is None else (
+                f"{r['reach'][0]['iqm'][0]:,.0f} [{r['reach'][0]['iqm'][1]:,.0f}, {r['reach'][0]['iqm'][2]:,.0f}]",
+                f"{r['reach'][1]}/{r['reach'][2]}")
+            lines.append(f"| {cell['name']} | {cell['method']} | {cell['stage']} | {r['seeds']} | "
+                         f"{r['steps']:,.0f}{progress} | {gen} | {interval(r['final']['iqm'])} | "
+                         f"{interval(r['final']['mean'])} | {interval(r['auc']['iqm'])} | {reach[0]} | "
+                         f"{reach[1]} | {r['wall'] / 60:.0f} min |")
+        waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows)]
+        if waiting:
+            lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]
+        lines.append("")
+        plot_rows = [{"env": env, "name": r["cell"]["name"], "run": r["run"],
+                      "generator": None if r["generator"] is None or r["cell"]["name"] != "td3fg"
+                      else (float(r["generator"].mean()), 0.0)}
+                     for r in env_rows if r["cell"]["stage"] in (1, 3) or r["cell"]["name"] == "td3fg"]
+        if plot_rows:
+            main = [p for p in plot_rows if p["name"] in MAIN_METHODS]
+            for stem, chosen in (("reproduction", main), ("reproduction_controls",
+                                                          [p for p in plot_rows if p["name"] not in MAIN_METHODS
+                                                           or p["name"] in ("td3", "td3fg")])):
+                if chosen and (stem == "reproduction" or len(chosen) > 2):
+                    for path in report.plot_curves(RESULTS, stem, chosen):
+                        lines.append(f"![{os.path.basename(path)}]({os.path.basename(path)})")
+            lines.append("")
+    lines += ["## Beside the paper's Table I", "",
+              "Final return; the paper's are MuJoCo v2 at 750k steps, ours Brax (MJX) at the budget above, so "
+              "only the order within a column can be compared.", "",
+              "| method | " + " | ".join(f"{e} (paper) | {e} (here, IQM)" for e in PAPER_ENVS) + " |",
+              "|---|" + "---|---|" * len(PAPER_ENVS)]
+    for method, values in PAPER.items():
+        cells_text = []
+        for env, value in zip(PAPER_ENVS, values):
+            mine = [r for r in rows if r["cell"]["env"] == env and r["cell"]["name"] == method]
+            here = f"{mine[0]['final']['iqm'][0]:.0f}" + ("" if status(mine[0]["cell"]) == "done" else " (running)") \
+                if mine else "-"
+            cells_text.append(f"{value:.0f} | {here}")
+        lines.append(f"| {method} | " + " | ".join(cells_text) + " |")
+    lines += ["", "Orderings, by final-return IQM (here) and final return (paper):", ""]
+    for env in PAPER_ENVS:
+        mine = {r["cell"]["name"]: r["final"]["iqm"][0] for r in rows
+                if r["cell"]["env"] == env and r["cell"]["name"] in MAIN_METHODS and status(r["cell"]) == "done"}
+        paper = {m: PAPER[m][PAPER_ENVS.index(env)] for m in mine if m in PAPER}
+        if len(mine) > 1:
+            lines.append(f"- {env}: here " + " > ".join(sorted(mine, key=mine.get, reverse=True)) + "; paper "
+                         + " > ".join(sorted(paper, key=paper.get, reverse=True)) + ".")
+    lines += ["", kept_reading().rstrip(), ""]
+    tmp = f"{OUT}.{os.getpid()}.tmp"  # two queues may write at once; the last complete file wins
+    with open(tmp, "w") as f:
+        f.write("\n".join(lines))
+    os.replace(tmp, OUT)
+
+
+def interval(stat) -> str:
+    point, low, high = stat
+    return f"{point:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def commit(message: str) -> None:
+    paths = [os.path.relpath(p, ROOT) for p in [OUT, *[os.path.join(RESULTS, n) for n in os.listdir(RESULTS)
+                                                      if n.startswith("reproduction") and n.endswith(".png")]]]
+    for attempt in range(5):  # another git command may hold the index lock for a moment
+        added = subprocess.run(["git", "add", *paths], cwd=ROOT, capture_output=True)
+        done = subprocess.run(["git", "commit", "-m", message, "--", *paths], cwd=ROOT, capture_output=True, text=True)
+        if added.returncode == 0 and (done.returncode == 0 or "nothing to commit" in done.stdout):
+            return
+        time.sleep(3)
+    print(f"[reproduce] commit failed: {done.stderr.strip()}", file=sys.stderr)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", action="append", choices=sorted(BUDGET), help="run only this env's cells")
+    parser.add_argument("--stage", type=int, default=0, help="run only this stage (1 main, 2 ablations, 3 size)")
+    parser.add_argument("--report-only", action="store_true", help="rewrite reproduction.md and stop")
+    parser.add_argument("--list", action="store_true", help="print the cells, their status and commands")
+    parser.add_argument("--commit", action="store_true", help="git-commit the results after each cell")
+    args = parser.parse_args(argv)
+    chosen = [c for c in cells() if (not args.only or c["env"] in args.only) and (not args.stage or
+                                                                                c["stage"] == args.stage)]
+    if args.list:
+        for cell in chosen:
+            print(f"{status(cell):12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "
+                  + " ".join(command(cell, False)[1:]))
+        return 0
+    if not args.report_only:
+        for cell in chosen:
+            if status(cell) == "done":
+                continue
+            ok = run_cell(cell)
+            write_results()
+            if args.commit:
+                commit(f"reproduction.md: {cell['env']}/{cell['name']} "
+                       f"{'finished' if ok else 'stopped'} ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
+    write_results()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
