@@ -77,7 +77,7 @@ def donation(repeats: int) -> dict:
 
     config, hparams = C.resolve(C.parse_overrides([
         "env=pointmass", "method=td3", "eval_every=100", "total_steps=100000", "checkpoint_every=100",
-        "warmup_steps=0", "quiet=true", "buffer_size=200000"]))
+        "warmup_steps=0", "quiet=true", "buffer_size=200000"], later_wins=True))
     trainers = {}
     for donate in (True, False):
         trainer = train.Trainer.build(config, hparams, log=lambda m: None)
@@ -115,7 +115,7 @@ def branch_structure(repeats: int, steps: int = 200, seeds: int = 1, update_loop
 
     config, hparams = C.resolve(C.parse_overrides([
         "env=ant", "method=td3", "actor_hidden=256,512,256", "critic_hidden=256,512,256", f"eval_every={steps}",
-        f"warmup_steps={steps}", "total_steps=1000000", f"seeds={seeds}", "quiet=true"]))
+        f"warmup_steps={steps}", "total_steps=1000000", f"seeds={seeds}", "quiet=true"], later_wins=True))
     trainers = {"lax.cond": train.Trainer.build(config, hparams, log=lambda m: None),
                 "0/1-trip loop": train.Trainer.build(config, hparams, log=lambda m: None)}
     traced_with_cond(trainers["lax.cond"].run_chunk, 0)

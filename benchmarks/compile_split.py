@@ -19,7 +19,7 @@ from td3fg_jax import config as C, train, envs
 train.enable_compilation_cache(tempfile.mkdtemp())
 env_name, part = sys.argv[1], sys.argv[2]
 cfg, hp = C.resolve(C.parse_overrides([f"env={env_name}", "method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true"]))
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true"], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 env, one = trainer.env, jax.tree.map(lambda x: x[0], trainer.state.env)
 action = jnp.zeros((1, env.action_size))

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from td3fg_jax import config as C, train
 train.enable_compilation_cache({xla!r})
 cfg, hp = C.resolve(C.parse_overrides(["env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *{extra!r}]))
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *{extra!r}], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 if {cached!r}:
     assert trainer.use_program_cache(log=lambda m: None)
@@ -47,7 +47,7 @@ import jax, jax.numpy as jnp
 from td3fg_jax import config as C, train
 train.enable_compilation_cache(tempfile.mkdtemp())
 cfg, hp = C.resolve(C.parse_overrides(["method=td3", "eval_every=1000", "total_steps=1000",
-    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]]))
+    "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 start = time.perf_counter()
 compiled = trainer.chunk.lower(trainer.state, jnp.asarray(0, jnp.int32)).compile()

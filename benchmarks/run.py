@@ -178,7 +178,7 @@ def method_config(env_name: str, method: str, steps: int, chunks: int, quick: bo
     return C.resolve(C.parse_overrides([
         f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * chunks}",
         f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
-        "buffer_size=20000", "replay_demo_transitions=800", *tiny, *overrides]))
+        "buffer_size=20000", "replay_demo_transitions=800", *tiny, *overrides], later_wins=True))
 
 
 def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> dict:
@@ -214,7 +214,7 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
     config, hparams = C.resolve(C.parse_overrides([
         "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
         f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
-        f"batch_size={batch}", "buffer_size=10000", *overrides]))
+        f"batch_size={batch}", "buffer_size=10000", *overrides], later_wins=True))
     nets = agent.Networks.from_config(config, act)
     nets = patch_nets(nets) if patch_nets else nets
     generator = networks.init_actor(jax.random.PRNGKey(2), hidden, obs, act)
@@ -332,7 +332,7 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-        f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"]))
+        f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"], later_wins=True))
     demos = synthetic_demos(env_name) if demos is None else demos
     return train.Trainer.build(config, hparams, demos=demos, log=lambda m: None)
 
@@ -355,7 +355,7 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
     config, hparams = C.resolve(C.parse_overrides([
         f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 3)}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
-        f"batch_size={batch}", f"buffer_size={buffer_size}", "quiet=true", f"seeds={seeds}"]))
+        f"batch_size={batch}", f"buffer_size={buffer_size}", "quiet=true", f"seeds={seeds}"], later_wins=True))
     trainer = train.Trainer.build(config, hparams, log=lambda m: None)
     begin = time.perf_counter()
     trainer.run_chunk(0)

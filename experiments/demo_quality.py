@@ -36,7 +36,7 @@ def returns_of(env, policy, params, episodes: int, episode_length: int, seed: in
 
 def generator_returns(env, data, env_name, bc_steps, episodes, selection, episode_length):
     config, hparams = C.resolve(C.parse_overrides([f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
-                                                   "bc_chunk=1000", *selection]))
+                                                   "bc_chunk=1000", *selection], later_wins=True))
     rows = train.Rows.for_run(config, hparams)
     params, info = train.pretrain_generators(config, rows, env, data, rows.keys(), log=lambda m: None)
     params = jax.tree.map(lambda x: x[0], params)

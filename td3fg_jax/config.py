@@ -209,7 +209,9 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
                 raise ValueError("NaN is not a valid setting")
             return value
         if kind is tuple:
-            parts = [p for p in text.replace("-", ",").replace("x", ",").split(",") if p.strip()]
+            parts = text.replace("-", ",").replace("x", ",").split(",")
+            if any(not p.strip() for p in parts):  # "-16" or "64,,64": a sign or a missing size, not a size
+                raise ValueError("expected positive layer sizes like 256,512,256")
             sizes = tuple(int(p) for p in parts)
             if not sizes or min(sizes) <= 0:
                 raise ValueError("expected positive layer sizes like 256,512,256")
@@ -222,18 +224,24 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
     return value
 
 
-def parse_overrides(argv: list[str], fields: dict | None = None) -> dict[str, Any]:
+def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: bool = False) -> dict[str, Any]:
     """Turn ['env=ant', 'seeds=8', ...] into a typed dict, refusing unknown keys and bad values.
-    `fields` (name -> dataclass field made with `_field`) defaults to the trainer's keys."""
+    `fields` (name -> dataclass field made with `_field`) defaults to the trainer's keys. A key given
+    twice is an error, unless `later_wins` (for argument lists composed in code: defaults, then
+    the user's keys)."""
     fields = ALL_KEYS if fields is None else fields
     overrides: dict[str, Any] = {}
     for arg in argv:
         if "=" not in arg:
             raise ConfigError(f"expected key=value, got {arg!r}.{_suggest(arg, fields)} Run with 'help' for every key.")
         key, text = arg.split("=", 1)
-        key = key.strip().lstrip("-")
+        key, text = key.strip().lstrip("-"), text.strip()  # the rule: spaces around a value never matter
         if key not in fields:
             raise ConfigError(f"unknown config key {key!r}.{_suggest(key, fields)} Run with 'help' for every key.")
+        if key in overrides and not later_wins:
+            raise ConfigError(f"{key} is given twice ({key}={overrides[key]!r} and {arg!r}); give it once")
+        if not text and not isinstance(fields[key].default, str):
+            raise ConfigError(f"{key}= needs a value (default is {fields[key].default!r})")
         spec = fields[key]
         choices = spec.metadata["choices"]
         if key == "method" and fields is ALL_KEYS:
@@ -308,6 +316,12 @@ def resolve_resume(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
     return config, hparams
 
 
+NON_NEGATIVE_HPARAMS = ("actor_lr", "critic_lr", "bc_lr", "temperature_lr", "weight_decay", "target_noise",
+                        "target_noise_clip", "ou_theta", "ou_sigma", "explore_noise_clip", "T1", "T2", "T3", "c_bc",
+                        "qfilter_bc_weight", "ibrl_beta")
+MAX_ROWS = 100_000  # far past any memory; the memory estimate refuses much less, this only guards the arithmetic
+
+
 def validate(config: Config, hparams: Hparams) -> None:
     problems = []
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
@@ -320,6 +334,16 @@ def validate(config: Config, hparams: Hparams) -> None:
     for name in positive:
         if getattr(config, name) <= 0:
             problems.append(f"{name} must be positive, got {getattr(config, name)}")
+    if problems:  # the checks below divide by these
+        raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
+    if config.batch_size > config.buffer_size:
+        problems.append(f"batch_size={config.batch_size} is larger than buffer_size={config.buffer_size}: every "
+                        "minibatch would repeat rows; raise buffer_size or lower batch_size")
+    if config.warmup_steps > config.total_steps:
+        problems.append(f"warmup_steps={config.warmup_steps} is more than total_steps={config.total_steps}: the run "
+                        "would never learn")
+    if config.seeds > MAX_ROWS:
+        problems.append(f"seeds={config.seeds} is more than {MAX_ROWS:,} runs in one program")
     per_iter = config.updates_per_step * config.num_envs
     if config.updates_per_step > 0 and abs(per_iter - round(per_iter)) > 1e-9:
         problems.append(f"updates_per_step={config.updates_per_step} times num_envs={config.num_envs} must be a whole "
@@ -357,9 +381,14 @@ def validate(config: Config, hparams: Hparams) -> None:
         problems.append(f"tau must be in [0, 1], got {hparams.tau}")
     if hparams.demo_ratio > 1.0 or (hparams.demo_ratio < 0 and hparams.demo_ratio != -1.0):
         problems.append(f"demo_ratio must be -1 (proportional) or in [0, 1], got {hparams.demo_ratio}")
-    for name in ("T1", "T2", "T3"):
+    for name in NON_NEGATIVE_HPARAMS:
         if getattr(hparams, name) < 0:
-            problems.append(f"{name} must be >= 0")
+            problems.append(f"{name} must be >= 0, got {getattr(hparams, name)}")
+    if hparams.ou_dt <= 0:
+        problems.append(f"ou_dt must be positive, got {hparams.ou_dt}")
+    for name in dataclasses.fields(hparams):
+        if math.isinf(getattr(hparams, name.name)):
+            problems.append(f"{name.name} must be finite")
     if problems:
         raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
 
@@ -373,10 +402,18 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
     for name, spec in _CONFIG_FIELDS.items():
         if isinstance(spec.default, tuple) and name in config_dict:
             config_dict[name] = tuple(config_dict[name])
-    unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(blob["hparams"]) - set(_HPARAM_FIELDS))
+    hparams = dict(blob["hparams"])
+    unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(hparams) - set(_HPARAM_FIELDS))
     if unknown:
         raise ConfigError(f"stored config has keys this version does not know: {sorted(unknown)}")
-    return Config(**config_dict), Hparams(**blob["hparams"])
+    # Keys added later take the value that reproduces what the stored run did, not today's default.
+    for name, value in BEHAVIOUR_OF_OLDER_RUNS.items():
+        hparams.setdefault(name, value)
+    return Config(**config_dict), Hparams(**hparams)
+
+
+# A run written before ou_dt existed stepped its OU process with dt = 1.
+BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0}
 
 
 def help_text() -> str:

@@ -125,7 +125,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
         path = snapshot_path(steps)
         if not os.path.exists(path):
             resume = os.path.exists(os.path.join(run_dir, "config.json"))
-            cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume)))
+            cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
             started = time.time()
             train.train(cfg, hp)
             params, _ = train.load_actor(run_dir, 0)

@@ -107,9 +107,31 @@ def load(path: str, obs_size: int | None = None, action_size: int | None = None)
     if os.path.isdir(path) or path.endswith((".hdf5", ".h5")):
         demos = _load_hdf5(path)
     else:
-        demos = _load_npz(path)
+        kind = _sniff(path)
+        if kind == "hdf5":
+            demos = _load_hdf5(path)
+        elif kind == "npz":
+            demos = _load_npz(path)
+        else:
+            raise DemoError(f"{path}: not a readable demo file: not an .npz, HDF5 or Minari file (its first bytes are neither a zip archive nor "
+                            "an HDF5 signature). The formats are described in td3fg_jax/demos.py; make a dataset with "
+                            "`python -m td3fg_jax.demos env=ENV out=FILE`.")
     validate(demos, path, obs_size, action_size)
     return demos
+
+
+def _sniff(path: str) -> str:
+    """'npz' (a zip archive), 'hdf5' (its signature) or 'unknown', from the file's first bytes."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as err:
+        raise DemoError(f"{path}: cannot be read ({err.strerror})") from None
+    if head.startswith(b"PK"):
+        return "npz"
+    if head == b"\x89HDF\r\n\x1a\n":
+        return "hdf5"
+    return "unknown"
 
 
 def _load_npz(path: str) -> Demos:

@@ -72,7 +72,7 @@ SMALL = ("env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=
 
 def small(*overrides: str, **kw):
     """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
-    return C.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())]))
+    return C.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
 
 
 def leaves(tree):

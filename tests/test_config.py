@@ -3,6 +3,7 @@ import os
 import pytest
 
 from td3fg_jax import config as C
+from td3fg_jax.config import ConfigError
 
 
 def test_unknown_key_suggests_nearest():
@@ -65,3 +66,39 @@ def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
         expected = "td3fg" if os.path.isfile(C.shipped_demos_path(env)) else "td3"
         config, _ = C.resolve(C.parse_overrides([f"env={env}"]))
         assert config.method == expected and config.bc_loss == ("decay" if expected == "td3fg" else "none")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["num_envs=0"], "num_envs must be positive"),
+    (["actor_hidden=-16"], "expected positive layer sizes"),
+    (["critic_hidden=64,,64"], "expected positive layer sizes"),
+    (["batch_size=512", "buffer_size=100"], "batch_size=512 is larger than buffer_size=100"),
+    (["buffer_size=1"], "larger than buffer_size=1"),
+    (["warmup_steps=20000", "total_steps=10000", "eval_every=5000", "checkpoint_every=5000"],
+     "warmup_steps=20000 is more than total_steps=10000"),
+    (["actor_lr=-1e-4"], "actor_lr must be >= 0"),
+    (["critic_lr=-1"], "critic_lr must be >= 0"),
+    (["ou_dt=0"], "ou_dt must be positive"),
+    (["seeds=1e30"], "more than 100,000 runs"),
+    (["seeds=2", "seeds=3"], "seeds is given twice"),
+    (["seeds="], "seeds= needs a value"),
+])
+def test_bad_values_are_refused_with_the_reason(argv, message):
+    with pytest.raises(ConfigError, match=message):
+        C.resolve(C.parse_overrides(argv))
+
+
+def test_spaces_around_a_value_never_matter():
+    """The documented rule: a value is read without the spaces around it, for every kind of key."""
+    spaced = C.resolve(C.parse_overrides(["env= halfcheetah", "seeds= 3 ", "T1= 1e5", "generator_noise= true",
+                                          "actor_hidden= 64,64"]))
+    plain = C.resolve(C.parse_overrides(["env=halfcheetah", "seeds=3", "T1=1e5", "generator_noise=true",
+                                         "actor_hidden=64,64"]))
+    assert spaced == plain
+
+
+def test_a_run_from_before_ou_dt_keeps_its_dt_of_one():
+    config, hparams = C.resolve({})
+    blob = C.to_json(config, hparams)
+    del blob["hparams"]["ou_dt"]
+    assert C.from_json(blob)[1].ou_dt == 1.0

@@ -63,6 +63,15 @@ def test_corrupt_and_truncated_files(dataset, tmp_path):
         demo_io.load(str(tmp_path / "missing.npz"))
 
 
+def test_a_text_file_is_named_as_not_a_demo_format(tmp_path):
+    """numpy's own message for a text file speaks of pickled data and allow_pickle."""
+    text = tmp_path / "notes.npz"
+    text.write_text("episode,return\n0,12.5\n")
+    with pytest.raises(demo_io.DemoError, match="notes.npz: .*not an .npz, HDF5 or Minari file") as caught:
+        demo_io.load(str(text))
+    assert "pickle" not in str(caught.value)
+
+
 def test_inconsistent_contents_are_refused(dataset, tmp_path):
     _, data = dataset
 

@@ -89,7 +89,7 @@ def test_interrupted_sweep_reruns_only_unfinished_groups(tmp_path):
     sweep.run([*args, "resume=true"])
     assert os.path.getmtime(finished) == mtime and finished.read_text() == kept
     assert "group 0 already finished" in open(tmp_path / "log.txt").read()
-    assert len(table(tmp_path / "batch_size=32" / "metrics" / "seed_1.csv")) == 2
+    assert len(table(tmp_path / "batch_size=32" / "metrics" / "seed_1.csv")) == 3  # step 0 and 2 chunks
 
 
 def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):

@@ -332,7 +332,7 @@ def test_step_zero_row_and_the_generators_return_on_the_actors_episodes(tmp_path
         rows = np.genfromtxt(tmp_path / "bc" / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)
         assert rows["env_steps"][0] == 0 and rows["updates"][0] == 0 and len(rows) == 3
         assert np.isfinite(rows["eval_return"][0])
-        assert rows["generator_return"][0] == np.float32(rows["eval_return"][0])
+        assert rows["generator_return"][0] == rows["eval_return"][0]
         assert np.all(rows["generator_return"] == rows["generator_return"][0])  # repeated on every row
         assert rows["alpha"][0] == 1.0 and np.isnan(rows["critic_loss"][0])
     stored = json.load(open(tmp_path / "bc" / "generator.json"))
