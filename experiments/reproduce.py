@@ -108,7 +108,24 @@ def command(cell: dict, resume: bool) -> list[str]:
             *(["resume=true"] if resume else [])]
 
 
-def run_cell(cell: dict) -> bool:
+CODE = os.path.join(RUNS, "_code", str(os.getpid()))  # the package this invocation's cells run
+
+
+def snapshot_package() -> str:
+    """Copy td3fg_jax to runs/reproduction/_code so that edits to the work tree while the study runs
+    cannot reach its cells; returns the commit it was copied at (with '+changes' when dirty)."""
+    import shutil
+
+    shutil.rmtree(CODE, ignore_errors=True)
+    shutil.copytree(os.path.join(ROOT, "td3fg_jax"), os.path.join(CODE, "td3fg_jax"),
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "td3fg_jax"], cwd=ROOT, capture_output=True,
+                           text=True).stdout.strip()
+    return head + ("+changes" if dirty else "")
+
+
+def run_cell(cell: dict, code_version: str) -> bool:
     state = status(cell)
     if state == "done":
         return True
@@ -116,15 +133,26 @@ def run_cell(cell: dict) -> bool:
     log_path = cell["dir"] + ".out"
     started = time.time()
     with open(log_path, "a") as log:
-        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(command(cell, state == 'started'))}\n")
+        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} code {code_version}: "
+                  f"{' '.join(command(cell, state == 'started'))}\n")
         log.flush()
-        done = subprocess.run(command(cell, state == "started"), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        # run from the snapshot: `python -m` puts the working folder first on sys.path
+        done = subprocess.run(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
+    with open(cell["dir"] + ".code", "a") as f:
+        f.write(code_version + "\n")
     elapsed = time.time() - started
     with open(cell["dir"] + ".seconds", "a") as f:  # one file per cell: two queues may run at once
         f.write(f"{elapsed:.1f}\n")
     print(f"[reproduce] {cell['env']}/{cell['name']}: exit {done.returncode} after {elapsed:.0f}s (log: {log_path})",
           flush=True)
     return done.returncode == 0
+
+
+def code_versions(cell: dict) -> str:
+    """The commits of the package the cell ran at, in order (a resumed cell may span several)."""
+    path = cell["dir"] + ".code"
+    seen = [] if not os.path.exists(path) else open(path).read().split()
+    return ", ".join(dict.fromkeys(seen)) or "before b9c4e01's snapshot rule: b9c4e01+changes"
 
 
 def wall_seconds(cell: dict) -> float:
@@ -190,7 +218,7 @@ def write_results() -> None:
         generator = np.array(list(run["generator"].values())) if run["generator"] else None
         rows.append({"cell": cell, "run": run, "final": final, "auc": auc, "reach": reach, "engine": engine,
                      "generator": generator, "steps": min(c[0][-1] for c in curves), "seeds": len(curves),
-                     "wall": wall_seconds(cell)})
+                     "wall": wall_seconds(cell), "code": code_versions(cell)})
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
              f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine()}. "
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
@@ -221,8 +249,8 @@ def write_results() -> None:
             continue
         lines += [f"## {env}", "",
                   "| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-                  "steps to threshold, IQM | reached | wall |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "steps to threshold, IQM | reached | wall | code |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in env_rows:
             cell = r["cell"]
             progress = "" if status(cell) == "done" else " (running)"
@@ -233,7 +261,7 @@ def write_results() -> None:
             lines.append(f"| {cell['name']} | {cell['method']} | {cell['stage']} | {r['seeds']} | "
                          f"{r['steps']:,.0f}{progress} | {gen} | {interval(r['final']['iqm'])} | "
                          f"{interval(r['final']['mean'])} | {interval(r['auc']['iqm'])} | {reach[0]} | "
-                         f"{reach[1]} | {r['wall'] / 60:.0f} min |")
+                         f"{reach[1]} | {r['wall'] / 60:.0f} min | {r['code']} |")
         waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows)]
         if waiting:
             lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]
@@ -312,10 +340,11 @@ def main(argv: list[str]) -> int:
                   + " ".join(command(cell, False)[1:]))
         return 0
     if not args.report_only:
+        code_version = snapshot_package() if any(status(c) != "done" for c in chosen) else ""
         for cell in chosen:
             if status(cell) == "done":
                 continue
-            ok = run_cell(cell)
+            ok = run_cell(cell, code_version)
             write_results()
             if args.commit:
                 commit(f"reproduction.md: {cell['env']}/{cell['name']} "
