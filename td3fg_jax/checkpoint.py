@@ -5,10 +5,13 @@ mid-save leaves the previous checkpoint intact. The state is stored as its flat 
 leaves (orbax refuses zero-size arrays, which MJX states contain; those are rebuilt from the
 layout on restore). Before restoring, the stored array layout is
 compared with the one this config builds, so an incompatible checkpoint fails with a clear
-message instead of a shape error deep inside orbax.
+message instead of a shape error deep inside orbax. Each stored leaf's sha256 is recorded in
+the JSON record and checked on restore: a damaged checkpoint is refused by name, and
+`restore_newest_intact` falls back to the one before it.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 
 import jax
@@ -37,12 +40,33 @@ def _stored_leaves(tree) -> dict:
     return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(jax.tree.leaves(tree)) if np.size(leaf) > 0}
 
 
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint whose data no longer matches the digests recorded when it was written."""
+
+
+def digest(leaf) -> str:
+    """sha256 of a leaf's dtype, shape and bytes. Under jax.distributed a leaf that spans other
+    processes is gathered first (a collective: every process digests the same leaves in order)."""
+    if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        leaf = multihost_utils.process_allgather(leaf, tiled=True)
+    array = np.ascontiguousarray(np.asarray(jax.device_get(leaf)))
+    return hashlib.sha256(array.dtype.str.encode() + str(array.shape).encode() + array.tobytes()).hexdigest()
+
+
 def save(directory: str, step: int, state, meta: dict) -> None:
-    meta = {**meta, "layout": layout(state)}
+    """Write `state` as checkpoint `step`; raises CheckpointError when orbax does not write it (it
+    skips a step it already holds, with only a warning)."""
+    stored = _stored_leaves(state)
+    meta = {**meta, "layout": layout(state), "digests": {key: digest(leaf) for key, leaf in stored.items()}}
     with _manager(directory) as manager:
-        manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_stored_leaves(state)),
-                                                   meta=ocp.args.JsonSave(meta)))
+        saved = manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(stored),
+                                                           meta=ocp.args.JsonSave(meta)))
         manager.wait_until_finished()
+    if not saved:
+        raise CheckpointError(f"checkpoint {directory}/{step} was not written (orbax skipped it: that step "
+                              "already exists there). Nothing was overwritten; use a new run_dir.")
 
 
 def latest_step(directory: str) -> int | None:
@@ -95,8 +119,59 @@ def restore(directory: str, step: int, like, log=None):
         except Exception as err:
             raise CheckpointError(f"checkpoint {directory}/{step} could not be restored: {err}") from None
     stored = restored["state"]
+    recorded = meta.get("digests") or {}
+    damaged = [key for key, leaf in stored.items() if key in recorded and digest(leaf) != recorded[key]]
+    if damaged:
+        names = {stored_key[row]: row.split(" ")[0] for row in expected if row in stored_key}
+        raise DamagedCheckpoint(f"checkpoint {directory}/{step} is damaged: {len(damaged)} array(s) differ from what "
+                                f"was written ({', '.join(names.get(k, k) for k in damaged[:3])})")
     filled = [stored.get(stored_key.get(row, ""), leaf) for row, leaf in zip(expected, leaves)]
     return jax.tree.unflatten(treedef, filled), meta
+
+
+def all_steps(directory: str) -> list[int]:
+    if not os.path.isdir(directory):
+        return []
+    with _manager(directory) as manager:
+        return sorted(manager.all_steps())
+
+
+def set_aside(directory: str, steps: list[int]) -> list[str]:
+    """Rename checkpoint folders out of orbax's sight (STEP.damaged-TIME), so that training past them
+    writes new ones; nothing is deleted."""
+    import time
+
+    moved = []
+    for step in steps:
+        target = os.path.join(directory, f"{step}.damaged-{time.strftime('%Y%m%d-%H%M%S')}")
+        os.replace(os.path.join(directory, str(step)), target)
+        moved.append(target)
+    return moved
+
+
+def restore_newest_intact(directory: str, like, log=print):
+    """(state, step) from the newest checkpoint that restores and matches its digests; a damaged or
+    unreadable one is reported and the one before it tried. CheckpointError when none is good."""
+    failures = []
+    for step in reversed(all_steps(directory)):
+        try:
+            state, _ = restore(directory, step, like, log)
+        except DamagedCheckpoint as err:
+            failures.append(str(err))
+        except CheckpointError as err:
+            if "does not fit" in str(err):  # another config's checkpoint: falling back would not help
+                raise
+            failures.append(str(err))
+        else:
+            if failures:
+                moved = set_aside(directory, [s for s in all_steps(directory) if s > step])
+                log(f"[checkpoint] {'; '.join(failures)}. Falling back to the checkpoint at env step {step:,} "
+                    f"(the damaged ones are kept as {', '.join(moved)}).")
+            return state, step
+        if log is not None:
+            log(f"[checkpoint] {failures[-1]}")
+    raise CheckpointError(f"no intact checkpoint in {directory}: " + "; ".join(failures) + ". Start a new run_dir "
+                          "(the damaged files are left as they are).")
 
 
 def restore_leaf(directory: str, step: int, path_prefix: str):

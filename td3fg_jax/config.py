@@ -15,7 +15,12 @@ from typing import Any
 
 import flax.struct
 
-ENV_NAMES = ("ant", "walker2d", "halfcheetah", "pointmass")
+# Brax's own environments (brax.envs), then a cheap pure-JAX one for tests. MuJoCo Playground's
+# tasks are named playground:<Task> (e.g. playground:CheetahRun; the optional extra `playground`).
+BRAX_ENVS = ("ant", "walker2d", "halfcheetah", "hopper", "humanoid", "humanoidstandup", "inverted_pendulum",
+             "inverted_double_pendulum", "pusher", "reacher", "swimmer")
+ENV_NAMES = (*BRAX_ENVS, "pointmass")
+PLAYGROUND_PREFIX = "playground:"
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 
 
@@ -99,6 +104,8 @@ class Config:
     run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
     resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
     quiet: bool = _field(False, "print nothing but errors")
+    tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
+                               "tensorboardX: pip install -e '.[tensorboard]')")
 
     @property
     def uses_generator(self) -> bool:
@@ -219,6 +226,8 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
         value = text
     except ValueError as err:
         raise ConfigError(f"bad value for {name}={text!r}: {err} (default is {default!r})") from None
+    if choices is ENV_NAMES and value.startswith(PLAYGROUND_PREFIX) and len(value) > len(PLAYGROUND_PREFIX):
+        return value  # checked when the env is made: the task list is the installed package's
     if choices is not None and value not in choices:
         raise ConfigError(f"bad value for {name}={value!r}: choose one of {', '.join(choices)}.{_suggest(value, choices)}")
     return value
@@ -287,6 +296,8 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
     return config, hparams
 
 
+# A resume may also change any traced setting (Hparams): the run continues from the checkpoint
+# with the new values, and config.json's command list records the change.
 RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir")
 
 
@@ -305,10 +316,10 @@ def resolve_resume(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
         raise ConfigError(f"{stored_path} is unreadable ({err}); cannot resume") from None
     stored = {**dataclasses.asdict(stored_config), **dataclasses.asdict(stored_hparams)}
     changed = [f"{k}: stored {stored[k]!r}, given {v!r}" for k, v in overrides.items()
-               if k not in RESUME_MAY_CHANGE and stored[k] != v]
+               if k not in RESUME_MAY_CHANGE and k not in _HPARAM_FIELDS and stored[k] != v]
     if changed:
         raise ConfigError("resume=true continues the stored config; only " + ", ".join(RESUME_MAY_CHANGE)
-                          + " may change, but these differ:\n  - " + "\n  - ".join(changed))
+                          + " and the traced settings may change, but these differ:\n  - " + "\n  - ".join(changed))
     merged = {**stored, **overrides, "resume": True, "run_dir": run_dir}
     config = Config(**{k: v for k, v in merged.items() if k in _CONFIG_FIELDS})
     hparams = Hparams(**{k: v for k, v in merged.items() if k in _HPARAM_FIELDS})

@@ -14,7 +14,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from td3fg_jax.config import BACKENDS, ENV_NAMES, ConfigError
+from td3fg_jax.config import BACKENDS, ENV_NAMES, PLAYGROUND_PREFIX, ConfigError
 
 
 def _strong(tree):
@@ -37,7 +37,11 @@ class BraxEnv:
             warnings.simplefilter("ignore")
             from brax import envs as brax_envs
 
-            self._env = brax_envs.get_environment(name, backend=backend)
+            try:
+                self._env = brax_envs.get_environment(name, backend=backend)
+            except ValueError as err:  # e.g. swimmer has no MJX version
+                others = [b for b in BACKENDS if b != backend]
+                raise ConfigError(f"Brax's {name} refuses backend={backend} ({err}); try backend={others[0]}") from None
 
         self.name = name
         # Brax's observation_size property runs reset eagerly, op by op: about 1,000 tiny
@@ -78,7 +82,43 @@ class PointMass:
         return physics, physics, reward, terminated
 
 
+class PlaygroundEnv:
+    """Adapter over a MuJoCo Playground task (`mujoco_playground.registry`), e.g. its DM Control
+    suite's CheetahRun. Playground states and steps look like Brax's; its own episode handling
+    is not used (ours adds the time limit and auto-reset), and only array observations fit."""
+
+    def __init__(self, task: str, load=None):
+        if load is None:
+            try:
+                from mujoco_playground import registry
+            except ImportError:
+                raise ConfigError(f"env={PLAYGROUND_PREFIX}{task} needs MuJoCo Playground: pip install -e "
+                                  "'.[playground]'") from None
+            if task not in registry.ALL_ENVS:
+                close = difflib.get_close_matches(task, registry.ALL_ENVS, n=3, cutoff=0.4)
+                hint = f" Did you mean: {', '.join(PLAYGROUND_PREFIX + c for c in close)}?" if close else ""
+                raise ConfigError(f"unknown MuJoCo Playground task {task!r}.{hint}")
+            load = registry.load
+        self._env = load(task)
+        self.name = PLAYGROUND_PREFIX + task
+        size = self._env.observation_size
+        if not isinstance(size, int):
+            raise ConfigError(f"{self.name} has dict observations {size}; only tasks with array observations fit "
+                              "this trainer")
+        self.observation_size, self.action_size = int(size), int(self._env.action_size)
+
+    def reset(self, key):
+        state = _strong(self._env.reset(key))
+        return state, state.obs
+
+    def step(self, physics, action):
+        state = _strong(self._env.step(physics, action))
+        return state, state.obs, state.reward, state.done
+
+
 def make(name: str, backend: str = "mjx"):
+    if name.startswith(PLAYGROUND_PREFIX):
+        return PlaygroundEnv(name[len(PLAYGROUND_PREFIX):])
     if name not in ENV_NAMES:
         close = difflib.get_close_matches(name, ENV_NAMES, n=3, cutoff=0.4)
         hint = f" Did you mean: {', '.join(close)}?" if close else ""

@@ -14,21 +14,31 @@ Callers must not use it for functions that close over anything else (a hand-made
 Set TD3FG_JAX_PROGRAM_CACHE=off to disable it, or to a folder to move it (default
 ~/.cache/td3fg_jax/programs). It is used only in single-device, single-process runs; elsewhere
 the wrapped function is called as it is.
+
+Nothing here is loaded with pickle. A stored file is a JSON header line (the key, the sha256 of
+the program bytes, and the output's tree structure as a JSON description) followed by the
+program that `jax.export.serialize` wrote. The output structure is rebuilt from that
+description, reusing the input arguments' node types (the chunk returns a TrainState like the
+one it takes). A file whose program does not match its recorded digest is refused and exported
+again. The folder is created owner-only, and a folder owned by another user or writable by
+others is not used at all: a stored program runs as code in this process.
 """
 from __future__ import annotations
 
 import functools
 import hashlib
 import json
+import ast
 import os
-import pickle
 import re
+import stat
 from importlib import metadata
 
 import jax
 import numpy as np
 
-FORMAT = 1  # bump when the file layout below changes
+FORMAT = 2  # bump when the file layout below changes
+MAGIC = b"td3fg_jax program\n"
 KEEP = 64  # stored programs kept; the least recently used beyond these are deleted
 PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
 
@@ -53,6 +63,85 @@ def prune(folder: str, keep: int = KEEP) -> None:
 
 def usable() -> bool:
     return jax.process_count() == 1 and jax.device_count() == 1
+
+
+class UnsafeFolder(RuntimeError):
+    """A cache folder that another user could have written to."""
+
+
+def secure_folder(folder: str) -> None:
+    """Create `folder` owner-only (0700), or check an existing one: it must belong to this user and
+    be writable by nobody else. Raises UnsafeFolder otherwise."""
+    os.makedirs(folder, mode=0o700, exist_ok=True)
+    info = os.stat(folder)
+    if info.st_uid != os.getuid():
+        raise UnsafeFolder(f"{folder} belongs to user id {info.st_uid}, not this user ({os.getuid()})")
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UnsafeFolder(f"{folder} is writable by other users (mode {stat.filemode(info.st_mode)}); "
+                           f"make it owner-only: chmod 700 {folder}")
+    if info.st_mode & 0o077:
+        os.chmod(folder, 0o700)  # readable by others is harmless but needless: keep it private
+
+
+def _skeleton(description, candidates: dict):
+    """A pytree whose structure is `description` (see describe_tree), with 0 at every leaf. Built-in
+    containers are rebuilt directly; any other node must equal a subtree of the inputs."""
+    if description == "*":
+        return 0
+    type_name, aux, children = description
+    kids = [_skeleton(child, candidates) for child in children]
+    if type_name == "builtins.tuple":
+        return tuple(kids)
+    if type_name == "builtins.list":
+        return kids
+    if type_name == "builtins.NoneType":
+        return None
+    if type_name == "builtins.dict":
+        return dict(zip([ast.literal_eval(key) for key in aux], kids))
+    found = candidates.get(json.dumps(description, sort_keys=True))
+    if found is None:
+        raise ValueError(f"output node {type_name} matches no input structure")
+    return jax.tree.unflatten(found, [0] * found.num_leaves)
+
+
+def _subtrees(treedef, into: dict) -> dict:
+    into.setdefault(json.dumps(describe_tree(treedef), sort_keys=True), treedef)
+    for child in treedef.children():
+        _subtrees(child, into)
+    return into
+
+
+def rebuild_tree(description, input_trees: list):
+    """The PyTreeDef that `description` describes, using the input structures for custom nodes."""
+    candidates = {}
+    for tree in input_trees:
+        _subtrees(tree, candidates)
+    return jax.tree.structure(_skeleton(description, candidates))
+
+
+def write_program(path: str, key: str, program: bytes, out_tree) -> None:
+    header = {"format": FORMAT, "key": key, "sha256": hashlib.sha256(program).hexdigest(),
+              "out_tree": describe_tree(out_tree)}
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(MAGIC + json.dumps(header).encode() + b"\n" + program)
+    os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+
+
+def read_program(path: str, key: str) -> tuple[bytes, object]:
+    """(program bytes, output description); ValueError for a file that is not what was written."""
+    with open(path, "rb") as f:
+        blob = f.read()
+    if not blob.startswith(MAGIC):
+        raise ValueError("not a stored program of this format")
+    header_end = blob.index(b"\n", len(MAGIC))
+    header = json.loads(blob[len(MAGIC):header_end])
+    program = blob[header_end + 1:]
+    if header.get("format") != FORMAT or header.get("key") != key:
+        raise ValueError("stored under another key or format")
+    if hashlib.sha256(program).hexdigest() != header.get("sha256"):
+        raise ValueError("the program does not match the digest recorded when it was written")
+    return program, header["out_tree"]
 
 
 @functools.lru_cache(maxsize=1)
@@ -187,18 +276,20 @@ class ExportedProgram:
 
     def _load_or_export(self, key: str, leaves: list, trees: list):
         path = self.path(key)
+        try:
+            secure_folder(self.folder)
+        except (UnsafeFolder, OSError) as err:
+            raise ProgramNotStored(f"not using the program folder: {err}") from None
         if os.path.exists(path):
             try:
-                with open(path, "rb") as f:
-                    stored = pickle.load(f)
-                exported = jax.export.deserialize(bytearray(stored["exported"]))
-                out_tree = pickle.loads(stored["out_tree"])
+                program, out_description = read_program(path, key)
+                exported = jax.export.deserialize(bytearray(program))
+                out_tree = rebuild_tree(out_description, trees)
                 os.utime(path)  # recently used: pruned last
                 self.last_source = "disk"
                 return self._jit(exported), out_tree
-            except Exception as err:  # a truncated or foreign file: export again and replace it
-                self.log(f"[cache] ignoring unreadable stored program {path} ({type(err).__name__}: {err}); "
-                         "exporting it again")
+            except Exception as err:  # a truncated, foreign or tampered file: export again and replace it
+                self.log(f"[cache] ignoring unreadable stored program {path} ({type(err).__name__}: {err}); exporting it again")
         out_tree_box = []
 
         # The function itself, not its jit: a nested jit may not carry compiler options.
@@ -212,17 +303,14 @@ class ExportedProgram:
 
         exported = jax.export.export(jax.jit(flat))(*leaves)
         try:
-            blob = {"exported": bytes(exported.serialize()), "out_tree": pickle.dumps(out_tree_box[0])}
-            os.makedirs(self.folder, exist_ok=True)
-            tmp = f"{path}.tmp{os.getpid()}"
-            with open(tmp, "wb") as f:
-                pickle.dump(blob, f)
-            os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+            program = bytes(exported.serialize())
+            rebuild_tree(describe_tree(out_tree_box[0]), trees)  # it must be rebuildable before it is stored
+            write_program(path, key, program, out_tree_box[0])
             prune(self.folder)
-        except (ImportError, OSError, pickle.PicklingError, ValueError) as err:  # e.g. no flatbuffers, read-only disk
+        except (ImportError, OSError, ValueError) as err:  # e.g. no flatbuffers, read-only disk
             raise ProgramNotStored(f"could not store {path} ({type(err).__name__}: {err})") from err
         self.last_source = "exported"
         # Call the program as a later process will read it back, so that both compile the same
         # module (and the second finds the first's compilation in XLA's cache).
-        exported = jax.export.deserialize(bytearray(blob["exported"]))
+        exported = jax.export.deserialize(bytearray(program))
         return self._jit(exported), out_tree_box[0]

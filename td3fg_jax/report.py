@@ -55,7 +55,7 @@ def load_run(folder: str) -> dict:
                 table = np.genfromtxt(csv, delimiter=",", names=True, ndmin=1)
             if table.dtype.names is None or "env_steps" not in table.dtype.names or "eval_return" not in table.dtype.names:
                 raise ValueError("no env_steps/eval_return header")
-        except ValueError as err:
+        except (ValueError, IndexError) as err:  # IndexError: numpy's answer to an empty file
             raise RunUnreadable(f"{csv}: not a metrics table ({err})") from None
         if len(table):
             curves[seed] = (np.asarray(table["env_steps"], float), np.asarray(table["eval_return"], float))

@@ -1,9 +1,16 @@
 """Command line: `python -m td3fg_jax.run env=ant method=td3fg seeds=8 ...`; `help` lists every key."""
 from __future__ import annotations
 
+import signal
 import sys
 
 from td3fg_jax.config import ConfigError, help_text, parse_overrides, resolve
+
+
+def stop_on_sigterm(number, frame):
+    """SIGTERM stops a run the way Ctrl-C does: the checkpoint being written is finished first, and one
+    line says what was saved and how to resume."""
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str]) -> int:
@@ -24,14 +31,14 @@ def main(argv: list[str]) -> int:
     from td3fg_jax.checkpoint import CheckpointError
     from td3fg_jax.demos import DemoError
 
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
-        trainer, rows = train.train(config, hparams)
-    except (ConfigError, DemoError, CheckpointError, train.TrainingDiverged) as err:
+        train.train(config, hparams)
+    except (ConfigError, DemoError, CheckpointError, train.TrainingDiverged, train.RunIOError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\ninterrupted: rerun the same command with resume=true run_dir=... to continue from the last "
-              "checkpoint", file=sys.stderr)
+    except train.Interrupted as err:
+        print(f"\n{err}", file=sys.stderr)
         return 130
     return 0
 

@@ -19,7 +19,9 @@
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import hashlib
 import itertools
 import json
 import os
@@ -38,6 +40,16 @@ SWEEP_FIELDS = {
 }
 
 
+def refuse_repeated_keys(argv: list[str]) -> None:
+    """On the command line a key may appear once (commas separate a swept key's values)."""
+    seen = set()
+    for arg in argv:
+        key = arg.split("=", 1)[0].strip()
+        if key in seen:
+            raise ConfigError(f"{key} is given twice; give it once (commas separate the values of a swept key)")
+        seen.add(key)
+
+
 def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
     """Split argv into fixed trainer overrides, swept axes [(key, values)], and sweep options."""
     fixed, axes, options = {}, [], {"sweep_dir": "", "memory_limit_gb": 0.0, "resume": False}
@@ -45,6 +57,7 @@ def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
         if "=" not in arg:
             raise ConfigError(f"expected key=value, got {arg!r}")
         key, text = arg.split("=", 1)
+        key, text = key.strip(), text.strip()
         if key in SWEEP_FIELDS:
             options.update(C.parse_overrides([arg], SWEEP_FIELDS))
             continue
@@ -84,10 +97,14 @@ class Group:
 def plan(fixed: dict, axes: list) -> list[Group]:
     groups: dict = {}
     names = [k for k, _ in axes]
-    for values in itertools.product(*[v for _, v in axes]):
-        combo = dict(zip(names, values))
+    combos = [dict(zip(names, values)) for values in itertools.product(*[v for _, v in axes])]
+    labels = [label(combo) for combo in combos]
+    for i, combo in enumerate(combos):
+        if labels.count(labels[i]) > 1:  # values that differ only in characters the cleaner drops
+            labels[i] += "_" + hashlib.sha256(repr(sorted(combo.items())).encode()).hexdigest()[:8]
+    for name, combo in zip(labels, combos):
         config, hparams = C.resolve({**fixed, **combo, "quiet": True})
-        groups.setdefault(config, Group(config, [])).combos.append((label(combo), combo, hparams))
+        groups.setdefault(config, Group(config, [])).combos.append((name, combo, hparams))
     return list(groups.values())
 
 
@@ -106,37 +123,6 @@ def group_rows(group: Group, device_count: int):
         seeds.append(seeds[0])
         hparams.append(hparams[0])
     return Rows(tuple(seeds), tuple(hparams)), owners, real
-
-
-def available_memory_bytes() -> int:
-    import jax
-
-    device = jax.local_devices()[0]
-    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
-    if stats and "bytes_limit" in stats:
-        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * jax.local_device_count()
-    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-
-
-def estimate_memory_bytes(config: C.Config, rows, env) -> int:
-    """Bytes of the vmapped TrainState, from shapes alone; doubled for the chunk's in/out copies."""
-    import jax
-
-    from td3fg_jax import train
-
-    keys = rows.keys()
-    generator = train.generator_like(config, env, rows) if config.uses_generator else None
-    regions = counts = None
-    if config.demos_in_replay:
-        from td3fg_jax import buffer
-
-        regions = jax.eval_shape(lambda: jax.tree.map(
-            lambda x: jax.numpy.zeros((len(rows), *x.shape), x.dtype),
-            buffer.empty_transitions(config.replay_demo_transitions, env.observation_size, env.action_size)))
-        counts = np.zeros(len(rows), np.int32)
-    shapes = train.initial_states(config, rows, env, keys, generator, regions, counts, abstract=True)
-    state_bytes = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes))
-    return 2 * state_bytes
 
 
 def init_distributed() -> None:
@@ -173,7 +159,7 @@ def _barrier(name: str) -> None:
 def run(argv: list[str]) -> str:
     import jax
 
-    from td3fg_jax import envs, train
+    from td3fg_jax import envs, rundir, train
 
     init_distributed()
     train.enable_compilation_cache()
@@ -187,6 +173,28 @@ def run(argv: list[str]) -> str:
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
               "groups": [[label for label, _, _ in g.combos] for g in groups]}
     primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
+    # One process of a job locks the folder; the others of the same job share it.
+    lock = rundir.FolderLock(sweep_dir) if primary else contextlib.nullcontext()
+    resume_command = ("python -m td3fg_jax.sweep " + " ".join(a for a in argv if not a.startswith(("resume=", "sweep_dir=")))
+                      + f" sweep_dir={sweep_dir} resume=true")
+    try:
+        with lock:
+            _run_groups(sweep_dir, plan_path, record, groups, fixed, options, primary)
+    except KeyboardInterrupt:
+        raise train.Interrupted(f"interrupted: finished groups are kept, and the running group continues from its last "
+                                f"checkpoint. Continue with: {resume_command}") from None
+    except OSError as err:
+        raise train.RunIOError(rundir.describe_os_error(err, f"Finished groups and checkpoints under {sweep_dir} are "
+                                                            f"kept; continue with: {resume_command}")) from None
+    return sweep_dir
+
+
+def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
+                primary: bool) -> None:
+    import jax
+
+    from td3fg_jax import envs, rundir, train
+
     existed = os.path.exists(plan_path)
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
     if existed:
@@ -207,7 +215,7 @@ def run(argv: list[str]) -> str:
 
     _barrier("sweep-plan-written")
     log_name = "log.txt" if primary else f"log.process_{jax.process_index()}.txt"
-    log, log_file = train.open_log(os.path.join(sweep_dir, log_name), fixed.get("quiet", False))
+    log, log_file = rundir.open_log(os.path.join(sweep_dir, log_name), fixed.get("quiet", False))
     devices = len(jax.devices())
     try:
         for index, group in enumerate(groups):
@@ -219,14 +227,7 @@ def run(argv: list[str]) -> str:
             config = dataclasses.replace(group.config, quiet=fixed.get("quiet", False))
             env = envs.make(config.env, config.backend)
             rows, owners, real = group_rows(group, devices)
-            estimate = estimate_memory_bytes(config, rows, env)
-            limit = options["memory_limit_gb"] * 1e9 or available_memory_bytes()
-            if estimate > 0.9 * limit:
-                raise ConfigError(
-                    f"group {index} ({len(rows)} rows) needs about {estimate / 1e9:.2f} GB for its train state "
-                    f"(replay buffers: buffer_size={config.buffer_size} per row), more than 90% of the "
-                    f"{limit / 1e9:.2f} GB available. Use fewer seeds or values per program, a smaller buffer_size, "
-                    f"or more devices.")
+            estimate = train.check_memory(config, len(rows), env, options["memory_limit_gb"], f"group {index}")
             log(f"[sweep] group {index}: {len(group.combos)} combinations x {config.seeds} seeds = {real} runs "
                 f"({len(rows)} rows on {devices} device(s)), state about {estimate / 2e9:.2f} GB")
             folders = []
@@ -234,10 +235,10 @@ def run(argv: list[str]) -> str:
                 path = os.path.join(sweep_dir, name)
                 os.makedirs(path, exist_ok=True)
                 if primary:
-                    train._write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path),
+                    rundir.write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path),
                                         hp)
                 members = tuple(r for r in range(real) if owners[r] == combo_index)
-                folders.append(train.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
+                folders.append(rundir.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
             generator = None
             if config.uses_generator:
                 generator = train.load_generator(group_dir, train.generator_like(config, env, rows))
@@ -255,7 +256,6 @@ def run(argv: list[str]) -> str:
                     f.write(time.strftime("%Y-%m-%d %H:%M:%S\n"))
     finally:
         log_file.close()
-    return sweep_dir
 
 
 def main(argv: list[str]) -> int:
@@ -264,15 +264,23 @@ def main(argv: list[str]) -> int:
         print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
         print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
         return 0
+    import signal
+
     from td3fg_jax.checkpoint import CheckpointError
     from td3fg_jax.demos import DemoError
-    from td3fg_jax.train import TrainingDiverged
+    from td3fg_jax.run import stop_on_sigterm
+    from td3fg_jax.train import Interrupted, RunIOError, TrainingDiverged
 
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
+        refuse_repeated_keys(argv)
         sweep_dir = run(argv)
-    except (ConfigError, DemoError, CheckpointError, TrainingDiverged) as err:
+    except (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        print(f"\n{err}", file=sys.stderr)
+        return 130
     print(f"sweep finished: {sweep_dir}  (summarise with: python -m td3fg_jax.report {sweep_dir})")
     return 0
 

@@ -6,6 +6,7 @@ Python evaluates deterministically, logs per-seed metrics, plots, and checkpoint
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import math
@@ -17,8 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, program_cache, schedules
+import signal
+
+from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, program_cache, rundir, schedules
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, shipped_demos_path, to_json
+from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, RunFolderError, open_log, write_generator_returns
 
 # Incremented each time a function body is traced; the tests use it to catch re-compilation.
 TRACE_COUNTS: collections.Counter = collections.Counter()
@@ -26,6 +30,14 @@ TRACE_COUNTS: collections.Counter = collections.Counter()
 
 class TrainingDiverged(RuntimeError):
     """NaN or inf appeared during training; the last checkpoint on disk is untouched."""
+
+
+class Interrupted(RuntimeError):
+    """Ctrl-C or SIGTERM stopped the run; the message says what was saved and how to resume."""
+
+
+class RunIOError(RuntimeError):
+    """An OS error (unwritable folder, full disk, ...); the message names the path and the last checkpoint."""
 
 
 def enable_compilation_cache(path: str | None = None) -> None:
@@ -332,7 +344,7 @@ EVAL_STREAM = 0xE7A1
 INITIAL_EVAL_INDEX = 0x7FFFFFFF
 
 # Config fields that only the Python outer loop reads; the traced programs do not depend on them.
-OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every")
+OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard")
 
 
 @dataclasses.dataclass
@@ -408,41 +420,6 @@ class Trainer:
 # --------------------------------------------------------------------------------------------
 # The outer loop: run folder, logging, checkpoints
 
-METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
-                  "train_episodes",
-                  "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
-                  "entropy", "temperature", "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
-
-
-def default_run_dir(config: Config) -> str:
-    return os.path.join("runs", f"{config.env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
-
-
-def prepare_run_dir(config: Config, hparams: Hparams) -> tuple[Config, Hparams, str, bool]:
-    """Create or reopen the run folder; never overwrite a run that has not asked to resume."""
-    run_dir = config.run_dir or default_run_dir(config)
-    stored_path = os.path.join(run_dir, "config.json")
-    if config.resume:
-        if not os.path.exists(stored_path):
-            raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume")
-        _write_config(stored_path, config, hparams)  # records an extended total_steps
-        return config, hparams, run_dir, True
-    if os.path.exists(stored_path):
-        raise ConfigError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
-                          f"or choose another run_dir.")
-    os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
-    config = dataclasses.replace(config, run_dir=run_dir)
-    _write_config(stored_path, config, hparams)
-    return config, hparams, run_dir, False
-
-
-def _write_config(path: str, config: Config, hparams: Hparams) -> None:
-    with open(path + ".tmp", "w") as f:
-        json.dump({**to_json(dataclasses.replace(config, resume=False), hparams), "command": " ".join(sys.argv),
-                   "jax": jax.__version__}, f, indent=2)
-    os.replace(path + ".tmp", path)
-
-
 def save_generator(run_dir: str, params, info: dict) -> None:
     import orbax.checkpoint as ocp
 
@@ -467,90 +444,6 @@ def load_generator(run_dir: str, like):
             raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
 
 
-@dataclasses.dataclass(frozen=True)
-class OutputFolder:
-    """A run folder, fed by some rows of the vmapped state (a run: all of them; a sweep: one combination)."""
-
-    path: str
-    config: Config
-    rows: tuple  # indices into the vmapped axis
-    seeds: tuple
-
-    def csv(self, seed: int) -> str:
-        return os.path.join(self.path, "metrics", f"seed_{seed}.csv")
-
-
-def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
-    """Per-seed CSVs, rewritten whole from the in-memory history (so a resume never duplicates rows)."""
-    os.makedirs(os.path.join(folder.path, "metrics"), exist_ok=True)
-    for row_index, seed in zip(folder.rows, folder.seeds):
-        path = folder.csv(seed)
-        with open(path + ".tmp", "w") as f:
-            f.write(",".join(METRIC_COLUMNS) + "\n")
-            for entry in history:
-                f.write(",".join(f"{_cell(entry, c, row_index):.9g}" for c in METRIC_COLUMNS) + "\n")
-        os.replace(path + ".tmp", path)
-
-
-def _cell(entry: dict, column: str, row_index: int) -> float:
-    """One row's value; nan for a column the method does not produce (SAC's temperature under TD3)."""
-    return float(np.asarray(entry[column])[row_index]) if column in entry else float("nan")
-
-
-def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int) -> list[dict]:
-    """The metric history of all rows, back from the folders' CSVs (rows no folder owns stay NaN)."""
-    tables = {}
-    for folder in folders:
-        for row_index, seed in zip(folder.rows, folder.seeds):
-            if not os.path.exists(folder.csv(seed)):
-                return []
-            table = np.genfromtxt(folder.csv(seed), delimiter=",", names=True, ndmin=1)
-            tables[row_index] = table[table["env_steps"] <= up_to_step]
-    length = min(len(t) for t in tables.values())
-    history = []
-    for r in range(length):
-        entry = {}
-        for c in METRIC_COLUMNS:
-            # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
-            column = np.full(total_rows, np.nan, np.float32)
-            for row_index, table in tables.items():
-                if c in table.dtype.names:  # a CSV from before a column existed leaves it nan
-                    column[row_index] = table[c][r]
-            entry[c] = column
-        history.append(entry)
-    return history
-
-
-def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = list(folder.rows)
-    steps = np.array([np.asarray(h["env_steps"])[rows[0]] for h in history])
-    returns = np.array([np.asarray(h["eval_return"])[rows] for h in history])  # [evals, seeds]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for s in range(returns.shape[1]):
-        ax.plot(steps, returns[:, s], lw=0.7, alpha=0.35, color="C0")
-    mean, std = returns.mean(axis=1), returns.std(axis=1)
-    ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seeds)")
-    ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
-    generator = np.asarray(history[0].get("generator_return", [np.nan] * (max(rows) + 1)))[rows]
-    if np.all(np.isfinite(generator)):
-        ax.axhline(float(generator.mean()), color="C3", ls="--", lw=1.2,
-                   label=f"generator (mean of {len(rows)}: {generator.mean():.0f})")
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("deterministic evaluation return")
-    ax.set_title(f"{folder.config.env} / {folder.config.method}")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    tmp = os.path.join(folder.path, "curve.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, os.path.join(folder.path, "curve.png"))
-
-
 def _format_time(seconds: float) -> str:
     seconds = int(max(seconds, 0))
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
@@ -564,6 +457,25 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
     if start_chunk == 0 and not history:
         history.append(initial_evaluation(trainer, folders, log))
     generator_return = history[0].get("generator_return", np.full(len(trainer.rows), np.nan, np.float32))
+    boards = []
+    if config.tensorboard and jax.process_index() == 0:
+        # on resume, events past the checkpoint (written before the stop) are purged from view
+        boards = [rundir.TensorBoardLog(folder, purge_step=start_chunk * config.eval_every + 1 if start_chunk else None)
+                  for folder in folders]
+        if start_chunk == 0:
+            for board in boards:
+                board.write(history[0])
+    try:
+        return _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta,
+                           generator_return, boards)
+    finally:
+        for board in boards:
+            board.close()
+
+
+def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta, generator_return,
+                boards):
+    config = trainer.config
     total_chunks = config.total_steps // config.eval_every
     chunks_per_checkpoint = config.checkpoint_every // config.eval_every
     chunk_times = []
@@ -580,8 +492,10 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
             raise TrainingDiverged(
                 f"NaN/inf during training at env steps {step - config.eval_every:,}-{step:,} in seeds "
                 f"{[trainer.rows.seeds[int(s)] for s in bad]} (env produced non-finite values in "
-                f"{metrics['nonfinite_steps'][bad].tolist()} steps). The last checkpoint in {ckpt_dir} is "
-                f"intact; lower the learning rates or check the env, then resume=true.")
+                f"{metrics['nonfinite_steps'][bad].tolist()} steps). {last_checkpoint_text(ckpt_dir)} A plain resume "
+                f"would diverge again at the same step: resume with lower rates, e.g. resume=true "
+                f"actor_lr={trainer.rows.hparams[0].actor_lr / 10:g} critic_lr={trainer.rows.hparams[0].critic_lr / 10:g} "
+                f"(traced settings may change on a resume; config.json records every command), or check the env.")
         returns = trainer.eval_returns(chunk_index)
         entry = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
         entry.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
@@ -597,10 +511,13 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
             + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
         if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
             for folder in folders:
-                write_metrics(folder, history)
-                plot_curve(folder, history)
+                rundir.write_metrics(folder, history)
+                rundir.plot_curve(folder, history)
+            for board in boards:
+                board.write(entry)
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
-            checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
+            with deferred_interrupts():  # a Ctrl-C waits for the write to finish, then stops the run
+                checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
     return history
 
 
@@ -631,21 +548,6 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
     return entry
 
 
-def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
-    """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
-    path = os.path.join(folder.path, "generator.json")
-    info = {}
-    if os.path.exists(path):
-        with open(path) as f:
-            info = json.load(f)
-    info["generator_return_per_seed"] = {str(seed): mean for seed, (mean, _) in returns.items()}
-    info["generator_return_std_per_seed"] = {str(seed): std for seed, (_, std) in returns.items()}
-    info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))
-    with open(path + ".tmp", "w") as f:
-        json.dump(info, f, indent=2)
-    os.replace(path + ".tmp", path)
-
-
 def active_weights(config: Config) -> tuple[str, ...]:
     """The schedule weights that act in this config, for the progress line: alpha scales the OU
     noise (SAC explores without it), beta the generator noise, gamma and delta the BC and Q terms
@@ -654,47 +556,137 @@ def active_weights(config: Config) -> tuple[str, ...]:
             *(("gamma", "delta") if config.bc_loss != "none" else ()))
 
 
-def open_log(path: str, quiet: bool):
-    log_file = open(path, "a")
-
-    def log(message: str):
-        log_file.write(message + "\n")
-        log_file.flush()
-        if not quiet:
-            print(message, flush=True)
-
-    return log, log_file
-
-
 def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chunks: int | None = None):
     """Run (or resume) a training run; returns (trainer, metric history). `stop_after_chunks` simulates
-    an interruption for tests."""
+    an interruption for tests.
+
+    Everything that can be checked is checked before the folder is touched: the folder's state,
+    the env, the memory the state needs, the demos, and on resume the steps already done. The
+    folder is then locked for the whole run."""
     enable_compilation_cache()
-    config, hparams, run_dir, resuming = prepare_run_dir(config, hparams)
-    log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
+    run_dir = config.run_dir or rundir.default_run_dir(config)
+    config = dataclasses.replace(config, run_dir=run_dir)
+    state = check_run_dir(config, hparams)
+    ckpt_dir = os.path.join(run_dir, rundir.CHECKPOINTS)
+    env_from_config = env is None
+    env = env if env is not None else envs.make(config.env, config.backend)
+    rows = Rows.for_run(config, hparams)
+    check_memory(config, len(rows), env)
+    generator = None
+    if state != "new" and config.uses_generator:
+        generator = load_generator(run_dir, generator_like(config, env, rows))
+    if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
+        demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
     try:
-        log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
-            f"({'resuming' if resuming else 'new run'})")
-        rows = Rows.for_run(config, hparams)
-        env_from_config = env is None
-        env = env if env is not None else envs.make(config.env, config.backend)
-        generator = None
-        if resuming and config.uses_generator:
-            generator = load_generator(run_dir, generator_like(config, env, rows))
-        trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log,
-                                rows=rows)
-        if env_from_config:
-            trainer.use_program_cache(log)
-        if config.uses_generator and generator is None:
-            save_generator(run_dir, trainer.state.generator, trainer.generator_info)
-        folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
-        ckpt_dir = os.path.join(run_dir, "checkpoints")
-        history, start_chunk = resume_state(trainer, folders, ckpt_dir, log) if resuming else ([], 0)
-        history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
-                             {"config": to_json(config, hparams)})
-    finally:
-        log_file.close()
+        with rundir.FolderLock(run_dir):
+            if rundir.folder_state(run_dir) != state:  # another process got there between the check and the lock
+                raise RunFolderError(f"{run_dir} changed while this run started; rerun the command")
+            commands = rundir.stored_commands(run_dir) if state != "new" else []
+            os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
+            if state == "new":
+                rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams)
+            log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
+            try:
+                return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state,
+                                        commands, ckpt_dir, log, stop_after_chunks)
+            finally:
+                log_file.close()
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted. {last_checkpoint_text(ckpt_dir)} Continue with: python -m td3fg_jax.run "
+                          f"run_dir={run_dir} resume=true") from None
+    except OSError as err:
+        raise RunIOError(rundir.describe_os_error(err, last_checkpoint_text(ckpt_dir))) from None
+
+
+def _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands, ckpt_dir, log,
+                     stop_after_chunks):
+    run_dir = config.run_dir
+    log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
+        f"({ {'new': 'new run', 'resumable': 'resuming', 'no_checkpoint': 'restarting: no checkpoint yet'}[state]})")
+    trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log, rows=rows)
+    if env_from_config:
+        trainer.use_program_cache(log)
+    if config.uses_generator and generator is None:
+        save_generator(run_dir, trainer.state.generator, trainer.generator_info)
+    folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
+    history, start_chunk = resume_state(trainer, folders, ckpt_dir, log) if state == "resumable" else ([], 0)
+    if state != "new":  # the command is recorded once the restore has worked
+        rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
+    history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
+                         {"config": to_json(config, hparams)})
     return trainer, history
+
+
+def check_run_dir(config: Config, hparams: Hparams) -> str:
+    """The folder's state ('new', 'resumable', 'no_checkpoint'), or RunFolderError when this
+    command may not use it. Writes nothing."""
+    run_dir = config.run_dir
+    state = rundir.folder_state(run_dir)
+    if state == "new" and config.resume:
+        raise ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
+    if state == "resumable" and not config.resume:
+        raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
+                             f"or choose another run_dir.")
+    if state == "no_checkpoint" and not config.resume:
+        stored_config, stored_hparams = from_json(rundir.read_stored(run_dir))
+        same = lambda c: dataclasses.replace(c, run_dir="", resume=False, quiet=False)
+        if same(stored_config) != same(config) or stored_hparams != hparams:
+            raise RunFolderError(f"run folder {run_dir} holds a run that stopped before its first checkpoint, with "
+                                 "other settings. Pass resume=true to restart it with its own settings, or choose "
+                                 "another run_dir.")
+    if state == "resumable":
+        done = checkpoint.latest_step(os.path.join(run_dir, rundir.CHECKPOINTS))
+        if done is not None and config.total_steps < done:
+            raise RunFolderError(f"total_steps={config.total_steps:,} is below the {done:,} env steps this run has "
+                                 f"already done; give total_steps={done:,} or more")
+    return state
+
+
+def last_checkpoint_text(ckpt_dir: str) -> str:
+    try:
+        step = checkpoint.latest_step(ckpt_dir)
+    except Exception:  # an unreadable folder: say so rather than fail while reporting another failure
+        step = None
+    if step is None:
+        return "The last checkpoint: none written yet (a resume restarts from step 0)."
+    return f"The last checkpoint is env step {step:,} in {ckpt_dir}."
+
+
+def state_memory_bytes(config: Config, rows: int, env) -> int:
+    """Bytes of the vmapped TrainState for `rows` rows, from shapes alone (one row's shapes times
+    the rows, so even an absurd count is cheap to refuse); doubled for the chunk's in/out copies."""
+    one = Rows((config.seed,), (Hparams(),))
+    keys = one.keys()
+    generator = generator_like(config, env, one) if config.uses_generator else None
+    regions = counts = None
+    if config.demos_in_replay:
+        regions = jax.eval_shape(lambda: jax.tree.map(
+            lambda x: jnp.zeros((1, *x.shape), x.dtype),
+            buffer.empty_transitions(config.replay_demo_transitions, env.observation_size, env.action_size)))
+        counts = np.zeros(1, np.int32)
+    shapes = initial_states(config, one, env, keys, generator, regions, counts, abstract=True)
+    per_row = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes))
+    return 2 * per_row * rows
+
+
+def available_memory_bytes() -> int:
+    device = jax.local_devices()[0]
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * jax.local_device_count()
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def check_memory(config: Config, rows: int, env, limit_gb: float = 0.0, what: str = "this run") -> int:
+    """Refuse, before anything is allocated, a state that would not fit 90% of the free memory."""
+    estimate = state_memory_bytes(config, rows, env)
+    limit = limit_gb * 1e9 or available_memory_bytes()
+    if estimate > 0.9 * limit:
+        raise ConfigError(
+            f"{what} ({rows} rows) needs about {estimate / 1e9:.2f} GB for its train state (replay buffers: "
+            f"buffer_size={config.buffer_size} per row), more than 90% of the {limit / 1e9:.2f} GB available. Use "
+            f"fewer seeds or values per program, a smaller buffer_size, or more devices.")
+    return estimate
 
 
 def generator_like(config: Config, env, rows: Rows):
@@ -703,13 +695,44 @@ def generator_like(config: Config, env, rows: Rows):
 
 
 def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log):
-    """Restore the latest checkpoint into the trainer; returns (history up to it, next chunk index)."""
+    """Restore the newest intact checkpoint into the trainer; returns (history up to it, next chunk
+    index). A damaged checkpoint is reported and the one before it is tried; traced
+    hyperparameters given on this command that differ from the checkpoint's replace them."""
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         return [], 0
-    trainer.state, _ = checkpoint.restore(ckpt_dir, step, trainer.state, log)
+    restored, step = checkpoint.restore_newest_intact(ckpt_dir, trainer.state, log)
+    wanted = trainer.state.hparams  # built from this command's config
+    changed = [f.name for f in dataclasses.fields(wanted)
+               if not np.array_equal(np.asarray(getattr(wanted, f.name)), np.asarray(getattr(restored.hparams, f.name)))]
+    if changed:
+        log(f"[run] traced settings changed on resume: " + ", ".join(
+            f"{name} {np.asarray(getattr(restored.hparams, name)).ravel()[0]:g} -> "
+            f"{np.asarray(getattr(wanted, name)).ravel()[0]:g}" for name in changed))
+        restored = restored.replace(hparams=wanted)
+    trainer.state = restored
     log(f"[run] restored checkpoint at env step {step:,}")
-    return read_history(folders, len(trainer.rows), step), step // trainer.config.eval_every
+    return rundir.read_history(folders, len(trainer.rows), step, trainer.config.eval_every), step // trainer.config.eval_every
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """Hold Ctrl-C and SIGTERM until the block ends (a checkpoint write), then raise KeyboardInterrupt."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = {sig: signal.signal(sig, lambda number, frame: pending.append(number))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if pending:
+        raise KeyboardInterrupt
 
 
 def load_actor(run_dir: str, seed_index: int = 0):

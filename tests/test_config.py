@@ -15,7 +15,7 @@ def test_bad_values_are_refused_with_choices():
     with pytest.raises(C.ConfigError, match="Did you mean: td3fg"):
         C.resolve(C.parse_overrides(["method=td3gf"]))
     with pytest.raises(C.ConfigError, match="choose one of"):
-        C.parse_overrides(["env=humanoid"])
+        C.parse_overrides(["env=humanoidd"])
     with pytest.raises(C.ConfigError, match="whole number"):
         C.parse_overrides(["seeds=2.5"])
     with pytest.raises(C.ConfigError, match="true or false"):

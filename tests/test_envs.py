@@ -1,10 +1,15 @@
 """Time-limit truncation is not termination, and the stored next_obs is the pre-reset one."""
+import os
+
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from probes import Counter, TwoStep, leaves
-from td3fg_jax import envs
+from probes import Counter, TwoStep, leaves, small
+from td3fg_jax import config as C, envs, train
+from td3fg_jax.config import ConfigError
 
 
 def run(env, steps, episode_length):
@@ -118,3 +123,90 @@ def test_auto_reset_runs_the_env_reset_only_when_an_episode_ends():
     jax.block_until_ready(jax.jit(lambda s: jax.lax.scan(body, s, None, length=7)[0])(state))
     jax.effects_barrier()
     assert CountingResets.calls == 2  # at steps 3 and 6, not on all 7 steps
+
+
+@pytest.mark.parametrize("name", [n for n in C.BRAX_ENVS if n not in ("ant", "walker2d", "halfcheetah")])
+def test_every_brax_env_is_made_by_name_with_its_sizes(name):
+    if name == "swimmer":  # Brax has no MJX swimmer: a clear error, and the other backend works
+        with pytest.raises(ConfigError, match="refuses backend=mjx.*try backend=generalized"):
+            envs.make(name)
+        env = envs.make(name, "generalized")
+    else:
+        env = envs.make(name)
+    assert env.observation_size > 0 and env.action_size > 0
+
+
+def test_a_short_training_chunk_on_a_newly_supported_brax_env():
+    """One chunk of TD3 on inverted_pendulum (the cheapest of the new MJX envs to compile), with
+    its terminations: the same auto-reset and evaluation as the three main envs."""
+    config, hparams = small("env=inverted_pendulum", "episode_length=100", "eval_every=200", "total_steps=200",
+                            "checkpoint_every=200", "warmup_steps=100", "eval_episodes=1")
+    trainer = train.Trainer.build(config, hparams)
+    metrics = trainer.run_chunk(0)
+    assert metrics["train_episodes"][0] > 0 and np.isfinite(metrics["critic_loss"][0])
+    assert np.isfinite(trainer.eval_returns(0)).all()
+
+
+class _StandInPlayground:
+    """What MuJoCo Playground's registry.load returns, reduced to its interface: a Brax-like
+    state (obs, reward, done) from reset(key) and step(state, action)."""
+
+    observation_size, action_size = 3, 1
+
+    def reset(self, key):
+        return _PlaygroundState(obs=jnp.zeros(3), reward=jnp.zeros(()), done=jnp.zeros(()), t=jnp.zeros(()))
+
+    def step(self, state, action):
+        t = state.t + 1
+        return _PlaygroundState(obs=jnp.full(3, t), reward=-jnp.sum(action ** 2), done=(t >= 7).astype(jnp.float32),
+                                t=t)
+
+
+@flax.struct.dataclass
+class _PlaygroundState:
+    obs: jnp.ndarray
+    reward: jnp.ndarray
+    done: jnp.ndarray
+    t: jnp.ndarray
+
+
+def test_playground_adapter_keeps_termination_and_truncation_apart():
+    env = envs.PlaygroundEnv("StandIn", load=lambda task: _StandInPlayground())
+    assert env.name == "playground:StandIn" and (env.observation_size, env.action_size) == (3, 1)
+    state = envs.reset(env, jax.random.PRNGKey(0))
+    step = jax.jit(lambda s, a: envs.step(env, s, a, episode_length=5))
+    results = []
+    for _ in range(5):
+        state, result = step(state, jnp.ones(1))
+        results.append(result)
+    assert [float(r.truncated) for r in results] == [0, 0, 0, 0, 1]  # the time limit, not the task, ended it
+    assert float(results[-1].next_obs[0]) == 5.0 and float(state.obs[0]) == 0.0  # pre-reset obs, then reset
+    long = jax.jit(lambda s, a: envs.step(env, s, a, episode_length=50))
+    state = envs.reset(env, jax.random.PRNGKey(0))
+    for _ in range(7):
+        state, result = long(state, jnp.ones(1))
+    assert float(result.terminated) == 1.0 and float(result.truncated) == 0.0
+
+
+def test_playground_names_are_checked_and_the_extra_is_named():
+    assert C.parse_overrides(["env=playground:CheetahRun"])["env"] == "playground:CheetahRun"
+    try:
+        import mujoco_playground  # noqa: F401
+    except ImportError:
+        with pytest.raises(ConfigError, match=r"pip install -e '.\[playground\]'"):
+            envs.make("playground:CheetahRun")
+    else:
+        with pytest.raises(ConfigError, match="Did you mean: playground:CheetahRun"):
+            envs.make("playground:CheetahRunn")
+
+
+@pytest.mark.skipif(os.environ.get("TD3FG_PLAYGROUND_TEST") != "1",
+                    reason="compiles a MuJoCo Playground task for minutes; TD3FG_PLAYGROUND_TEST=1 runs it")
+def test_a_short_training_chunk_on_a_playground_task():
+    pytest.importorskip("mujoco_playground")
+    config, hparams = small("env=playground:CheetahRun", "episode_length=100", "eval_every=200", "total_steps=200",
+                            "checkpoint_every=200", "warmup_steps=100", "eval_episodes=1")
+    trainer = train.Trainer.build(config, hparams)
+    metrics = trainer.run_chunk(0)
+    assert metrics["train_episodes"][0] > 0 and np.isfinite(metrics["critic_loss"][0])
+    assert np.isfinite(trainer.eval_returns(0)).all()

@@ -249,7 +249,7 @@ def test_cli_smoke_run_and_errors(tmp_path):
     assert stored["config"]["total_steps"] == 400 and stored["config"]["method"] == "td3"
     bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "envv=ant"], capture_output=True, text=True, env=env)
     assert bad.returncode == 2 and "Did you mean: env" in bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=hopper"], capture_output=True, text=True, env=env)
+    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=hoppr"], capture_output=True, text=True, env=env)
     assert bad.returncode == 2 and "choose one of" in bad.stderr
     shown = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "help"], capture_output=True, text=True, env=env)
     assert shown.returncode == 0 and "policy_delay" in shown.stdout and "td3fg_replay" in shown.stdout
@@ -360,3 +360,38 @@ def test_generator_evaluation_is_the_generator_and_not_the_actor(pointmass_demos
     trainer.run_chunk(0)
     trainer.run_chunk(1)
     np.testing.assert_array_equal(trainer.eval_returns(train.INITIAL_EVAL_INDEX, of_generator=True), before)
+
+
+def read_events(folder):
+    """(tag, step, value) of every scalar in a folder's TensorBoard event files, read with the
+    record format (length, crc, event, crc) and tensorboardX's Event protobuf."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    found = []
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        blob = path.read_bytes()
+        at = 0
+        while at < len(blob):
+            (length,) = struct.unpack("<Q", blob[at:at + 8])
+            event = event_pb2.Event.FromString(blob[at + 12:at + 12 + length])
+            at += 12 + length + 4
+            for value in event.summary.value:
+                found.append((value.tag, event.step, value.simple_value))
+    return found
+
+
+def test_tensorboard_events_hold_every_metric_per_seed_and_match_the_csv(tmp_path):
+    pytest.importorskip("tensorboardX")
+    config, hparams = small("seeds=2", "total_steps=400", "checkpoint_every=200", "tensorboard=true",
+                            f"run_dir={tmp_path}")
+    train.train(config, hparams)
+    for seed in (0, 1):
+        events = read_events(tmp_path / "tensorboard" / f"seed_{seed}")
+        table = np.genfromtxt(tmp_path / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)
+        returns = {step: value for tag, step, value in events if tag == "metrics/eval_return"}
+        assert sorted(returns) == [0, 200, 400]
+        np.testing.assert_allclose([returns[s] for s in (0, 200, 400)], table["eval_return"], rtol=1e-6)
+        tags = {tag for tag, _, _ in events}
+        assert {"metrics/critic_loss", "weights/alpha", "metrics/train_return"} <= tags

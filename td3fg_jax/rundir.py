@@ -1,0 +1,300 @@
+"""The run folder: what may be written there, its lock, config.json with its command list, the
+per-seed metric CSVs, the log, and the curve plot.
+
+A folder is one of: new (absent or empty), a run that can be resumed (config.json and a
+checkpoint), a run that stopped before its first checkpoint (config.json, no checkpoint: it
+restarts from step 0), or anything else, which is refused so that nothing on disk is lost.
+While a run or a sweep uses a folder it holds an exclusive lock on FOLDER/.lock (fcntl.flock,
+released by the kernel when the process dies); a second process is told the pid of the first.
+"""
+from __future__ import annotations
+
+import dataclasses
+import errno
+import fcntl
+import json
+import os
+import sys
+import time
+import warnings
+
+import jax
+import numpy as np
+
+from td3fg_jax.config import Config, ConfigError, Hparams, to_json
+
+METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
+                  "train_episodes",
+                  "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
+                  "entropy", "temperature", "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
+
+
+class RunFolderError(ConfigError):
+    """A run folder that cannot be used as asked; the message says why and what to do."""
+
+
+def default_run_dir(config: Config) -> str:
+    env = config.env.replace(":", "-")  # playground:CheetahRun -> playground-CheetahRun
+    return os.path.join("runs", f"{env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+LOCK_NAME = ".lock"
+CHECKPOINTS = "checkpoints"
+
+
+class FolderLock:
+    """An exclusive lock on FOLDER/.lock for as long as it is held (a context manager). The pid of
+    the holder is written into the file so that a second process can name it."""
+
+    def __init__(self, folder: str):
+        self.folder, self.path, self.file = folder, os.path.join(folder, LOCK_NAME), None
+
+    def __enter__(self) -> "FolderLock":
+        os.makedirs(self.folder, exist_ok=True)
+        handle = open(self.path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                handle.close()
+                raise
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            handle.close()
+            raise RunFolderError(f"{self.folder} is already in use by pid {holder}: wait for it to finish or stop "
+                                 "it, then resume=true") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        self.file = handle
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.file is not None:
+            fcntl.flock(self.file, fcntl.LOCK_UN)
+            self.file.close()
+            self.file = None
+
+
+def has_checkpoint(run_dir: str) -> bool:
+    """Any finished orbax step folder (a digit-named folder) under run_dir/checkpoints."""
+    folder = os.path.join(run_dir, CHECKPOINTS)
+    return os.path.isdir(folder) and any(name.isdigit() for name in os.listdir(folder))
+
+
+def folder_state(run_dir: str) -> str:
+    """'new', 'resumable' or 'no_checkpoint'; RunFolderError for a folder that is not a run."""
+    if not os.path.exists(run_dir):
+        return "new"
+    if not os.path.isdir(run_dir):
+        raise RunFolderError(f"run_dir={run_dir} is a file, not a folder; choose another run_dir")
+    entries = [name for name in os.listdir(run_dir) if name != LOCK_NAME]
+    if not entries:
+        return "new"
+    if not os.path.exists(os.path.join(run_dir, "config.json")):
+        raise RunFolderError(f"{run_dir} is not empty ({', '.join(sorted(entries)[:4])}) but holds no config.json, so "
+                             "it is not a run this version can resume; nothing was changed. Choose another run_dir, "
+                             "or empty it.")
+    return "resumable" if has_checkpoint(run_dir) else "no_checkpoint"
+
+
+def read_stored(run_dir: str) -> dict:
+    path = os.path.join(run_dir, "config.json")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError) as err:
+        raise RunFolderError(f"{path} is unreadable ({err}); cannot continue this run") from None
+
+
+def write_config(path: str, config: Config, hparams: Hparams, commands: list | None = None) -> None:
+    """config.json, atomically: the resolved config and hparams, every command that started or
+    resumed the run (`commands`, oldest first, this process's last), and the jax version."""
+    commands = [*(commands or []), {"argv": " ".join(sys.argv), "time": time.strftime("%Y-%m-%d %H:%M:%S")}]
+    blob = {**to_json(dataclasses.replace(config, resume=False), hparams), "command": commands[0]["argv"],
+            "commands": commands, "jax": jax.__version__}
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(blob, f, indent=2)
+    os.replace(tmp, path)
+
+
+def stored_commands(run_dir: str) -> list:
+    """The command list of a stored config.json (one built from 'command' for older files)."""
+    stored = read_stored(run_dir)
+    if "commands" in stored:
+        return list(stored["commands"])
+    return [{"argv": stored["command"], "time": ""}] if "command" in stored else []
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputFolder:
+    """A run folder, fed by some rows of the vmapped state (a run: all of them; a sweep: one combination)."""
+
+    path: str
+    config: Config
+    rows: tuple  # indices into the vmapped axis
+    seeds: tuple
+
+    def csv(self, seed: int) -> str:
+        return os.path.join(self.path, "metrics", f"seed_{seed}.csv")
+
+
+def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
+    """Per-seed CSVs, rewritten whole from the in-memory history (so a resume never duplicates rows)."""
+    os.makedirs(os.path.join(folder.path, "metrics"), exist_ok=True)
+    for row_index, seed in zip(folder.rows, folder.seeds):
+        path = folder.csv(seed)
+        with open(path + ".tmp", "w") as f:
+            f.write(",".join(METRIC_COLUMNS) + "\n")
+            for entry in history:
+                f.write(",".join(f"{_cell(entry, c, row_index):.9g}" for c in METRIC_COLUMNS) + "\n")
+        os.replace(path + ".tmp", path)
+
+
+def _cell(entry: dict, column: str, row_index: int) -> float:
+    """One row's value; nan for a column the method does not produce (SAC's temperature under TD3)."""
+    return float(np.asarray(entry[column])[row_index]) if column in entry else float("nan")
+
+
+def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int, eval_every: int) -> list[dict]:
+    """The metric history of all rows up to `up_to_step`, back from the folders' CSVs (rows no folder
+    owns stay NaN). A missing, unreadable or short CSV raises RunFolderError: resuming would lose
+    those rows, so the run stops instead."""
+    tables = {}
+    expected = set(range(eval_every, up_to_step + 1, eval_every))
+    for folder in folders:
+        for row_index, seed in zip(folder.rows, folder.seeds):
+            path = folder.csv(seed)
+            advice = (f"Restore {path} from a backup to resume, or start a new run_dir; the checkpoint at step "
+                      f"{up_to_step:,} is kept.")
+            if not os.path.exists(path):
+                raise RunFolderError(f"{path} is missing, so the history up to step {up_to_step:,} would be lost. "
+                                     + advice)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    table = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
+                if table.dtype.names is None or "env_steps" not in table.dtype.names:
+                    raise ValueError("no header")
+            except (ValueError, IndexError) as err:  # IndexError: numpy's answer to an empty file
+                raise RunFolderError(f"{path} is damaged ({err}). " + advice) from None
+            table = table[table["env_steps"] <= up_to_step]
+            missing = sorted(expected - {int(x) for x in table["env_steps"]})
+            if missing:
+                raise RunFolderError(f"{path} lacks the rows of env steps {missing[:3]}{'...' if len(missing) > 3 else ''}"
+                                     f" (before the checkpoint at {up_to_step:,}). " + advice)
+            tables[row_index] = table
+    length = min(len(t) for t in tables.values())
+    history = []
+    for r in range(length):
+        entry = {}
+        for c in METRIC_COLUMNS:
+            # float32, as the chunk returned them: 9 significant digits round-trip a float32 exactly
+            column = np.full(total_rows, np.nan, np.float32)
+            for row_index, table in tables.items():
+                if c in table.dtype.names:  # a CSV from before a column existed leaves it nan
+                    column[row_index] = table[c][r]
+            entry[c] = column
+        history.append(entry)
+    return history
+
+
+def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(folder.rows)
+    steps = np.array([np.asarray(h["env_steps"])[rows[0]] for h in history])
+    returns = np.array([np.asarray(h["eval_return"])[rows] for h in history])  # [evals, seeds]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for s in range(returns.shape[1]):
+        ax.plot(steps, returns[:, s], lw=0.7, alpha=0.35, color="C0")
+    mean, std = returns.mean(axis=1), returns.std(axis=1)
+    ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seeds)")
+    ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
+    generator = np.asarray(history[0].get("generator_return", [np.nan] * (max(rows) + 1)))[rows]
+    if np.all(np.isfinite(generator)):
+        ax.axhline(float(generator.mean()), color="C3", ls="--", lw=1.2,
+                   label=f"generator (mean of {len(rows)}: {generator.mean():.0f})")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("deterministic evaluation return")
+    ax.set_title(f"{folder.config.env} / {folder.config.method}")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    tmp = os.path.join(folder.path, "curve.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, os.path.join(folder.path, "curve.png"))
+
+
+
+def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
+    """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
+    path = os.path.join(folder.path, "generator.json")
+    info = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            info = json.load(f)
+    info["generator_return_per_seed"] = {str(seed): mean for seed, (mean, _) in returns.items()}
+    info["generator_return_std_per_seed"] = {str(seed): std for seed, (_, std) in returns.items()}
+    info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))
+    with open(path + ".tmp", "w") as f:
+        json.dump(info, f, indent=2)
+    os.replace(path + ".tmp", path)
+
+
+
+def open_log(path: str, quiet: bool):
+    log_file = open(path, "a")
+
+    def log(message: str):
+        log_file.write(message + "\n")
+        log_file.flush()
+        if not quiet:
+            print(message, flush=True)
+
+    return log, log_file
+
+
+class TensorBoardLog:
+    """TensorBoard event files beside the CSVs: FOLDER/tensorboard/seed_<s>, one scalar per metric
+    column (the schedule weights included), the env step as the x axis. The CSVs stay the source
+    of truth; these are for watching runs in the tool people already use."""
+
+    def __init__(self, folder: OutputFolder, purge_step: int | None = None):
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:
+            raise ConfigError("tensorboard=true needs tensorboardX: pip install -e '.[tensorboard]'") from None
+        self.folder = folder
+        self.writers = {row: SummaryWriter(os.path.join(folder.path, "tensorboard", f"seed_{seed}"),
+                                           purge_step=purge_step, flush_secs=30)
+                        for row, seed in zip(folder.rows, folder.seeds)}
+
+    def write(self, entry: dict) -> None:
+        for row, writer in self.writers.items():
+            step = int(np.asarray(entry["env_steps"])[row])
+            for column in METRIC_COLUMNS:
+                if column in ("env_steps",) or column not in entry:
+                    continue
+                value = float(np.asarray(entry[column])[row])
+                if np.isfinite(value):
+                    writer.add_scalar(f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}", value, step)
+            writer.flush()
+
+    def close(self) -> None:
+        for writer in self.writers.values():
+            writer.close()
+
+
+WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
+
+
+def describe_os_error(err: OSError, last_checkpoint: str) -> str:
+    """One line for an OS error: what could not be written, and where the last good checkpoint is."""
+    what = err.filename or "a file"
+    return f"could not write {what}: {err.strerror or err}. {last_checkpoint}"

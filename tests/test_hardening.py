@@ -1,0 +1,312 @@
+"""Faults and hostile input: nothing on disk is lost, nothing from disk runs as code, and every
+fault is one clear message. Each test here failed before the guarantee it checks existed."""
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from probes import same, small
+from td3fg_jax import checkpoint, program_cache, report, rundir, sweep, train
+from td3fg_jax.config import ConfigError
+
+ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
+CLI_SMALL = ("env=pointmass actor_hidden=16 critic_hidden=16 batch_size=32 episode_length=50 eval_every=200 "
+             "warmup_steps=100 eval_episodes=2 buffer_size=1000 quiet=true").split()
+
+
+def cli(module, *args, timeout=300):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, env=ENV,
+                          timeout=timeout)
+
+
+def one_line_error(done):
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+# ---- 1. the program cache runs nothing from pickle, checks digests and its folder's owner
+
+@pytest.fixture
+def program_dir(tmp_path, monkeypatch):
+    folder = tmp_path / "programs"
+    monkeypatch.setenv("TD3FG_JAX_PROGRAM_CACHE", str(folder))
+    return folder
+
+
+def cached_trainer(log=print):
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams, log=log)
+    assert trainer.use_program_cache(log)
+    trainer.run_chunk(0)
+    return trainer
+
+
+class Planted:
+    """What an attacker would store: unpickling it runs code."""
+
+    def __reduce__(self):
+        return (os.system, (f"touch {os.environ['PLANTED_MARKER']}",))
+
+
+def test_a_planted_pickle_in_the_program_cache_is_never_executed(program_dir, tmp_path, monkeypatch):
+    reference = cached_trainer()
+    (path,) = program_dir.glob("chunk-*.jaxexport")
+    marker = tmp_path / "pwned"
+    monkeypatch.setenv("PLANTED_MARKER", str(marker))
+    path.write_bytes(pickle.dumps({"exported": b"", "out_tree": pickle.dumps(Planted())}))
+    messages = []
+    trainer = cached_trainer(messages.append)
+    assert not marker.exists()
+    assert any("ignoring unreadable stored program" in m for m in messages)
+    assert trainer.chunk.last_source == "exported" and same(trainer.state, reference.state)
+    assert path.read_bytes().startswith(program_cache.MAGIC)  # replaced by a program in the new format
+
+
+def test_a_program_that_does_not_match_its_digest_is_refused(program_dir):
+    cached_trainer()
+    (path,) = program_dir.glob("chunk-*.jaxexport")
+    blob = bytearray(path.read_bytes())
+    blob[-10] ^= 0xFF  # one byte of the program itself
+    path.write_bytes(bytes(blob))
+    messages = []
+    trainer = cached_trainer(messages.append)
+    assert any("does not match the digest" in m for m in messages)
+    assert trainer.chunk.last_source == "exported"
+
+
+def test_the_program_folder_is_owner_only_and_a_shared_one_is_not_used(program_dir):
+    cached_trainer()
+    assert (os.stat(program_dir).st_mode & 0o777) == 0o700
+    os.chmod(program_dir, 0o777)
+    messages = []
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams, log=messages.append)
+    trainer.use_program_cache(messages.append)
+    trainer.run_chunk(0)
+    assert trainer.chunk.failed and any("writable by other users" in m for m in messages)
+
+
+# ---- 2, 5. what a run folder may hold
+
+def test_a_folder_with_data_but_no_config_is_refused_and_left_alone(tmp_path):
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics" / "seed_0.csv").write_text("precious\n")
+    (tmp_path / "checkpoints").mkdir()
+    config, hparams = small(f"run_dir={tmp_path}")
+    with pytest.raises(rundir.RunFolderError, match="holds no config.json"):
+        train.train(config, hparams)
+    assert (tmp_path / "metrics" / "seed_0.csv").read_text() == "precious\n"
+    assert sorted(os.listdir(tmp_path)) == ["checkpoints", "metrics"]
+
+
+def test_a_checkpoint_that_orbax_skips_is_an_error(tmp_path):
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams)
+    checkpoint.save(str(tmp_path), 200, trainer.state, {})
+    with pytest.raises(checkpoint.CheckpointError, match="was not written"):
+        checkpoint.save(str(tmp_path), 200, trainer.state, {})
+
+
+def test_a_failed_start_leaves_no_folder_and_a_folder_without_checkpoint_restarts(tmp_path):
+    config, hparams = small("method=td3fg", f"demos={tmp_path / 'missing.npz'}", f"run_dir={tmp_path / 'run'}")
+    with pytest.raises(Exception, match="not found"):
+        train.train(config, hparams)
+    assert not (tmp_path / "run").exists()
+    # a run that died before its first checkpoint: the same command starts it again
+    config, hparams = small("total_steps=400", "checkpoint_every=400", f"run_dir={tmp_path / 'early'}")
+    train.train(config, hparams, stop_after_chunks=1)
+    assert not rundir.has_checkpoint(str(tmp_path / "early"))
+    trainer, history = train.train(config, hparams)
+    assert len(history) == 3 and int(trainer.state.env_steps[0]) == 400
+    other, hp = small("total_steps=400", "checkpoint_every=400", "seeds=2", f"run_dir={tmp_path / 'early2'}")
+    train.train(other, hp, stop_after_chunks=1)
+    with pytest.raises(rundir.RunFolderError, match="other settings"):
+        train.train(*small("total_steps=400", "checkpoint_every=400", f"run_dir={tmp_path / 'early2'}"))
+
+
+# ---- 3. one process per folder
+
+def test_a_folder_in_use_is_refused_with_the_holders_pid(tmp_path):
+    config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}")
+    train.train(config, hparams)
+    with rundir.FolderLock(str(tmp_path)):
+        with pytest.raises(rundir.RunFolderError, match=f"already in use by pid {os.getpid()}"):
+            train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, '.');"
+                               "from td3fg_jax import rundir; lock = rundir.FolderLock(sys.argv[1]).__enter__();"
+                               "print('locked', flush=True); time.sleep(60)", str(tmp_path / "sweep")],
+                              stdout=subprocess.PIPE, text=True, env=ENV)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(rundir.RunFolderError, match=f"already in use by pid {holder.pid}"):
+            sweep.run([*CLI_SMALL, "total_steps=200", "checkpoint_every=200", f"sweep_dir={tmp_path / 'sweep'}"])
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+# ---- 4. checkpoint integrity
+
+def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path):
+    common = ["total_steps=600", "checkpoint_every=200", "seeds=2"]
+    straight, _ = train.train(*small(*common, f"run_dir={tmp_path / 'straight'}"))
+    config, hparams = small(*common, f"run_dir={tmp_path / 'run'}")
+    train.train(config, hparams, stop_after_chunks=2)  # checkpoints at 200 and 400
+    data = sorted((tmp_path / "run" / "checkpoints" / "400" / "state").rglob("d/*"), key=os.path.getsize)[-1]
+    blob = bytearray(data.read_bytes())
+    blob[len(blob) // 2: len(blob) // 2 + 8] = b"\x00\x01\x02\x03\x04\x05\x06\x07"
+    data.write_bytes(bytes(blob))
+    messages = []
+    config, hparams = small(*common, f"run_dir={tmp_path / 'run'}", "resume=true")
+    trainer = train.Trainer.build(config, hparams)
+    state, step = checkpoint.restore_newest_intact(str(tmp_path / "run" / "checkpoints"), trainer.state,
+                                                   messages.append)
+    assert step == 200 and any("400" in m and "Falling back to the checkpoint at env step 200" in m for m in messages)
+    resumed, history = train.train(config, hparams)  # and the run goes on from 200 to the same end
+    assert same(resumed.state, straight.state) and len(history) == 4
+
+
+def test_digests_catch_changed_data_that_orbax_reads_without_complaint(tmp_path):
+    config, hparams = small()
+    trainer = train.Trainer.build(config, hparams)
+    checkpoint.save(str(tmp_path), 200, trainer.state, {})
+    meta = tmp_path / "200" / "meta" / "metadata"
+    stored = json.loads(meta.read_text())
+    first = sorted(stored["digests"])[0]
+    stored["digests"][first] = "0" * 64  # as if the data behind it had changed since it was written
+    meta.write_text(json.dumps(stored))
+    with pytest.raises(checkpoint.DamagedCheckpoint, match="200 is damaged"):
+        checkpoint.restore(str(tmp_path), 200, trainer.state)
+    with pytest.raises(checkpoint.CheckpointError, match="no intact checkpoint"):
+        checkpoint.restore_newest_intact(str(tmp_path), trainer.state, lambda m: None)
+
+
+# ---- 6. resume keeps history and records every command
+
+def test_resume_refuses_to_lose_history_or_steps_and_records_commands(tmp_path):
+    common = ["total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}"]
+    train.train(*small(*common))
+    csv = tmp_path / "metrics" / "seed_0.csv"
+    kept = csv.read_text()
+    csv.unlink()
+    with pytest.raises(rundir.RunFolderError, match="seed_0.csv is missing"):
+        train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
+    csv.write_text(kept.splitlines()[0] + "\n")  # the header only: every row lost
+    with pytest.raises(rundir.RunFolderError, match="lacks the rows"):
+        train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
+    csv.write_text(kept)
+    with pytest.raises(rundir.RunFolderError, match="below the 400 env steps"):
+        train.train(*small("total_steps=200", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
+    assert len(json.load(open(tmp_path / "config.json"))["commands"]) == 1  # failed resumes recorded nothing
+    train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
+    stored = json.load(open(tmp_path / "config.json"))
+    assert len(stored["commands"]) == 2 and stored["config"]["total_steps"] == 600
+
+
+# ---- 7. sweep folders never collide
+
+def test_swept_values_that_clean_to_the_same_label_get_different_folders():
+    groups = sweep.plan({"env": "pointmass"}, [("demos", ["a/b.npz", "ab.npz"])])
+    labels = [label for g in groups for label, _, _ in g.combos]
+    assert len(set(labels)) == 2 and all(label.startswith("demos=ab.npz") for label in labels)
+
+
+# ---- 8. memory is checked before anything is allocated
+
+def test_a_run_that_cannot_fit_is_refused_before_allocating(tmp_path):
+    before = train.TRACE_COUNTS["chunk"]
+    config, hparams = small("seeds=100000", "buffer_size=100000", f"run_dir={tmp_path / 'huge'}")
+    started = time.time()
+    with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
+        train.train(config, hparams)
+    assert time.time() - started < 60 and train.TRACE_COUNTS["chunk"] == before
+    assert not (tmp_path / "huge").exists()
+
+
+# ---- 9, 10. signals and OS errors: one line, and what to do
+
+def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write():
+    finished = []
+    with pytest.raises(KeyboardInterrupt):
+        with train.deferred_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+            finished.append(True)  # the write goes on to its end
+    assert finished == [True]
+
+
+@pytest.mark.parametrize("module", ["td3fg_jax.run", "td3fg_jax.sweep"])
+def test_sigterm_stops_with_one_line_that_says_how_to_resume(tmp_path, module):
+    folder = "run_dir" if module.endswith("run") else "sweep_dir"
+    args = [sys.executable, "-m", module, *CLI_SMALL, "total_steps=200000", "checkpoint_every=200",
+            f"{folder}={tmp_path / 'run'}"]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    log = tmp_path / "run" / "log.txt"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (log.exists() and "step 400/" in log.read_text()):
+        time.sleep(0.5)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr
+    line = [x for x in stderr.splitlines() if x.strip()][-1]
+    assert line.startswith("interrupted") and "resume=true" in line
+    if module.endswith("run"):
+        assert "The last checkpoint is env step" in line
+
+
+def test_a_run_dir_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "file").write_text("x")
+    done = cli("td3fg_jax.run", *CLI_SMALL, "total_steps=400", f"run_dir={tmp_path / 'file' / 'run'}")
+    assert done.returncode == 2
+    line = one_line_error(done)
+    assert line.startswith("error: could not write") and "file" in line and "Not a directory" in line
+
+
+# ---- 11. the NaN advice can be followed
+
+def test_after_nan_a_resume_with_lower_rates_continues(tmp_path):
+    config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "critic_lr=1e30", "actor_lr=1e30")
+    with pytest.raises(train.TrainingDiverged, match="resume with lower rates, e.g. resume=true actor_lr=1e"):
+        train.train(config, hparams)
+    trainer, history = train.train(*small(f"run_dir={tmp_path}", "resume=true", "actor_lr=1e-3", "critic_lr=1e-3"))
+    assert int(trainer.state.env_steps[0]) == 600 and np.all(np.isfinite(history[-1]["critic_loss"]))
+    stored = json.load(open(tmp_path / "config.json"))
+    assert stored["hparams"]["actor_lr"] == 1e-3 and len(stored["commands"]) == 2
+
+
+def test_a_resume_may_change_traced_settings_and_they_act(tmp_path):
+    common = ["total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}"]
+    train.train(*small(*common))
+    resumed, _ = train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}",
+                                    "resume=true", "actor_lr=0.5"))
+    assert float(resumed.state.hparams.actor_lr[0]) == 0.5
+    with pytest.raises(ConfigError, match="only total_steps"):
+        train.train(*small("total_steps=800", f"run_dir={tmp_path}", "resume=true", "batch_size=16"))
+
+
+# ---- 14. the report survives bad files
+
+def test_report_skips_a_damaged_run_and_marks_unfinished_ones(tmp_path, capsys):
+    for name, steps in (("good", 400), ("short", 400), ("broken", 400), ("badconfig", 400)):
+        train.train(*small(f"total_steps={steps}", "checkpoint_every=200", f"run_dir={tmp_path / name}"),
+                    stop_after_chunks=1 if name == "short" else None)
+    (tmp_path / "broken" / "metrics" / "seed_0.csv").write_text("")
+    (tmp_path / "badconfig" / "config.json").write_text("{not json")
+    out = report.write_report(str(tmp_path), reps=100)
+    text = open(out).read()
+    err = capsys.readouterr().err
+    assert "broken/metrics/seed_0.csv" in err and "badconfig/config.json" in err
+    assert "| good |" in text and "| short |" in text and "(in progress)" in text.split("| short |")[1].split("\n")[0]
+    assert "| broken |" not in text
+    assert "(in progress)" not in text.split("| good |")[1].split("\n")[0]
+    shown = cli("td3fg_jax.report", "help")
+    assert shown.returncode == 0 and shown.stdout.startswith("usage: python -m td3fg_jax.report")
