@@ -28,8 +28,12 @@ class ConfigError(ValueError):
     """A bad key or value on the command line or in a stored config."""
 
 
-def _field(default, help: str, choices: tuple | None = None):
+def setting(default, help: str, choices: tuple | None = None):
+    """A dataclass field that `parse_overrides` can read: its default, one line of help, its choices."""
     return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
+
+
+_field = setting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +108,8 @@ class Config:
     run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
     resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
     quiet: bool = _field(False, "print nothing but errors")
+    render_final: bool = _field(False, "at the end, write RUN/final.html: a deterministic episode of the first "
+                                "seed's final actor in Brax's viewer (no OpenGL needed)")
     tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
                                "tensorboardX: pip install -e '.[tensorboard]')")
 

@@ -98,7 +98,10 @@ class PlaygroundEnv:
                 close = difflib.get_close_matches(task, registry.ALL_ENVS, n=3, cutoff=0.4)
                 hint = f" Did you mean: {', '.join(PLAYGROUND_PREFIX + c for c in close)}?" if close else ""
                 raise ConfigError(f"unknown MuJoCo Playground task {task!r}.{hint}")
-            load = registry.load
+            # MJX's JAX implementation: the Warp one (Playground's default for some tasks) keeps
+            # fixed-size contact buffers that refuse the row slicing and vmapping a sweep does.
+            overrides = {"impl": "jax"} if "impl" in registry.get_default_config(task) else {}
+            load = lambda name: registry.load(name, config_overrides=overrides)
         self._env = load(task)
         self.name = PLAYGROUND_PREFIX + task
         size = self._env.observation_size

@@ -99,6 +99,22 @@ def folder_state(run_dir: str) -> str:
     return "resumable" if has_checkpoint(run_dir) else "no_checkpoint"
 
 
+def checkpoint_home(run_dir: str, seeds: int) -> tuple[str, int]:
+    """(folder holding the checkpoints and generator, index of this folder's first row there). A plain
+    run keeps its own; a sweep's combination folder uses its group's, under SWEEP/_groups."""
+    if os.path.isdir(os.path.join(run_dir, CHECKPOINTS)):
+        return run_dir, 0
+    sweep_dir, name = os.path.split(os.path.abspath(run_dir))
+    plan = os.path.join(sweep_dir, "sweep.json")
+    if os.path.exists(plan):
+        with open(plan) as f:
+            groups = json.load(f)["groups"]
+        for index, labels in enumerate(groups):
+            if name in labels:
+                return os.path.join(sweep_dir, "_groups", f"group_{index:02d}"), labels.index(name) * seeds
+    return run_dir, 0
+
+
 def read_stored(run_dir: str) -> dict:
     path = os.path.join(run_dir, "config.json")
     try:

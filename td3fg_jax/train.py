@@ -344,7 +344,7 @@ EVAL_STREAM = 0xE7A1
 INITIAL_EVAL_INDEX = 0x7FFFFFFF
 
 # Config fields that only the Python outer loop reads; the traced programs do not depend on them.
-OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard")
+OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
 
 
 @dataclasses.dataclass
@@ -614,6 +614,12 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
         rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
     history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
                          {"config": to_json(config, hparams)})
+    finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
+    if config.render_final and finished and hasattr(env, "_env"):
+        from td3fg_jax import render
+
+        out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))
+        log(f"[run] final policy rendered: {out}")
     return trainer, history
 
 
@@ -741,7 +747,9 @@ def load_actor(run_dir: str, seed_index: int = 0):
 
     with open(os.path.join(run_dir, "config.json")) as f:
         config, _ = from_json(json.load(f))
-    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+    seed_index += first_row
+    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")

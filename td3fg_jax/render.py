@@ -1,0 +1,254 @@
+"""Watch a policy: `python -m td3fg_jax.render run_dir=RUN out=episode.html` (or .gif, .mp4, .png).
+
+A deterministic episode of a run's actor (or its frozen generator, `policy=generator`), or a
+trajectory of a demo dataset (`demos=FILE episode=K`), drawn either as
+- HTML: Brax's own viewer (`brax.io.html`), which needs no OpenGL (the page loads Brax's viewer
+  script from its CDN when it is opened), or as
+- frames from MuJoCo's renderer: `.gif`, `.mp4` (needs ffmpeg through mediapy), or `.png`, a strip
+  of `frames` frames across the episode. These need an OpenGL backend: MUJOCO_GL=egl on a GPU
+  machine, or MUJOCO_GL=osmesa with `apt-get install libosmesa6` on a CPU (the default here
+  when no display is set).
+
+Demo datasets keep observations, not simulator states. For the Brax locomotion envs, whose
+observations are the joint positions without the root's horizontal position, followed by the
+joint velocities, the state is rebuilt from each observation and the root's position
+integrated from its velocity; other envs cannot render demos.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "osmesa"  # before anything imports mujoco: it picks its GL backend at import
+
+import numpy as np
+
+from td3fg_jax import config as C
+
+# root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
+EXCLUDED_ROOT = {"ant": 2, "halfcheetah": 1, "walker2d": 1, "hopper": 1, "humanoid": 2, "humanoidstandup": 2,
+                 "swimmer": 2}
+
+
+class RenderError(RuntimeError):
+    """Something the user can fix: a missing OpenGL backend, a bad output name, an unrenderable source."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    run_dir: str = C.setting("", "the run whose policy to render")
+    seed: int = C.setting(-1, "which seed of the run (-1 = its first)")
+    policy: str = C.setting("actor", "actor (the latest checkpoint) or generator (the frozen BC policy)",
+                            ("actor", "generator"))
+    episodes: int = C.setting(1, "deterministic episodes, one after another")
+    demos: str = C.setting("", "render a demo dataset's trajectory instead of a policy")
+    env: str = C.setting("", "the env of demos= (default: the dataset's metadata)")
+    episode: int = C.setting(0, "which trajectory of demos=")
+    out: str = C.setting("", "output: .html (no OpenGL), .gif, .mp4 or .png (a strip of frames)")
+    frames: int = C.setting(4, ".png: frames in the strip")
+    width: int = C.setting(320, "frame width in pixels")
+    height: int = C.setting(240, "frame height in pixels")
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(RenderConfig)}
+
+
+def rollout(env, policy, key, episode_length: int, episodes: int):
+    """Physics states of deterministic episodes, each cut at its termination."""
+    import jax
+
+    def one_episode(key):
+        physics, obs = env.reset(key)
+
+        def step(carry, _):
+            physics, obs, alive = carry
+            physics, obs, _, terminated = env.step(physics, policy(obs))
+            return (physics, obs, alive & (terminated == 0)), (physics, alive)
+
+        _, (states, alive) = jax.lax.scan(step, (physics, obs, True), None, length=episode_length)
+        return states, alive
+
+    run = jax.jit(one_episode)
+    frames = []
+    for key in jax.random.split(key, episodes):
+        states, alive = jax.device_get(run(key))
+        count = int(np.sum(alive)) + 1 if not alive.all() else len(alive)  # the terminating step is shown
+        frames += [jax.tree.map(lambda x: x[i], states) for i in range(min(count, len(alive)))]
+    return frames
+
+
+def policy_of_run(run_dir: str, seed: int, which: str):
+    """(env, jitted obs -> action, config) for a run's actor or generator."""
+    import jax
+
+    from td3fg_jax import envs, networks, train
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        config, _ = C.from_json(json.load(f))
+    index = 0 if seed < 0 else seed - config.seed
+    if not 0 <= index < config.seeds:
+        raise RenderError(f"seed={seed}: the run has seeds {config.seed}..{config.seed + config.seeds - 1}")
+    env = envs.make(config.env, config.backend)
+    if which == "generator":
+        if not config.uses_generator:
+            raise RenderError(f"method={config.method} has no generator; use policy=actor")
+        from td3fg_jax import rundir
+
+        home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+        rows = len(json.load(open(os.path.join(home, "generator.json")))["bc_mse_per_seed"]) if first_row or \
+            home != run_dir else config.seeds
+        like = train.generator_like(config, env, train.Rows(tuple(range(rows)), (C.Hparams(),) * rows))
+        params = train.load_generator(home, like)
+        if params is None:
+            raise RenderError(f"{run_dir} holds no saved generator")
+        params = jax.tree.map(lambda x: x[first_row + index], params)
+        apply = networks.actor_apply(config.generator_hidden, env.action_size)
+    else:
+        params, apply = train.load_actor(run_dir, index)
+    return env, jax.jit(lambda obs: apply(params, obs)), config
+
+
+def states_from_demos(path: str, env_name: str, episode: int):
+    """Brax pipeline states rebuilt from one demo trajectory's observations."""
+    import jax
+    import jax.numpy as jnp
+
+    from td3fg_jax import demos as demo_io, envs
+
+    data = demo_io.load(path)
+    env_name = env_name or data.metadata.get("env", "")
+    if env_name not in EXCLUDED_ROOT:
+        raise RenderError(f"rendering demos needs a Brax locomotion env ({', '.join(EXCLUDED_ROOT)}); got "
+                          f"env={env_name or '(none in the metadata)'}: pass env=")
+    if not 0 <= episode < len(data.episode_starts):
+        raise RenderError(f"episode={episode}: the dataset has episodes 0..{len(data.episode_starts) - 1}")
+    env = envs.make(env_name, data.metadata.get("backend", "mjx"))
+    brax_env = env._env if hasattr(env, "_env") else None
+    sys_ = brax_env.sys
+    nq, nv, skip = sys_.nq, sys_.nv, EXCLUDED_ROOT[env_name]
+    start, length = int(data.episode_starts[episode]), int(data.episode_lengths[episode])
+    obs = np.asarray(data.observations[start:start + length], np.float64)
+    if obs.shape[1] < nq - skip + nv:
+        raise RenderError(f"{path}: observations have {obs.shape[1]} dims, fewer than {env_name}'s positions and "
+                          "velocities; they cannot be turned back into states")
+    root = np.zeros(skip)
+    init = jax.jit(lambda q, qd: brax_env.pipeline_init(q, qd))
+    states = []
+    for row in obs:
+        qvel = row[nq - skip:nq - skip + nv]
+        states.append(jax.device_get(init(jnp.asarray(np.concatenate([root, row[:nq - skip]]), jnp.float32),
+                                          jnp.asarray(qvel, jnp.float32))))
+        root = root + qvel[:skip] * brax_env.dt  # the root's horizontal position, integrated
+    return env, states
+
+
+def write_html(env, states, out: str) -> None:
+    from brax.io import html
+
+    brax_env = env._env
+    text = html.render(brax_env.sys.tree_replace({"opt.timestep": brax_env.dt}), [s.pipeline_state if hasattr(
+        s, "pipeline_state") else s for s in states])
+    tmp = f"{out}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, out)
+
+
+def frames_of(env, states, width: int, height: int) -> list:
+    import mujoco
+
+    brax_env = env._env
+    model = brax_env.sys.mj_model
+    data = mujoco.MjData(model)
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except Exception as err:
+        raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}: "
+                          f"{type(err).__name__}: {err}). Use MUJOCO_GL=egl on a GPU machine, or MUJOCO_GL=osmesa "
+                          "after `apt-get install libosmesa6`; out=*.html needs no OpenGL.") from None
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    camera.trackbodyid = 1
+    camera.distance, camera.elevation, camera.azimuth = 4.0 if env.name != "ant" else 6.0, -20.0, 90.0
+    images = []
+    try:
+        for state in states:
+            pipeline = state.pipeline_state if hasattr(state, "pipeline_state") else state
+            data.qpos[:], data.qvel[:] = np.asarray(pipeline.q), np.asarray(pipeline.qd)
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=camera)
+            images.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return images
+
+
+def write_frames(images: list, out: str, fps: float, strip: int) -> None:
+    from PIL import Image
+
+    tmp = f"{out}.tmp{os.getpid()}{os.path.splitext(out)[1]}"
+    if out.endswith(".png"):
+        picks = np.linspace(0, len(images) - 1, min(strip, len(images))).round().astype(int)
+        Image.fromarray(np.concatenate([images[i] for i in picks], axis=1)).save(tmp)
+    elif out.endswith(".gif"):
+        pictures = [Image.fromarray(x) for x in images]
+        pictures[0].save(tmp, save_all=True, append_images=pictures[1:], duration=int(1000 / fps), loop=0)
+    else:
+        try:
+            import mediapy
+        except ImportError:
+            raise RenderError("out=*.mp4 needs mediapy and ffmpeg (pip install mediapy; apt-get install ffmpeg); "
+                              "out=*.gif needs neither") from None
+        try:
+            mediapy.write_video(tmp, images, fps=fps)
+        except Exception as err:
+            raise RenderError(f"writing {out} failed ({err}); is ffmpeg installed? out=*.gif needs no ffmpeg") from None
+    os.replace(tmp, out)
+
+
+def render(settings: RenderConfig) -> str:
+    import jax
+
+    if not settings.out.endswith((".html", ".gif", ".mp4", ".png")):
+        raise RenderError(f"out={settings.out!r}: give a file ending in .html, .gif, .mp4 or .png")
+    if bool(settings.run_dir) == bool(settings.demos):
+        raise RenderError("give either run_dir= (a policy) or demos= (a dataset's trajectory)")
+    if settings.demos:
+        env, states = states_from_demos(settings.demos, settings.env, settings.episode)
+    else:
+        env, policy, config = policy_of_run(settings.run_dir, settings.seed, settings.policy)
+        if not hasattr(env, "_env"):
+            raise RenderError(f"env={config.env} has no body to draw")
+        states = rollout(env, policy, jax.random.PRNGKey(max(settings.seed, 0)), config.episode_length,
+                         settings.episodes)
+    if settings.out.endswith(".html"):
+        write_html(env, states, settings.out)
+    else:
+        write_frames(frames_of(env, states, settings.width, settings.height), settings.out, 1.0 / env._env.dt,
+                     settings.frames)
+    return settings.out
+
+
+def main(argv: list[str]) -> int:
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print(__doc__)
+        print("Keys:\n" + "\n".join(C.fields_help(FIELDS)))
+        return 0
+    from td3fg_jax.checkpoint import CheckpointError
+    from td3fg_jax.demos import DemoError
+
+    try:
+        settings = RenderConfig(**C.parse_overrides(argv, FIELDS))
+        out = render(settings)
+    except (C.ConfigError, RenderError, DemoError, CheckpointError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

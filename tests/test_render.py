@@ -1,0 +1,60 @@
+"""Watching a policy: Brax's HTML viewer of a run's deterministic episode, frames from MuJoCo's
+renderer where an OpenGL backend exists, and clear errors for what cannot be drawn."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from probes import small
+from td3fg_jax import render, train
+
+ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
+
+
+@pytest.fixture(scope="module")
+def pendulum_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("render") / "run"
+    config, hparams = small("env=inverted_pendulum", "episode_length=60", "eval_every=200", "total_steps=200",
+                            "checkpoint_every=200", "warmup_steps=100", "eval_episodes=1", "render_final=true",
+                            f"run_dir={folder}")
+    train.train(config, hparams)
+    return folder
+
+
+def test_render_final_and_the_html_viewer(pendulum_run, tmp_path):
+    assert "Brax visualizer" in (pendulum_run / "final.html").read_text()
+    out = tmp_path / "episode.html"
+    render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(out)))
+    assert "Brax visualizer" in out.read_text()
+
+
+def test_frames_show_a_moving_body_or_name_the_missing_opengl(pendulum_run, tmp_path):
+    out = tmp_path / "strip.png"
+    try:
+        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(out), frames=3, width=96, height=72))
+    except render.RenderError as err:
+        assert "MUJOCO_GL=osmesa" in str(err) and "libosmesa6" in str(err)
+        return
+    from PIL import Image
+
+    strip = np.asarray(Image.open(out))
+    assert strip.shape == (72, 3 * 96, 3)
+    first, last = strip[:, :96].astype(int), strip[:, -96:].astype(int)
+    assert (strip.sum(axis=-1) > 60).mean() > 0.005  # the cart and pole are drawn (the scene has no floor)
+    assert np.abs(first - last).sum(axis=-1).max() > 100 and not np.array_equal(first, last)  # the pole moved
+
+
+def test_what_cannot_be_rendered_is_one_clear_line(pendulum_run, tmp_path):
+    def cli(*args):
+        done = subprocess.run([sys.executable, "-m", "td3fg_jax.render", *args], capture_output=True, text=True,
+                              env=ENV, timeout=300)
+        assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
+        return done.stderr
+
+    assert "give a file ending in .html" in cli(f"run_dir={pendulum_run}", "out=x.avi")
+    assert "has no generator" in cli(f"run_dir={pendulum_run}", "policy=generator", f"out={tmp_path / 'g.html'}")
+    assert "either run_dir= (a policy) or demos=" in cli(f"out={tmp_path / 'n.html'}")
+    shown = subprocess.run([sys.executable, "-m", "td3fg_jax.render", "help"], capture_output=True, text=True, env=ENV)
+    assert shown.returncode == 0 and "policy=generator" in shown.stdout
