@@ -1,2 +1,31 @@
-"""td3fg_jax: TD3fG (TD3 learning from a generator) and its baselines, jitted end to end in JAX."""
+"""td3fg_jax: TD3fG and its baselines, jitted end to end on Brax MJX.
+
+From Python (the same keys as the command line):
+
+    import td3fg_jax
+    trainer, history = td3fg_jax.train(env="halfcheetah", method="td3fg", seeds=5, total_steps=50_000)
+    policy, env = td3fg_jax.load_policy(trainer.config.run_dir)   # jitted obs -> action
+
+`td3fg_jax.train` is also the module of the training loop (`td3fg_jax.train.Trainer`, ...); calling
+it runs `python -m td3fg_jax.run` with keyword settings. Both are imported on first use, so that
+`import td3fg_jax` stays light.
+"""
 __version__ = "0.1.0"
+
+
+def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
+    """(jitted obs -> action, env) of a run's latest actor, or of its frozen generator
+    (`policy="generator"`), for seed `seed` (-1: the run's first). Works on run folders and on a
+    sweep's combination folders."""
+    from td3fg_jax import render
+
+    env, act, _ = render.policy_of_run(run_dir, seed, policy)
+    return act, env
+
+
+def __getattr__(name):
+    if name == "train":  # the module, made callable (see td3fg_jax/train.py's last lines)
+        import importlib
+
+        return importlib.import_module("td3fg_jax.train")
+    raise AttributeError(f"module 'td3fg_jax' has no attribute {name!r}")

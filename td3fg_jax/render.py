@@ -49,6 +49,7 @@ class RenderConfig:
     episode: int = C.setting(0, "which trajectory of demos=")
     out: str = C.setting("", "output: .html (no OpenGL), .gif, .mp4 or .png (a strip of frames)")
     frames: int = C.setting(4, ".png: frames in the strip")
+    max_steps: int = C.setting(0, "draw only the first this many steps (0 = all); long episodes leave the floor")
     width: int = C.setting(320, "frame width in pixels")
     height: int = C.setting(240, "frame height in pixels")
 
@@ -224,6 +225,8 @@ def render(settings: RenderConfig) -> str:
             raise RenderError(f"env={config.env} has no body to draw")
         states = rollout(env, policy, jax.random.PRNGKey(max(settings.seed, 0)), config.episode_length,
                          settings.episodes)
+    if settings.max_steps > 0:
+        states = states[:settings.max_steps]
     if settings.out.endswith(".html"):
         write_html(env, states, settings.out)
     else:

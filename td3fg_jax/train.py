@@ -11,17 +11,18 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import time
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import signal
-
 from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, program_cache, rundir, schedules
-from td3fg_jax.config import Config, ConfigError, Hparams, from_json, shipped_demos_path, to_json
+from td3fg_jax.config import (Config, ConfigError, Hparams, from_json, parse_overrides, resolve, shipped_demos_path,
+                              to_json)
 from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, RunFolderError, open_log, write_generator_returns
 
 # Incremented each time a function body is traced; the tests use it to catch re-compilation.
@@ -761,3 +762,27 @@ def load_actor(run_dir: str, seed_index: int = 0):
     leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
     return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
                                                                                       env.action_size, config.learner)
+
+
+def run_training(**settings):
+    """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
+    `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history)."""
+    def text(value):
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, (tuple, list)):
+            return ",".join(map(str, value))
+        return str(value)
+
+    config, hparams = resolve(parse_overrides([f"{key}={text(value)}" for key, value in settings.items()]))
+    return train(config, hparams)
+
+
+class _CallableModule(types.ModuleType):
+    """Lets `td3fg_jax.train(...)` run training while `td3fg_jax.train.Trainer` stays this module's."""
+
+    def __call__(self, **settings):
+        return run_training(**settings)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -395,3 +395,19 @@ def test_tensorboard_events_hold_every_metric_per_seed_and_match_the_csv(tmp_pat
         np.testing.assert_allclose([returns[s] for s in (0, 200, 400)], table["eval_return"], rtol=1e-6)
         tags = {tag for tag, _, _ in events}
         assert {"metrics/critic_loss", "weights/alpha", "metrics/train_return"} <= tags
+
+
+def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
+    import td3fg_jax
+
+    trainer, history = td3fg_jax.train(env="pointmass", actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32,
+                                       episode_length=50, eval_every=200, total_steps=400, checkpoint_every=200,
+                                       warmup_steps=100, eval_episodes=2, buffer_size=1000, quiet=True,
+                                       run_dir=str(tmp_path / "api"))
+    assert len(history) == 3 and td3fg_jax.train.Trainer is train.Trainer
+    policy, env = td3fg_jax.load_policy(str(tmp_path / "api"))
+    obs = jnp.linspace(-1, 1, env.observation_size)
+    expected = trainer.nets.actor(seed_slice(trainer.state.actor, 0), obs)
+    np.testing.assert_allclose(np.asarray(policy(obs)), np.asarray(expected), rtol=1e-6)
+    with pytest.raises(ConfigError, match="Did you mean: seeds"):
+        td3fg_jax.train(sedes=2)
