@@ -28,8 +28,8 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import envs, networks, ppo_expert, program_cache
-from td3fg_jax.config import ConfigError, _field
+from td3fg_jax import envs, networks, ppo_expert, program_cache, train
+from td3fg_jax.config import ConfigError, setting as _field
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,7 +100,6 @@ def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume:
 
 def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     """Train in segments; returns [(env_steps, snapshot_path)], including the untrained actor at 0."""
-    from td3fg_jax import train
 
     work = config.work_dir or os.path.join("runs", f"expert_{config.env}")
     snapshots_dir = os.path.join(work, "snapshots")
@@ -210,7 +209,6 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             snapshots = train_expert(config, log)
             hidden, learner = config.expert_hidden, config.expert_learner
         else:
-            from td3fg_jax import train
 
             params, _ = train.load_actor(config.source, 0)
             snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]

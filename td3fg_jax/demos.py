@@ -393,11 +393,10 @@ def random_policy(action_size: int):
 _random_policies: dict = {}
 
 
-def main(argv: list[str]) -> int:
+if __name__ == "__main__":
+    # `python -m td3fg_jax.demos` is the demo pipeline's command line. Run as a script this file is
+    # __main__, so importing the pipeline here (it imports the library module td3fg_jax.demos) forms
+    # no import cycle; the library module itself never imports the pipeline.
     from td3fg_jax import demo_pipeline
 
-    return demo_pipeline.main(argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    raise SystemExit(demo_pipeline.main(sys.argv[1:]))

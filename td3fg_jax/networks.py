@@ -158,7 +158,3 @@ def gaussian_apply(hidden, action_size, matmul_dtype: str = "float32"):
 def critic_apply(hidden, size: int = 2, layernorm: bool = False, matmul_dtype: str = "float32"):
     module = CriticEnsemble(tuple(hidden), size, layernorm, matmul_dtype)
     return lambda params, obs, action: module.apply({"params": params}, obs, action)
-
-
-def param_count(params) -> int:
-    return sum(x.size for x in jax.tree.leaves(params))

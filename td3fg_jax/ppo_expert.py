@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import config as C
-from td3fg_jax.config import ConfigError, _field
+from td3fg_jax.config import ConfigError, setting as _field
 
 
 @dataclasses.dataclass(frozen=True)

@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from td3fg_jax import config as C
-from td3fg_jax.config import ConfigError, _field
+from td3fg_jax.config import ConfigError, setting as _field
 
 SWEEP_FIELDS = {
     "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>"),
