@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 import time
@@ -45,8 +46,13 @@ GENERATOR_INPUT = ("all 100 shipped trajectories (`gen_trajectories=0 gen_transi
                    "640 transitions of 10 random trajectories, gives halfcheetah a generator no better than a "
                    "random policy (demo_quality.md: -254.5 against -286.6), which tests nothing about learning "
                    "from a generator; it is run as a control on halfcheetah (`td3fg_paper_input`).")
-PAPER_SCALE = ["seeds=5", "total_steps=750000", "T1=600000", "T2=300000", "T3=300000", "eval_every=25000",
-               "eval_episodes=10", "checkpoint_every=50000", "quiet=true"]
+# --paper-scale: the paper's 750k steps, schedules and 256-512-256 networks (the package defaults),
+# into runs/reproduction_paper and experiments/results/reproduction_paper.md; for a GPU, where a
+# device call has a time limit: --time-limit stops a cell cleanly (SIGTERM: the sweep finishes its
+# checkpoint write) and the same command continues it.
+PAPER_SCALE = [f"seeds={SEEDS}", "eval_every=25000", "eval_episodes=10", "checkpoint_every=25000", "quiet=true",
+               "gen_trajectories=0", "gen_transitions=0"]
+PAPER_BUDGET = 750_000
 
 MAIN_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "ibrl")
 ABLATIONS = ("td3fg_noise", "generator_noise", "qfilter", "td3fg_replay")
@@ -67,7 +73,21 @@ PAPER = {"td3": (2375.99, 5102.00, 2319.36), "bc_finetune": (3960.82, 5274.89, 1
 PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
 
 
+def use_paper_scale() -> None:
+    global RUNS, OUT, SHARED, HIDDEN, PAPER_MODE
+    RUNS = os.path.join(ROOT, "runs", "reproduction_paper")
+    OUT = os.path.join(RESULTS, "reproduction_paper.md")
+    SHARED, HIDDEN, PAPER_MODE = PAPER_SCALE, "256,512,256", True
+    for env in BUDGET:
+        BUDGET[env] = PAPER_BUDGET
+
+
+PAPER_MODE = False
+
+
 def schedule(env: str) -> list[str]:
+    if PAPER_MODE:  # the paper's own T1 = 6e5, T2 = T3 = 3e5 of 750k (the same ratios, 0.8 and 0.4)
+        return [f"total_steps={PAPER_BUDGET}", "T1=600000", "T2=300000", "T3=300000"]
     steps = BUDGET[env]
     return [f"total_steps={steps}", f"T1={int(0.8 * steps)}", f"T2={int(0.4 * steps)}", f"T3={int(0.4 * steps)}"]
 
@@ -125,7 +145,7 @@ def snapshot_package() -> str:
     return head + ("+changes" if dirty else "")
 
 
-def run_cell(cell: dict, code_version: str) -> bool:
+def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
     state = status(cell)
     if state == "done":
         return True
@@ -137,7 +157,13 @@ def run_cell(cell: dict, code_version: str) -> bool:
                   f"{' '.join(command(cell, state == 'started'))}\n")
         log.flush()
         # run from the snapshot: `python -m` puts the working folder first on sys.path
-        done = subprocess.run(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            process.wait(timeout=time_limit or None)
+        except subprocess.TimeoutExpired:  # stop cleanly: the sweep finishes a checkpoint write first
+            process.send_signal(signal.SIGTERM)
+            process.wait()
+        done = process
     with open(cell["dir"] + ".code", "a") as f:
         f.write(code_version + "\n")
     elapsed = time.time() - started
@@ -224,9 +250,12 @@ def write_results() -> None:
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "## Settings", "",
              f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`).",
-             f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed: what this "
-             f"2-core CPU finishes for all cells in a few hours (about 10 minutes per cell of five seeds, "
-             f"measured). The paper's 750k steps at 256-512-256 take hours per seed here.",
+             (f"- **Budget:** the paper's: 750,000 env steps per seed, T1 6e5, T2 = T3 3e5, 256-512-256 networks "
+              f"(`--paper-scale`)." if PAPER_MODE else
+              f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed: what this "
+              f"2-core CPU finishes for all cells in a few hours (10-19 minutes per cell of five seeds, "
+              f"measured, with two cells running at once). The paper's 750k steps at 256-512-256 take hours per "
+              f"seed here."),
              f"- **Schedules, scaled with the budget:** T1 = 0.8, T2 = T3 = 0.4 of it; c_bc 3, theta 0.2. The same "
              f"OU noise (theta 0.15, sigma 0.2, dt 0.01), clip 0.6, and 1,000 uniform warm-up steps for every "
              f"method.",
@@ -331,9 +360,18 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--report-only", action="store_true", help="rewrite reproduction.md and stop")
     parser.add_argument("--list", action="store_true", help="print the cells, their status and commands")
     parser.add_argument("--commit", action="store_true", help="git-commit the results after each cell")
+    parser.add_argument("--paper-scale", action="store_true", help="the paper's 750k steps and 256-512-256 (GPU)")
+    parser.add_argument("--cells", default="", help="comma-separated cell names to run (default: all)")
+    parser.add_argument("--time-limit", type=float, default=0.0,
+                        help="seconds after which the running cell is stopped cleanly (rerun to continue)")
     args = parser.parse_args(argv)
+    if args.paper_scale:
+        use_paper_scale()
+    started = time.time()
+    names = set(filter(None, args.cells.split(",")))
     chosen = [c for c in cells() if (not args.only or c["env"] in args.only) and (not args.stage or
-                                                                                c["stage"] == args.stage)]
+                                                                                c["stage"] == args.stage)
+              and (not names or c["name"] in names)]
     if args.list:
         for cell in chosen:
             print(f"{status(cell):12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "
@@ -344,7 +382,10 @@ def main(argv: list[str]) -> int:
         for cell in chosen:
             if status(cell) == "done":
                 continue
-            ok = run_cell(cell, code_version)
+            left = args.time_limit - (time.time() - started) if args.time_limit else 0.0
+            if args.time_limit and left <= 0:
+                break
+            ok = run_cell(cell, code_version, left)
             write_results()
             if args.commit:
                 commit(f"reproduction.md: {cell['env']}/{cell['name']} "
