@@ -29,8 +29,6 @@ import re
 import sys
 import time
 
-import numpy as np
-
 from td3fg_jax import config as C
 from td3fg_jax.config import ConfigError, setting as _field
 
@@ -159,7 +157,7 @@ def _barrier(name: str) -> None:
 def run(argv: list[str]) -> str:
     import jax
 
-    from td3fg_jax import envs, rundir, train
+    from td3fg_jax import rundir, train
 
     init_distributed()
     train.enable_compilation_cache()

@@ -1,15 +1,15 @@
-"""Build the jitted training chunk and evaluation, and run the impure outer loop.
+"""The impure outer loop around the jitted program (program.py): build a `Trainer`, check and
+lock the run folder, run chunks, evaluate, log, checkpoint, resume, stop cleanly on faults.
 
-chunk = jit(vmap over seeds(lax.scan over env steps: act, step, store, update)). Between chunks,
-Python evaluates deterministically, logs per-seed metrics, plots, and checkpoints.
+Between chunks Python evaluates deterministically, writes per-seed metrics, plots and
+checkpoints, as brax's SAC does around its scanned inner loop. Calling this module,
+`td3fg_jax.train(env=..., ...)`, runs it with keyword settings (the last lines).
 """
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import signal
 import sys
@@ -20,13 +20,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, noise, program_cache, rundir, schedules
-from td3fg_jax.config import (Config, ConfigError, Hparams, from_json, parse_overrides, resolve, shipped_demos_path,
-                              to_json)
+from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, program_cache, rundir, schedules
+from td3fg_jax.config import Config, ConfigError, Hparams, from_json, parse_overrides, resolve, to_json
+from td3fg_jax.generator import (demo_regions, find_demos, generator_datasets, load_generator,  # noqa: F401
+                                 pretrain_generators, save_generator)
+from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, TRACE_COUNTS, chunk_compiler_options,  # noqa: F401
+                               enable_compilation_cache, initial_states, make_chunk, make_evaluate)
+from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size  # noqa: F401
 from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, RunFolderError, open_log, write_generator_returns
-
-# Incremented each time a function body is traced; the tests use it to catch re-compilation.
-TRACE_COUNTS: collections.Counter = collections.Counter()
 
 
 class TrainingDiverged(RuntimeError):
@@ -40,309 +41,6 @@ class Interrupted(RuntimeError):
 class RunIOError(RuntimeError):
     """An OS error (unwritable folder, full disk, ...); the message names the path and the last checkpoint."""
 
-
-def enable_compilation_cache(path: str | None = None) -> None:
-    path = path or os.environ.get("TD3FG_JAX_CACHE", os.path.expanduser("~/.cache/td3fg_jax/xla"))
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
-@dataclasses.dataclass(frozen=True)
-class Rows:
-    """What the vmapped axis holds: one (seed, traced hyperparameters) pair per row.
-    A run's rows are its seeds; a sweep's are every traced combination times every seed."""
-
-    seeds: tuple
-    hparams: tuple
-
-    @classmethod
-    def for_run(cls, config: Config, hparams: Hparams) -> "Rows":
-        return cls(seeds=tuple(config.seed + i for i in range(config.seeds)), hparams=(hparams,) * config.seeds)
-
-    def __len__(self) -> int:
-        return len(self.seeds)
-
-    def keys(self) -> jnp.ndarray:
-        return jnp.stack([jax.random.PRNGKey(seed) for seed in self.seeds])
-
-    def stacked_hparams(self) -> Hparams:
-        return jax.tree.map(lambda *values: np.asarray(values, np.float32), *self.hparams)
-
-
-def row_sharding(count: int):
-    """Shard the row axis over every device (all hosts' under jax.distributed) when it divides evenly;
-    else keep one device."""
-    devices = jax.devices() if jax.process_count() > 1 else jax.local_devices()
-    if len(devices) > 1 and count % len(devices) == 0:
-        mesh = jax.sharding.Mesh(np.array(devices), ("rows",))
-        return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("rows"))
-    return jax.sharding.SingleDeviceSharding(devices[0])
-
-
-# --------------------------------------------------------------------------------------------
-# The compiled parts
-
-
-def seed_group_size(config: Config, sharding) -> int:
-    """Rows per vmap group (0 = all), checked against where the rows live."""
-    if config.seed_group > 0 and not isinstance(sharding, jax.sharding.SingleDeviceSharding):
-        raise ConfigError(f"seed_group={config.seed_group} needs the rows on one device; with the rows sharded "
-                          "over several devices use seed_group=0")
-    return config.seed_group
-
-
-def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
-    """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds.
-
-    With seed_group = k > 0 the rows run k at a time, one group after another. A wide vmap's
-    updates cost more per seed on a CPU (its working set outgrows the caches), but it shares the
-    physics and the per-step overheads, and end to end it wins (benchmarks/RESULTS.md)."""
-    iters, num_envs = config.iters_per_chunk, config.num_envs
-    updates_per_iter = config.updates_per_iter
-    warmup_iters = math.ceil(config.warmup_steps / num_envs)
-    env_step = agent.vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool),
-                               in_axes=(0, 0, None))
-
-    def one_seed(state: agent.TrainState, chunk_index):
-        TRACE_COUNTS["chunk"] += 1
-        hp = state.hparams
-
-        def iteration(state: agent.TrainState, i):
-            global_iter = chunk_index * iters + i  # not batched over seeds: the branches stay branches
-            warm = global_iter < warmup_iters
-            key, action_key, ou_key, update_key = jax.random.split(state.key, 4)
-            weights = schedules.weights_at(state.env_steps, hp)
-            ou = noise.ou_step(state.ou, ou_key, hp.ou_theta, hp.ou_sigma, hp.ou_dt)
-            # 1. Act: uniform random during warm-up, then policy + scheduled noise
-            action = jax.lax.cond(
-                warm,
-                lambda: jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0),
-                lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights, action_key))
-            # 2. Step every env (auto-reset inside; next_obs is the pre-reset observation)
-            env_state, result = env_step(state.env, action, state.reset_pool)
-            # 3. Store
-            stored = buffer.Transition(obs=state.env.obs, action=action, reward=result.reward,
-                                       next_obs=result.next_obs, terminated=result.terminated,
-                                       truncated=result.truncated)
-            episode_over = jnp.maximum(result.terminated, result.truncated) > 0
-            episode_return = state.episode_return + result.reward
-            state = state.replace(
-                env=env_state, buffer=buffer.add(state.buffer, stored), ou=noise.ou_reset_where(ou, episode_over),
-                episode_return=jnp.where(episode_over, 0.0, episode_return), key=key,
-                env_steps=state.env_steps + num_envs)
-
-            # 4. Update, updates_per_iter times, once warm-up is over
-            def run_updates(state):
-                def one_update(state, j):
-                    update_index = (global_iter - warmup_iters) * updates_per_iter + j
-                    return agent.update(config, nets, state, jax.random.fold_in(update_key, j), update_index)
-
-                state, metrics = jax.lax.scan(one_update, state, jnp.arange(updates_per_iter))
-                actor_steps = metrics.pop("actor_updated")
-                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in agent.ACTOR_METRICS
-                           else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
-                return state, summary
-
-            state, update_summary = agent.run_if(jnp.logical_not(warm), run_updates, state)
-            finite = jnp.all(jnp.isfinite(result.reward)) & jnp.all(jnp.isfinite(result.next_obs))
-            step_record = {"updates": update_summary,
-                           "episode_return_sum": jnp.sum(jnp.where(episode_over, episode_return, 0.0)),
-                           "episodes": jnp.sum(episode_over.astype(jnp.float32)),
-                           "nonfinite": 1.0 - finite.astype(jnp.float32)}
-            return state, step_record
-
-        state, record = jax.lax.scan(iteration, state, jnp.arange(iters))
-        totals = jax.tree.map(lambda x: jnp.sum(x, axis=0), record)
-        metrics = {name: total / jnp.maximum(count, 1.0) for name, (total, count) in totals["updates"].items()}
-        weights = schedules.weights_at(state.env_steps, hp)
-        metrics.update(
-            train_return=jnp.where(totals["episodes"] > 0,
-                                   totals["episode_return_sum"] / jnp.maximum(totals["episodes"], 1.0), jnp.nan),
-            train_episodes=totals["episodes"], nonfinite_steps=totals["nonfinite"],
-            alpha=weights.alpha, beta=weights.beta, gamma=weights.gamma, delta=weights.delta,
-            bc_weight=hp.c_bc * weights.gamma if config.bc_loss == "decay" else jnp.zeros(()),
-            env_steps=state.env_steps.astype(jnp.float32), updates=state.updates.astype(jnp.float32),
-            buffer_size=state.buffer.size.astype(jnp.float32))
-        # A NaN in a loss or a parameter shows here even when the env stayed finite.
-        metrics["nonfinite_params"] = 1.0 - jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in
-                                                               jax.tree.leaves((state.actor, state.critic))]
-                                                              )).astype(jnp.float32)
-        return state, metrics
-
-    return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states,
-                                                                   seed_group), donate_argnums=(0,),
-                   compiler_options=chunk_compiler_options())
-
-
-def chunk_compiler_options() -> dict:
-    """XLA options for the training chunk. On CPU, copy insertion with region analysis: without it,
-    XLA copied the replay ring's sampled columns on every env step, because the step both writes
-    the new rows and gathers a minibatch from the ring. That cost O(capacity) per step: on
-    halfcheetah at a 1M-row ring, 31.3 against 16.8 ms per env step (benchmarks/RING_COPIES.md,
-    NOTES attempt 19). The option only removes copies; the results are bitwise the same (tested)."""
-    return {"xla_cpu_copy_insertion_use_region_analysis": True} if jax.default_backend() == "cpu" else {}
-
-
-def make_evaluate(config: Config, env, nets: agent.Networks):
-    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes].
-
-    `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
-    the actor, on the same episodes: one compiled program serves both."""
-
-    def one_seed(actor_params, critic_params, generator_params, key, of_generator):
-        TRACE_COUNTS["evaluate"] += 1
-
-        def policy(obs):
-            action = agent.greedy_action(config, nets, actor_params, critic_params, generator_params, obs)
-            if generator_params is None:
-                return action
-            return jnp.where(of_generator, nets.generator(generator_params, obs), action)
-
-        def episode(key):
-            physics, obs = env.reset(key)
-
-            def step(carry, _):
-                physics, obs, alive, total = carry
-                action = policy(obs)
-                physics, obs, reward, terminated = env.step(physics, action)
-                total = total + jnp.where(alive, reward, 0.0)
-                return (physics, obs, alive & (terminated == 0), total), None
-
-            (_, _, _, total), _ = jax.lax.scan(step, (physics, obs, jnp.array(True), jnp.zeros(())), None,
-                                               length=config.episode_length)
-            return total
-
-        return agent.vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
-
-    return jax.jit(agent.vmap_rows(one_seed, in_axes=(0, 0, 0, 0, None)))
-
-
-# --------------------------------------------------------------------------------------------
-# Setup: demos, generators, initial states
-
-
-def find_demos(config: Config) -> str:
-    if config.demos:
-        return config.demos
-    shipped = shipped_demos_path(config.env)
-    if os.path.isfile(shipped):
-        return shipped
-    raise demo_io.DemoError(
-        f"method={config.method} needs demonstrations, and no dataset for env={config.env} ships with this version. "
-        f"Make one with `python -m td3fg_jax.demos env={config.env} out=demos_{config.env}.npz` and pass "
-        f"demos=demos_{config.env}.npz, or use method=td3.")
-
-
-def generator_datasets(config: Config, demos: demo_io.Demos, seeds=None):
-    """Each seed's BC data (padded to a common size) and real counts."""
-    obs, actions, counts = [], [], []
-    for seed in seeds if seeds is not None else Rows.for_run(config, Hparams()).seeds:
-        rng = np.random.default_rng(seed)
-        episodes = demo_io.choose_episodes(demos, config.gen_trajectories, config.gen_select, rng)
-        index = demos.episode_indices(episodes)
-        if 0 < config.gen_transitions < len(index):
-            index = np.sort(rng.choice(index, size=config.gen_transitions, replace=False))
-        obs.append(demos.observations[index].astype(np.float32))
-        actions.append(demos.actions[index].astype(np.float32))
-        counts.append(len(index))
-    size = max(counts)
-    pad = lambda a: a[np.arange(size) % len(a)]
-    return np.stack([pad(o) for o in obs]), np.stack([pad(a) for a in actions]), np.asarray(counts, np.int32)
-
-
-def demo_regions(config: Config, demos: demo_io.Demos, seeds):
-    """Each seed's permanent replay region: transitions of the chosen trajectories, up to capacity."""
-    regions, counts = [], []
-    for seed in seeds:
-        rng = np.random.default_rng(seed + 1_000_003)
-        episodes = demo_io.choose_episodes(demos, config.replay_demo_trajectories, config.replay_demo_select, rng)
-        index = demos.episode_indices(episodes)
-        if len(index) > config.replay_demo_transitions:
-            index = np.sort(rng.choice(index, size=config.replay_demo_transitions, replace=False))
-        region, count = demo_io.pad_transitions(demo_io.as_transitions(demos, index), config.replay_demo_transitions)
-        regions.append(region)
-        counts.append(count)
-    return jax.tree.map(lambda *x: np.stack(x), *regions), np.asarray(counts, np.int32)
-
-
-def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=None, log=print):
-    """BC generators, one per row; `sharding` is the rows' (Trainer.build passes its own)."""
-    sharding = sharding if sharding is not None else row_sharding(len(rows))
-    obs, actions, counts = generator_datasets(config, demos, rows.seeds)
-    states = jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size, env.action_size))(keys)
-    train_chunk = bc.make_train_chunk(config.generator_hidden, env.action_size, config.bc_batch_size,
-                                      config.bc_chunk, seed_group_size(config, sharding))
-    hp = rows.stacked_hparams()
-    rate, decay = jnp.asarray(hp.bc_lr), jnp.asarray(hp.weight_decay)
-    start = time.time()
-    for done in range(config.bc_chunk, config.bc_steps + 1, config.bc_chunk):
-        states, loss = train_chunk(states, obs, actions, counts, rate, decay)
-        if done == config.bc_steps or done % max(config.bc_steps // 10, config.bc_chunk) == 0:
-            log(f"[bc] step {done:,}/{config.bc_steps:,}  mse {np.mean(np.asarray(loss)):.4f}  "
-                f"({time.time() - start:.0f}s)")
-    final_mse = np.asarray(bc.evaluate_mse(states.params, config.generator_hidden, env.action_size, obs, actions,
-                                           counts))
-    return states.params, {"bc_mse_per_seed": final_mse.tolist(), "bc_transitions_per_seed": counts.tolist()}
-
-
-def initial_states(config: Config, rows: Rows, env, keys, generator_params=None, regions=None,
-                   region_counts=None, abstract: bool = False):
-    """The vmapped initial TrainState; `abstract=True` returns only its shapes (nothing is compiled)."""
-    def one_seed(key, hparams, generator, region, region_count):
-        init_key, env_key = jax.random.split(key)
-        reset_keys = jax.random.split(env_key, config.num_envs)
-        if config.reset_pool:  # its own key stream, so the envs start as they would without a pool
-            reset_keys = jnp.concatenate([reset_keys, jax.random.split(jax.random.fold_in(env_key, 1),
-                                                                       config.reset_pool)])
-        # one vmapped reset for the envs and the pool: two would compile the env's reset twice
-        states = jax.vmap(lambda k: envs.reset(env, k))(reset_keys)
-        env_state = jax.tree.map(lambda x: x[:config.num_envs], states)
-        state = agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
-                                 generator, region, region_count)
-        if config.reset_pool:
-            pool = jax.tree.map(lambda x: x[config.num_envs:], states)
-            state = state.replace(reset_pool=envs.ResetPool(physics=pool.physics, obs=pool.obs))
-        return state
-
-    if region_counts is None:
-        region_counts = np.zeros((len(rows),), np.int32)
-    build = jax.vmap(one_seed)
-    inputs = (keys, rows.stacked_hparams(), generator_params, regions, region_counts)
-    return jax.eval_shape(build, *inputs) if abstract else jax.jit(build)(*inputs)
-
-
-def place_rows(tree, sharding):
-    """Put arrays on the row sharding. Under jax.distributed, each process supplies its own shards
-    (every process holds the same full values, so each slices out what it addresses)."""
-    if jax.process_count() == 1:
-        return jax.device_put(tree, sharding)
-
-    from jax.experimental import multihost_utils
-
-    def place(leaf):
-        if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
-            host = np.asarray(multihost_utils.process_allgather(leaf, tiled=True))  # e.g. a restored generator
-        else:
-            host = np.asarray(leaf)
-        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
-
-    return jax.tree.map(place, tree)
-
-
-def gather(tree):
-    """Host copies of (possibly multi-host) arrays: every process gets every row."""
-    if jax.process_count() == 1:
-        return jax.device_get(tree)
-    from jax.experimental import multihost_utils
-
-    return multihost_utils.process_allgather(tree, tiled=True)
-
-
-# RNG streams of the evaluation episodes: chunk k's evaluation uses fold_in(fold_in(seed key,
-# EVAL_STREAM), k); the step-0 evaluation (initial actor and generator) uses INITIAL_EVAL_INDEX.
-EVAL_STREAM = 0xE7A1
-INITIAL_EVAL_INDEX = 0x7FFFFFFF
 
 # Config fields that only the Python outer loop reads; the traced programs do not depend on them.
 OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
@@ -420,30 +118,6 @@ class Trainer:
 
 # --------------------------------------------------------------------------------------------
 # The outer loop: run folder, logging, checkpoints
-
-def save_generator(run_dir: str, params, info: dict) -> None:
-    import orbax.checkpoint as ocp
-
-    path = os.path.abspath(os.path.join(run_dir, "generator"))
-    with ocp.StandardCheckpointer() as checkpointer:
-        checkpointer.save(path, params, force=True)
-    if jax.process_index() == 0:
-        with open(os.path.join(run_dir, "generator.json"), "w") as f:
-            json.dump(info, f, indent=2)
-
-
-def load_generator(run_dir: str, like):
-    import orbax.checkpoint as ocp
-
-    path = os.path.abspath(os.path.join(run_dir, "generator"))
-    if not os.path.isdir(path):
-        return None
-    with ocp.StandardCheckpointer() as checkpointer:
-        try:
-            return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
-        except Exception as err:
-            raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
-
 
 def _format_time(seconds: float) -> str:
     seconds = int(max(seconds, 0))
@@ -713,7 +387,7 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     changed = [f.name for f in dataclasses.fields(wanted)
                if not np.array_equal(np.asarray(getattr(wanted, f.name)), np.asarray(getattr(restored.hparams, f.name)))]
     if changed:
-        log(f"[run] traced settings changed on resume: " + ", ".join(
+        log("[run] traced settings changed on resume: " + ", ".join(
             f"{name} {np.asarray(getattr(restored.hparams, name)).ravel()[0]:g} -> "
             f"{np.asarray(getattr(wanted, name)).ravel()[0]:g}" for name in changed))
         restored = restored.replace(hparams=wanted)
