@@ -6,8 +6,8 @@ trajectory of a demo dataset (`demos=FILE episode=K`), drawn either as
   script from its CDN when it is opened), or as
 - frames from MuJoCo's renderer: `.gif`, `.mp4` (needs ffmpeg through mediapy), or `.png`, a strip
   of `frames` frames across the episode. These need an OpenGL backend: MUJOCO_GL=egl on a GPU
-  machine, or MUJOCO_GL=osmesa with `apt-get install libosmesa6` on a CPU (the default here
-  when no display is set).
+  machine, or MUJOCO_GL=osmesa with `apt-get install libosmesa6` on a CPU (the command line's
+  default when no display is set and OSMesa is installed).
 
 Demo datasets keep observations, not simulator states. For the Brax locomotion envs, whose
 observations are the joint positions without the root's horizontal position, followed by the
@@ -20,9 +20,6 @@ import dataclasses
 import json
 import os
 import sys
-
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "osmesa"  # before anything imports mujoco: it picks its GL backend at import
 
 import numpy as np
 
@@ -235,7 +232,18 @@ def render(settings: RenderConfig) -> str:
     return settings.out
 
 
+def choose_gl_backend() -> None:
+    """With no display and no MUJOCO_GL, use OSMesa where it is installed. MuJoCo picks its GL backend
+    when it is imported, so this runs first, in the command line only."""
+    import ctypes.util
+
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("OSMesa"):
+        os.environ["MUJOCO_GL"] = "osmesa"
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
 def main(argv: list[str]) -> int:
+    choose_gl_backend()
     if any(arg in ("help", "--help", "-h") for arg in argv):
         print(__doc__)
         print("Keys:\n" + "\n".join(C.fields_help(FIELDS)))

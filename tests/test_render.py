@@ -31,11 +31,13 @@ def test_render_final_and_the_html_viewer(pendulum_run, tmp_path):
 
 
 def test_frames_show_a_moving_body_or_name_the_missing_opengl(pendulum_run, tmp_path):
+    """Through the command line, which picks OSMesa where it is installed: MuJoCo chooses its GL
+    backend when imported, so a fresh process is the honest test."""
     out = tmp_path / "strip.png"
-    try:
-        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(out), frames=3, width=96, height=72))
-    except render.RenderError as err:
-        assert "MUJOCO_GL=osmesa" in str(err) and "libosmesa6" in str(err)
+    done = subprocess.run([sys.executable, "-m", "td3fg_jax.render", f"run_dir={pendulum_run}", f"out={out}",
+                           "frames=3", "width=96", "height=72"], capture_output=True, text=True, env=ENV, timeout=300)
+    if done.returncode != 0:
+        assert "MUJOCO_GL=osmesa" in done.stderr and "libosmesa6" in done.stderr, done.stderr[-2000:]
         return
     from PIL import Image
 
