@@ -39,6 +39,9 @@ class TrainState:
     temperature_opt: Any = None
     reset_pool: Any = None  # envs.ResetPool with config.reset_pool > 0: the auto-resets' initial states
 
+# fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
+SAC_EXPLORATION_STREAM = 7
+
 # Metrics only the (delayed) actor step produces: averaged over actor steps, not critic steps.
 ACTOR_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep", "entropy", "temperature", "temperature_loss")
 
@@ -110,7 +113,7 @@ def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_no
     hp = state.hparams
     if config.learner == "sac":
         mean, log_std = nets.gaussian(state.actor, obs)
-        return networks.tanh_gaussian_sample(mean, log_std, jax.random.fold_in(key, 7))[0]
+        return networks.tanh_gaussian_sample(mean, log_std, jax.random.fold_in(key, SAC_EXPLORATION_STREAM))[0]
     exploration = weights.alpha * ou_noise
     if config.generator_noise:
         exploration = exploration + weights.beta * nets.generator(state.generator, obs)

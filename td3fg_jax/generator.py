@@ -17,6 +17,11 @@ from td3fg_jax import bc, checkpoint, demos as demo_io
 from td3fg_jax.config import Config, Hparams, shipped_demos_path
 from td3fg_jax.rows import Rows, row_sharding, seed_group_size
 
+# The replay region's trajectory choice draws from its own numpy stream, apart from the generator's
+# (which uses the seed itself), so the two selections are independent.
+DEMO_REGION_SEED_OFFSET = 1_000_003
+
+
 def find_demos(config: Config) -> str:
     if config.demos:
         return config.demos
@@ -50,7 +55,7 @@ def demo_regions(config: Config, demos: demo_io.Demos, seeds):
     """Each seed's permanent replay region: transitions of the chosen trajectories, up to capacity."""
     regions, counts = [], []
     for seed in seeds:
-        rng = np.random.default_rng(seed + 1_000_003)
+        rng = np.random.default_rng(seed + DEMO_REGION_SEED_OFFSET)
         episodes = demo_io.choose_episodes(demos, config.replay_demo_trajectories, config.replay_demo_select, rng)
         index = demos.episode_indices(episodes)
         if len(index) > config.replay_demo_transitions:

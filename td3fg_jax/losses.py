@@ -9,6 +9,10 @@ import jax.numpy as jnp
 
 from td3fg_jax import networks
 
+# fold_in streams of the target computation's key: the random critic subset, and soft IBRL's draw.
+TARGET_SUBSET_STREAM = 2
+IBRL_TARGET_STREAM = 1
+
 
 def subset_params(ensemble_params, key, subset: int):
     """The parameters of `subset` distinct ensemble members drawn at random (REDQ/RLPD), once per
@@ -40,11 +44,11 @@ def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_
                          -hp.target_noise_clip, hp.target_noise_clip)
     next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
     next_q = target_q(target_critic_fn or critic_fn, critic_target_params, batch.next_obs, next_action,
-                      jax.random.fold_in(key, 2), target_subset)
+                      jax.random.fold_in(key, TARGET_SUBSET_STREAM), target_subset)
     if ibrl != "none":
         imitation_q = jnp.min(critic_fn(critic_target_params, batch.next_obs,
                                         generator_fn(generator_params, batch.next_obs)), axis=0)
-        use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, 1), ibrl, hp.ibrl_beta)
+        use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, IBRL_TARGET_STREAM), ibrl, hp.ibrl_beta)
         next_q = jnp.where(use_imitation, imitation_q, next_q)
     # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
     return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q

@@ -33,6 +33,8 @@ def enable_compilation_cache(path: str | None = None) -> None:
 # RNG streams of the evaluation episodes: chunk k's evaluation uses fold_in(fold_in(seed key,
 # EVAL_STREAM), k); the step-0 evaluation (initial actor and generator) uses INITIAL_EVAL_INDEX.
 EVAL_STREAM = 0xE7A1
+# fold_in stream of the reset pool's initial states, apart from the envs' own resets.
+RESET_POOL_STREAM = 1
 INITIAL_EVAL_INDEX = 0x7FFFFFFF
 
 
@@ -169,7 +171,7 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
         init_key, env_key = jax.random.split(key)
         reset_keys = jax.random.split(env_key, config.num_envs)
         if config.reset_pool:  # its own key stream, so the envs start as they would without a pool
-            reset_keys = jnp.concatenate([reset_keys, jax.random.split(jax.random.fold_in(env_key, 1),
+            reset_keys = jnp.concatenate([reset_keys, jax.random.split(jax.random.fold_in(env_key, RESET_POOL_STREAM),
                                                                        config.reset_pool)])
         # one vmapped reset for the envs and the pool: two would compile the env's reset twice
         states = jax.vmap(lambda k: envs.reset(env, k))(reset_keys)
