@@ -49,14 +49,16 @@ def test_frames_show_a_moving_body_or_name_the_missing_opengl(pendulum_run, tmp_
 
 
 def test_what_cannot_be_rendered_is_one_clear_line(pendulum_run, tmp_path):
-    def cli(*args):
-        done = subprocess.run([sys.executable, "-m", "td3fg_jax.render", *args], capture_output=True, text=True,
-                              env=ENV, timeout=300)
-        assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
-        return done.stderr
-
-    assert "give a file ending in .html" in cli(f"run_dir={pendulum_run}", "out=x.avi")
-    assert "has no generator" in cli(f"run_dir={pendulum_run}", "policy=generator", f"out={tmp_path / 'g.html'}")
-    assert "either run_dir= (a policy) or demos=" in cli(f"out={tmp_path / 'n.html'}")
+    for settings, message in ((dict(run_dir=str(pendulum_run), out="x.avi"), "give a file ending in .html"),
+                              (dict(out=str(tmp_path / "n.html")), "either run_dir= .a policy. or demos="),
+                              (dict(run_dir=str(pendulum_run), policy="generator", out=str(tmp_path / "g.html")),
+                               "has no generator")):
+        with pytest.raises(render.RenderError, match=message):
+            render.render(render.RenderConfig(**settings))
+    done = subprocess.run([sys.executable, "-m", "td3fg_jax.render", f"run_dir={pendulum_run}", "out=x.avi"],
+                          capture_output=True, text=True, env=ENV, timeout=300)
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and "Traceback" not in done.stderr and len(lines) == 1
+    assert lines[0].startswith("error: out='x.avi'")
     shown = subprocess.run([sys.executable, "-m", "td3fg_jax.render", "help"], capture_output=True, text=True, env=ENV)
     assert shown.returncode == 0 and "policy=generator" in shown.stdout
