@@ -152,3 +152,12 @@ def test_report_over_plain_runs_gives_methods_by_envs_table(tmp_path):
     report.write_report(str(tmp_path), reps=300, out=str(elsewhere / "lr_study.md"))
     assert (elsewhere / "lr_study_pointmass.png").exists()
     assert "[lr_study_pointmass.png](lr_study_pointmass.png)" in open(elsewhere / "lr_study.md").read()
+
+
+def test_a_sweep_writes_tensorboard_events_per_combination(tmp_path):
+    pytest.importorskip("tensorboardX")
+    sweep.run([*BASE, "seeds=2", "T1=300,900", "tensorboard=true", f"sweep_dir={tmp_path}"])
+    for name in ("T1=300.0", "T1=900.0"):
+        for seed in (0, 1):
+            events = list((tmp_path / name / "tensorboard" / f"seed_{seed}").glob("events.out.tfevents.*"))
+            assert len(events) == 1 and events[0].stat().st_size > 100
