@@ -276,6 +276,11 @@ def fields_help(fields: dict) -> list[str]:
     return lines
 
 
+# The envs whose demo datasets ship in td3fg_jax/data (a test checks this against the files), so
+# that resolving method=auto reads no disk.
+SHIPPED_DEMO_ENVS = ("ant", "halfcheetah", "walker2d")
+
+
 def shipped_demos_path(env: str) -> str:
     return os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", f"{env}.npz")
 
@@ -290,7 +295,7 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
     method = config_kwargs.get("method", Config.method)
     if method == "auto":
         env = config_kwargs.get("env", Config.env)
-        method = "td3fg" if config_kwargs.get("demos") or os.path.isfile(shipped_demos_path(env)) else "td3"
+        method = "td3fg" if config_kwargs.get("demos") or env in SHIPPED_DEMO_ENVS else "td3"
         config_kwargs["method"] = method
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")

@@ -28,3 +28,14 @@ def test_shipped_dataset_matches_its_documentation(path):
     documented = [float(x) for x in re.findall(r"-?\d+\.\d", cells[3])]
     r = data.episode_returns
     np.testing.assert_allclose(documented, [r.min(), r.mean(), r.max()], atol=0.051)
+
+
+def test_the_list_of_shipped_demo_envs_matches_the_files():
+    import glob
+    import os
+
+    from td3fg_jax import config as C
+
+    folder = os.path.dirname(C.shipped_demos_path("ant"))
+    assert sorted(os.path.basename(p)[:-4] for p in glob.glob(os.path.join(folder, "*.npz"))) == \
+        sorted(C.SHIPPED_DEMO_ENVS)
