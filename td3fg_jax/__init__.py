@@ -17,9 +17,9 @@ def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
     """(jitted obs -> action, env) of a run's latest actor, or of its frozen generator
     (`policy="generator"`), for seed `seed` (-1: the run's first). Works on run folders and on a
     sweep's combination folders."""
-    from td3fg_jax import render
+    from td3fg_jax import policy as policies
 
-    env, act, _ = render.policy_of_run(run_dir, seed, policy)
+    env, act, _ = policies.policy_of_run(run_dir, seed, policy)
     return act, env
 
 

@@ -11,8 +11,10 @@ the JSON record and checked on restore: a damaged checkpoint is refused by name,
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import signal
 
 import jax
 import numpy as np
@@ -182,3 +184,23 @@ def restore_leaf(directory: str, step: int, path_prefix: str):
     with _manager(directory) as manager:
         restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
     return {path: restored[key] for key, path in wanted.items() if key in restored}
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """Hold Ctrl-C and SIGTERM until the block ends (a checkpoint write), then raise KeyboardInterrupt."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = {sig: signal.signal(sig, lambda number, frame: pending.append(number))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if pending:
+        raise KeyboardInterrupt

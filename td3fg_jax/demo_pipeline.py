@@ -28,7 +28,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import envs, networks, ppo_expert, program_cache, train
+from td3fg_jax import envs, networks, policy, ppo_expert, program_cache, train
 from td3fg_jax.config import ConfigError, setting as _field
 
 
@@ -127,7 +127,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
             cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
             started = time.time()
             train.train(cfg, hp)
-            params, _ = train.load_actor(run_dir, 0)
+            params, _ = policy.load_actor(run_dir, 0)
             save_actor(path, params)
             log(f"[expert] snapshot at {steps:,} env steps ({time.time() - started:.0f}s)")
         snapshots.append((steps, path))
@@ -210,7 +210,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             hidden, learner = config.expert_hidden, config.expert_learner
         else:
 
-            params, _ = train.load_actor(config.source, 0)
+            params, _ = policy.load_actor(config.source, 0)
             snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]
             save_actor(snapshots[0][1], params)
             with open(os.path.join(config.source, "config.json")) as f:

@@ -108,3 +108,8 @@ def load_generator(run_dir: str, like):
             return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
         except Exception as err:
             raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
+
+
+def generator_like(config: Config, env, rows: Rows):
+    return jax.eval_shape(jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size,
+                                                     env.action_size).params), rows.keys())

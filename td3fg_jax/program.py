@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import agent, buffer, envs, noise, schedules
-from td3fg_jax.config import Config
+from td3fg_jax.config import Config, ConfigError, Hparams
+from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
 # Incremented each time a function body is traced; the tests use it to catch re-compilation.
@@ -188,3 +189,40 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
     build = jax.vmap(one_seed)
     inputs = (keys, rows.stacked_hparams(), generator_params, regions, region_counts)
     return jax.eval_shape(build, *inputs) if abstract else jax.jit(build)(*inputs)
+
+
+def state_memory_bytes(config: Config, rows: int, env) -> int:
+    """Bytes of the vmapped TrainState for `rows` rows, from shapes alone (one row's shapes times
+    the rows, so even an absurd count is cheap to refuse); doubled for the chunk's in/out copies."""
+    one = Rows((config.seed,), (Hparams(),))
+    keys = one.keys()
+    generator = generator_like(config, env, one) if config.uses_generator else None
+    regions = counts = None
+    if config.demos_in_replay:
+        regions = jax.eval_shape(lambda: jax.tree.map(
+            lambda x: jnp.zeros((1, *x.shape), x.dtype),
+            buffer.empty_transitions(config.replay_demo_transitions, env.observation_size, env.action_size)))
+        counts = np.zeros(1, np.int32)
+    shapes = initial_states(config, one, env, keys, generator, regions, counts, abstract=True)
+    per_row = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes))
+    return 2 * per_row * rows
+
+
+def available_memory_bytes() -> int:
+    device = jax.local_devices()[0]
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * jax.local_device_count()
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def check_memory(config: Config, rows: int, env, limit_gb: float = 0.0, what: str = "this run") -> int:
+    """Refuse, before anything is allocated, a state that would not fit 90% of the free memory."""
+    estimate = state_memory_bytes(config, rows, env)
+    limit = limit_gb * 1e9 or available_memory_bytes()
+    if estimate > 0.9 * limit:
+        raise ConfigError(
+            f"{what} ({rows} rows) needs about {estimate / 1e9:.2f} GB for its train state (replay buffers: "
+            f"buffer_size={config.buffer_size} per row), more than 90% of the {limit / 1e9:.2f} GB available. Use "
+            f"fewer seeds or values per program, a smaller buffer_size, or more devices.")
+    return estimate

@@ -17,13 +17,13 @@ integrated from its velocity; other envs cannot render demos.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 
 import numpy as np
 
 from td3fg_jax import config as C
+from td3fg_jax.policy import PolicyError, policy_of_run
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
 EXCLUDED_ROOT = {"ant": 2, "halfcheetah": 1, "walker2d": 1, "hopper": 1, "humanoid": 2, "humanoidstandup": 2,
@@ -76,37 +76,6 @@ def rollout(env, policy, key, episode_length: int, episodes: int):
         count = int(np.sum(alive)) + 1 if not alive.all() else len(alive)  # the terminating step is shown
         frames += [jax.tree.map(lambda x: x[i], states) for i in range(min(count, len(alive)))]
     return frames
-
-
-def policy_of_run(run_dir: str, seed: int, which: str):
-    """(env, jitted obs -> action, config) for a run's actor or generator."""
-    import jax
-
-    from td3fg_jax import envs, networks, train
-
-    with open(os.path.join(run_dir, "config.json")) as f:
-        config, _ = C.from_json(json.load(f))
-    index = 0 if seed < 0 else seed - config.seed
-    if not 0 <= index < config.seeds:
-        raise RenderError(f"seed={seed}: the run has seeds {config.seed}..{config.seed + config.seeds - 1}")
-    env = envs.make(config.env, config.backend)
-    if which == "generator":
-        if not config.uses_generator:
-            raise RenderError(f"method={config.method} has no generator; use policy=actor")
-        from td3fg_jax import rundir
-
-        home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
-        rows = len(json.load(open(os.path.join(home, "generator.json")))["bc_mse_per_seed"]) if first_row or \
-            home != run_dir else config.seeds
-        like = train.generator_like(config, env, train.Rows(tuple(range(rows)), (C.Hparams(),) * rows))
-        params = train.load_generator(home, like)
-        if params is None:
-            raise RenderError(f"{run_dir} holds no saved generator")
-        params = jax.tree.map(lambda x: x[first_row + index], params)
-        apply = networks.actor_apply(config.generator_hidden, env.action_size)
-    else:
-        params, apply = train.load_actor(run_dir, index)
-    return env, jax.jit(lambda obs: apply(params, obs)), config
 
 
 def states_from_demos(path: str, env_name: str, episode: int):
@@ -217,7 +186,10 @@ def render(settings: RenderConfig) -> str:
     if settings.demos:
         env, states = states_from_demos(settings.demos, settings.env, settings.episode)
     else:
-        env, policy, config = policy_of_run(settings.run_dir, settings.seed, settings.policy)
+        try:
+            env, policy, config = policy_of_run(settings.run_dir, settings.seed, settings.policy)
+        except PolicyError as err:
+            raise RenderError(str(err)) from None
         if not hasattr(env, "_env"):
             raise RenderError(f"env={config.env} has no body to draw")
         states = rollout(env, policy, jax.random.PRNGKey(max(settings.seed, 0)), config.episode_length,

@@ -21,7 +21,8 @@ import warnings
 import jax
 import numpy as np
 
-from td3fg_jax.config import Config, ConfigError, Hparams, to_json
+from td3fg_jax import checkpoint
+from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
 
 METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
                   "train_episodes",
@@ -308,6 +309,41 @@ class TensorBoardLog:
 
 
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
+
+
+def check_run_dir(config: Config, hparams: Hparams) -> str:
+    """The folder's state ('new', 'resumable', 'no_checkpoint'), or RunFolderError when this
+    command may not use it. Writes nothing."""
+    run_dir = config.run_dir
+    state = folder_state(run_dir)
+    if state == "new" and config.resume:
+        raise ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
+    if state == "resumable" and not config.resume:
+        raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
+                             f"or choose another run_dir.")
+    if state == "no_checkpoint" and not config.resume:
+        stored_config, stored_hparams = from_json(read_stored(run_dir))
+        same = lambda c: dataclasses.replace(c, run_dir="", resume=False, quiet=False)
+        if same(stored_config) != same(config) or stored_hparams != hparams:
+            raise RunFolderError(f"run folder {run_dir} holds a run that stopped before its first checkpoint, with "
+                                 "other settings. Pass resume=true to restart it with its own settings, or choose "
+                                 "another run_dir.")
+    if state == "resumable":
+        done = checkpoint.latest_step(os.path.join(run_dir, CHECKPOINTS))
+        if done is not None and config.total_steps < done:
+            raise RunFolderError(f"total_steps={config.total_steps:,} is below the {done:,} env steps this run has "
+                                 f"already done; give total_steps={done:,} or more")
+    return state
+
+
+def last_checkpoint_text(ckpt_dir: str) -> str:
+    try:
+        step = checkpoint.latest_step(ckpt_dir)
+    except Exception:  # an unreadable folder: say so rather than fail while reporting another failure
+        step = None
+    if step is None:
+        return "The last checkpoint: none written yet (a resume restarts from step 0)."
+    return f"The last checkpoint is env step {step:,} in {ckpt_dir}."
 
 
 def describe_os_error(err: OSError, last_checkpoint: str) -> str:

@@ -7,11 +7,8 @@ checkpoints, as brax's SAC does around its scanned inner loop. Calling this modu
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import json
 import os
-import signal
 import sys
 import time
 import types
@@ -20,14 +17,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, bc, buffer, checkpoint, demos as demo_io, envs, program_cache, rundir, schedules
-from td3fg_jax.config import Config, ConfigError, Hparams, from_json, parse_overrides, resolve, to_json
-from td3fg_jax.generator import (demo_regions, find_demos, generator_datasets, load_generator,  # noqa: F401
-                                 pretrain_generators, save_generator)
-from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, TRACE_COUNTS, chunk_compiler_options,  # noqa: F401
-                               enable_compilation_cache, initial_states, make_chunk, make_evaluate)
+from td3fg_jax import agent, checkpoint, demos as demo_io, envs, program_cache, rundir, schedules
+from td3fg_jax.config import Config, ConfigError, Hparams, parse_overrides, resolve, to_json
+from td3fg_jax.checkpoint import deferred_interrupts
+from td3fg_jax.generator import (demo_regions, find_demos, generator_datasets, generator_like,  # noqa: F401
+                                 load_generator, pretrain_generators, save_generator)
+from td3fg_jax.policy import load_actor  # noqa: F401
+from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, TRACE_COUNTS, available_memory_bytes,  # noqa: F401
+                               check_memory, chunk_compiler_options, enable_compilation_cache, initial_states,
+                               make_chunk, make_evaluate, state_memory_bytes)
 from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size  # noqa: F401
-from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, RunFolderError, open_log, write_generator_returns
+from td3fg_jax.rundir import (METRIC_COLUMNS, OutputFolder, RunFolderError, check_run_dir,  # noqa: F401
+                              last_checkpoint_text, open_log, write_generator_returns)
 
 
 class TrainingDiverged(RuntimeError):
@@ -298,83 +299,6 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
     return trainer, history
 
 
-def check_run_dir(config: Config, hparams: Hparams) -> str:
-    """The folder's state ('new', 'resumable', 'no_checkpoint'), or RunFolderError when this
-    command may not use it. Writes nothing."""
-    run_dir = config.run_dir
-    state = rundir.folder_state(run_dir)
-    if state == "new" and config.resume:
-        raise ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
-    if state == "resumable" and not config.resume:
-        raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
-                             f"or choose another run_dir.")
-    if state == "no_checkpoint" and not config.resume:
-        stored_config, stored_hparams = from_json(rundir.read_stored(run_dir))
-        same = lambda c: dataclasses.replace(c, run_dir="", resume=False, quiet=False)
-        if same(stored_config) != same(config) or stored_hparams != hparams:
-            raise RunFolderError(f"run folder {run_dir} holds a run that stopped before its first checkpoint, with "
-                                 "other settings. Pass resume=true to restart it with its own settings, or choose "
-                                 "another run_dir.")
-    if state == "resumable":
-        done = checkpoint.latest_step(os.path.join(run_dir, rundir.CHECKPOINTS))
-        if done is not None and config.total_steps < done:
-            raise RunFolderError(f"total_steps={config.total_steps:,} is below the {done:,} env steps this run has "
-                                 f"already done; give total_steps={done:,} or more")
-    return state
-
-
-def last_checkpoint_text(ckpt_dir: str) -> str:
-    try:
-        step = checkpoint.latest_step(ckpt_dir)
-    except Exception:  # an unreadable folder: say so rather than fail while reporting another failure
-        step = None
-    if step is None:
-        return "The last checkpoint: none written yet (a resume restarts from step 0)."
-    return f"The last checkpoint is env step {step:,} in {ckpt_dir}."
-
-
-def state_memory_bytes(config: Config, rows: int, env) -> int:
-    """Bytes of the vmapped TrainState for `rows` rows, from shapes alone (one row's shapes times
-    the rows, so even an absurd count is cheap to refuse); doubled for the chunk's in/out copies."""
-    one = Rows((config.seed,), (Hparams(),))
-    keys = one.keys()
-    generator = generator_like(config, env, one) if config.uses_generator else None
-    regions = counts = None
-    if config.demos_in_replay:
-        regions = jax.eval_shape(lambda: jax.tree.map(
-            lambda x: jnp.zeros((1, *x.shape), x.dtype),
-            buffer.empty_transitions(config.replay_demo_transitions, env.observation_size, env.action_size)))
-        counts = np.zeros(1, np.int32)
-    shapes = initial_states(config, one, env, keys, generator, regions, counts, abstract=True)
-    per_row = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(shapes))
-    return 2 * per_row * rows
-
-
-def available_memory_bytes() -> int:
-    device = jax.local_devices()[0]
-    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
-    if stats and "bytes_limit" in stats:
-        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0)) * jax.local_device_count()
-    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-
-
-def check_memory(config: Config, rows: int, env, limit_gb: float = 0.0, what: str = "this run") -> int:
-    """Refuse, before anything is allocated, a state that would not fit 90% of the free memory."""
-    estimate = state_memory_bytes(config, rows, env)
-    limit = limit_gb * 1e9 or available_memory_bytes()
-    if estimate > 0.9 * limit:
-        raise ConfigError(
-            f"{what} ({rows} rows) needs about {estimate / 1e9:.2f} GB for its train state (replay buffers: "
-            f"buffer_size={config.buffer_size} per row), more than 90% of the {limit / 1e9:.2f} GB available. Use "
-            f"fewer seeds or values per program, a smaller buffer_size, or more devices.")
-    return estimate
-
-
-def generator_like(config: Config, env, rows: Rows):
-    return jax.eval_shape(jax.vmap(lambda k: bc.init(k, config.generator_hidden, env.observation_size,
-                                                     env.action_size).params), rows.keys())
-
-
 def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log):
     """Restore the newest intact checkpoint into the trainer; returns (history up to it, next chunk
     index). A damaged checkpoint is reported and the one before it is tried; traced
@@ -394,48 +318,6 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     trainer.state = restored
     log(f"[run] restored checkpoint at env step {step:,}")
     return rundir.read_history(folders, len(trainer.rows), step, trainer.config.eval_every), step // trainer.config.eval_every
-
-
-@contextlib.contextmanager
-def deferred_interrupts():
-    """Hold Ctrl-C and SIGTERM until the block ends (a checkpoint write), then raise KeyboardInterrupt."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending = []
-    previous = {sig: signal.signal(sig, lambda number, frame: pending.append(number))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    if pending:
-        raise KeyboardInterrupt
-
-
-def load_actor(run_dir: str, seed_index: int = 0):
-    """The actor params of one seed from a run's latest checkpoint, and its apply function."""
-    from td3fg_jax import networks
-
-    with open(os.path.join(run_dir, "config.json")) as f:
-        config, _ = from_json(json.load(f))
-    home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
-    seed_index += first_row
-    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
-    step = checkpoint.latest_step(ckpt_dir)
-    if step is None:
-        raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
-    env = envs.make(config.env, config.backend)
-    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
-                               config.learner)
-    stored = checkpoint.restore_leaf(ckpt_dir, step, ".actor[")
-    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-    leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
-    return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
-                                                                                      env.action_size, config.learner)
 
 
 def run_training(**settings):

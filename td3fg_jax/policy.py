@@ -1,0 +1,64 @@
+"""A trained policy back from disk: one seed's actor (from the run's latest checkpoint) or its
+frozen generator, as a jitted obs -> action function, for a plain run folder or a sweep's
+combination folder (whose checkpoints live with its group)."""
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+
+from td3fg_jax import checkpoint, config as C, envs, networks, rundir
+from td3fg_jax.generator import generator_like, load_generator
+from td3fg_jax.rows import Rows
+
+
+class PolicyError(RuntimeError):
+    """A policy that this run folder does not hold (a seed it did not run, a generator it has not)."""
+
+
+def load_actor(run_dir: str, seed_index: int = 0):
+    """The actor params of one seed (an index into the run's seeds) from a run's latest checkpoint,
+    and its apply function."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        config, _ = C.from_json(json.load(f))
+    home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+    seed_index += first_row
+    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
+    step = checkpoint.latest_step(ckpt_dir)
+    if step is None:
+        raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
+    env = envs.make(config.env, config.backend)
+    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
+                               config.learner)
+    stored = checkpoint.restore_leaf(ckpt_dir, step, ".actor[")
+    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+    leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
+    return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
+                                                                                      env.action_size, config.learner)
+
+
+def policy_of_run(run_dir: str, seed: int, which: str):
+    """(env, jitted obs -> action, config) for a run's actor or generator."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        config, _ = C.from_json(json.load(f))
+    index = 0 if seed < 0 else seed - config.seed
+    if not 0 <= index < config.seeds:
+        raise PolicyError(f"seed={seed}: the run has seeds {config.seed}..{config.seed + config.seeds - 1}")
+    env = envs.make(config.env, config.backend)
+    if which == "generator":
+        if not config.uses_generator:
+            raise PolicyError(f"method={config.method} has no generator; use policy=actor")
+        home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+        rows = len(json.load(open(os.path.join(home, "generator.json")))["bc_mse_per_seed"]) if first_row or \
+            home != run_dir else config.seeds
+        like = generator_like(config, env, Rows(tuple(range(rows)), (C.Hparams(),) * rows))
+        params = load_generator(home, like)
+        if params is None:
+            raise PolicyError(f"{run_dir} holds no saved generator")
+        params = jax.tree.map(lambda x: x[first_row + index], params)
+        apply = networks.actor_apply(config.generator_hidden, env.action_size)
+    else:
+        params, apply = load_actor(run_dir, index)
+    return env, jax.jit(lambda obs: apply(params, obs)), config
