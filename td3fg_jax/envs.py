@@ -22,7 +22,19 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
 
 
-class BraxEnv:
+class _BraxLikeEnv:
+    """reset/step over a wrapped env whose states carry obs, reward and done (Brax's and Playground's)."""
+
+    def reset(self, key):
+        state = _strong(self._env.reset(key))
+        return state, state.obs
+
+    def step(self, physics, action):
+        state = _strong(self._env.step(physics, action))
+        return state, state.obs, state.reward, state.done
+
+
+class BraxEnv(_BraxLikeEnv):
     """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
 
     def __init__(self, name: str, backend: str):
@@ -50,13 +62,6 @@ class BraxEnv:
         self.observation_size = int(abstract_reset.obs.shape[-1])
         self.action_size = int(self._env.action_size)
 
-    def reset(self, key):
-        state = _strong(self._env.reset(key))
-        return state, state.obs
-
-    def step(self, physics, action):
-        state = _strong(self._env.step(physics, action))
-        return state, state.obs, state.reward, state.done
 
 
 class PointMass:
@@ -82,7 +87,7 @@ class PointMass:
         return physics, physics, reward, terminated
 
 
-class PlaygroundEnv:
+class PlaygroundEnv(_BraxLikeEnv):
     """Adapter over a MuJoCo Playground task (`mujoco_playground.registry`), e.g. its DM Control
     suite's CheetahRun. Playground states and steps look like Brax's; its own episode handling
     is not used (ours adds the time limit and auto-reset), and only array observations fit."""
@@ -110,13 +115,6 @@ class PlaygroundEnv:
                               "this trainer")
         self.observation_size, self.action_size = int(size), int(self._env.action_size)
 
-    def reset(self, key):
-        state = _strong(self._env.reset(key))
-        return state, state.obs
-
-    def step(self, physics, action):
-        state = _strong(self._env.step(physics, action))
-        return state, state.obs, state.reward, state.done
 
 
 def make(name: str, backend: str = "mjx"):

@@ -51,8 +51,10 @@ def policy_of_run(run_dir: str, seed: int, which: str):
         if not config.uses_generator:
             raise PolicyError(f"method={config.method} has no generator; use policy=actor")
         home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
-        rows = len(json.load(open(os.path.join(home, "generator.json")))["bc_mse_per_seed"]) if first_row or \
-            home != run_dir else config.seeds
+        rows = config.seeds
+        if home != run_dir:  # a sweep's group holds the generators of all its combinations' rows
+            with open(os.path.join(home, "generator.json")) as f:
+                rows = len(json.load(f)["bc_mse_per_seed"])
         like = generator_like(config, env, Rows(tuple(range(rows)), (C.Hparams(),) * rows))
         params = load_generator(home, like)
         if params is None:
