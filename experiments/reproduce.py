@@ -98,7 +98,11 @@ def cells() -> list[dict]:
     found = []
 
     def add(stage, env, name, method, extra=()):
-        args = [f"env={env}", f"method={method}", *SHARED, *schedule(env), *extra]
+        # a cell's own settings replace the shared ones: the command line refuses a repeated key
+        merged = {}
+        for setting in [f"env={env}", f"method={method}", *SHARED, *schedule(env), *extra]:
+            merged[setting.split("=", 1)[0]] = setting
+        args = list(merged.values())
         found.append({"stage": stage, "env": env, "name": name, "method": method, "args": args,
                       "dir": os.path.join(RUNS, env, name)})
 
