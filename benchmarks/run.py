@@ -11,7 +11,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import platform
 import sys
 import time
 
@@ -21,10 +20,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import agent, buffer, config as C, envs, networks, train  # noqa: E402
+from td3fg_jax import agent, buffer, config as C, demos as demo_io, envs, networks, program, train  # noqa: E402
+from td3fg_jax.make_demos import rollouts  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import compile_time  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 
 def timed(fn, repeats: int):
@@ -39,15 +40,7 @@ def timed(fn, repeats: int):
 
 
 def machine() -> dict:
-    model = platform.processor()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": model, "cores": os.cpu_count(), "jax": jax.__version__, "device": str(jax.devices()[0]),
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "jax": jax.__version__, "device": str(jax.devices()[0]),
             "platform": jax.default_backend(), "date": time.strftime("%Y-%m-%d")}
 
 
@@ -56,7 +49,7 @@ def script_options(argv, results_file: str):
     (out=..., else `results_file` beside this script). Also turns on the compilation cache."""
     options = dict(a.split("=", 1) for a in argv)
     out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), results_file))
-    train.enable_compilation_cache()
+    program.enable_compilation_cache()
     return options.get("quick", "false") == "true", out
 
 
@@ -383,10 +376,8 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
 
 
 def synthetic_demos(env_name: str):
-    from td3fg_jax import demos as demo_io
-
     env = envs.make(env_name, "mjx")
-    arrays = demo_io.rollout(env, demo_io.random_policy(env.action_size), jax.random.PRNGKey(0), 4, 200)
+    arrays = rollouts.rollout(env, rollouts.random_policy(env.action_size), jax.random.PRNGKey(0), 4, 200)
     # the env's own time limit does not apply here: cut every episode at 200 steps
     return demo_io.from_episodes(*arrays, metadata={"source": "random, for benchmarking"})
 

@@ -19,7 +19,7 @@ if __name__ == "__main__":
     env, seeds = options.get("env", "ant"), int(options.get("seeds", 8))
     steps, repeats = int(options.get("steps", 100)), int(options.get("repeats", 3))
     hidden = tuple(int(h) for h in options.get("hidden", "256,512,256").split(","))
-    bench.train.enable_compilation_cache()
+    bench.program.enable_compilation_cache()
     results = bench.seed_scaling(env, [(1, 0), (seeds, 0), (seeds, 1)], steps, repeats, hidden)
     info = bench.machine()
     print(f"# {env}, {steps} env steps per seed per chunk, {repeats} rounds; {info['cpu']}, {info['cores']} cores, "

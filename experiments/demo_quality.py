@@ -23,13 +23,15 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import config as C, demo_pipeline, demos as demo_io, envs, networks, train  # noqa: E402
+from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, generator, networks  # noqa: E402
+from td3fg_jax.make_demos import pipeline as demo_pipeline, rollouts  # noqa: E402
+from td3fg_jax.rows import Rows  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
 def returns_of(env, policy, params, episodes: int, episode_length: int, seed: int = 123) -> np.ndarray:
-    o, a, r, no, term, timeouts, lengths = demo_io.rollout(env, policy, jax.random.PRNGKey(seed), episodes,
+    o, a, r, no, term, timeouts, lengths = rollouts.rollout(env, policy, jax.random.PRNGKey(seed), episodes,
                                                            episode_length, params=params)
     return np.array([r[e, :lengths[e]].sum() for e in range(episodes)])
 
@@ -37,8 +39,8 @@ def returns_of(env, policy, params, episodes: int, episode_length: int, seed: in
 def generator_returns(env, data, env_name, bc_steps, episodes, selection, episode_length):
     config, hparams = C.resolve(C.parse_overrides([f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
                                                    "bc_chunk=1000", *selection], later_wins=True))
-    rows = train.Rows.for_run(config, hparams)
-    params, info = train.pretrain_generators(config, rows, env, data, rows.keys(), log=lambda m: None)
+    rows = Rows.for_run(config, hparams)
+    params, info = generator.pretrain_generators(config, rows, env, data, rows.keys(), log=lambda m: None)
     params = jax.tree.map(lambda x: x[0], params)
     actor_fn = networks.actor_apply(config.generator_hidden, env.action_size)
     policy = demo_pipeline.actor_policy(actor_fn)
@@ -80,7 +82,7 @@ def main(argv):
         env_name = data.metadata["env"]
         env = envs.make(env_name, data.metadata.get("backend", "mjx"))
         length = int(data.metadata.get("episode_length", 1000))
-        random_scores = returns_of(env, demo_io.random_policy(env.action_size), None, episodes, length)
+        random_scores = returns_of(env, rollouts.random_policy(env.action_size), None, episodes, length)
         snapshot_returns = data.metadata.get("snapshot_returns", {})
         best_step = max(snapshot_returns, key=lambda s: snapshot_returns[s]) if snapshot_returns else None
         expert_scores = np.array([np.nan])
@@ -90,7 +92,7 @@ def main(argv):
             hidden = tuple(data.metadata.get("expert_hidden", demo_pipeline.DemoConfig.expert_hidden))
             learner = data.metadata.get("expert_learner", "td3")
             actor_fn, like = demo_pipeline.snapshot_actor(env, learner, hidden, data.metadata.get("expert_args", ""))
-            params = demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(work, int(best_step)), like)
+            params = checkpoint.load_actor_file(demo_pipeline.snapshot_file(work, int(best_step)), like)
             policy = demo_pipeline.actor_policy(actor_fn)
             expert_scores = returns_of(env, policy, demo_pipeline.stack(params, episodes), episodes, length)
         all_scores, all_mse = generator_returns(env, data, env_name, bc_steps, episodes,

@@ -18,7 +18,8 @@ import jax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import demo_pipeline, envs, train  # noqa: E402
+from td3fg_jax import checkpoint, envs, program  # noqa: E402
+from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
 
 
 def main(argv: list[str]) -> None:
@@ -26,14 +27,14 @@ def main(argv: list[str]) -> None:
     episodes, learner = int(options.get("episodes", 20)), options.get("learner", "td3")
     hidden = tuple(int(h) for h in options.get("hidden", "256,256").split(","))
     env = envs.make(options.get("env", "ant"), "mjx")
-    train.enable_compilation_cache()
+    program.enable_compilation_cache()
     actor_fn, like = demo_pipeline.snapshot_actor(env, learner, hidden, options.get("expert_args", ""))
     found = glob.glob(os.path.join(work, "snapshots", "actor_*.npz"))
     by_steps = sorted((int(os.path.basename(p)[len("actor_"):-len(".npz")]), p) for p in found)
     for steps, path in by_steps:
         if steps < int(options.get("first", 0)):
             continue
-        params = demo_pipeline.load_actor_file(path, like)
+        params = checkpoint.load_actor_file(path, like)
         r = demo_pipeline.deterministic_returns(env, actor_fn, params, jax.random.PRNGKey(123), episodes, 1000)
         print(f"| {steps:,} | {r.mean():.1f} ± {r.std():.1f} | {r.min():.0f} | {r.max():.0f} |", flush=True)
 

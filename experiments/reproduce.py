@@ -22,15 +22,15 @@ exploration. `PAPER_SCALE` holds the paper's own settings (750k steps, 256-512-2
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import signal
 import subprocess
 import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from benchmarks import machine  # noqa: E402  (no jax import: the driver itself stays light)
 RUNS = os.path.join(ROOT, "runs", "reproduction")
 RESULTS = os.path.join(ROOT, "experiments", "results")
 OUT = os.path.join(RESULTS, "reproduction.md")
@@ -191,18 +191,6 @@ def wall_seconds(cell: dict) -> float:
     return sum(float(x) for x in open(path).read().split()) if os.path.exists(path) else 0.0
 
 
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"
-
-
 def kept_reading() -> str:
     if not os.path.exists(OUT):
         return "## Reading\n\n(Not written yet.)\n"
@@ -212,13 +200,11 @@ def kept_reading() -> str:
 
 def write_results() -> None:
     """reproduction.md and the curve PNGs, from every cell that has metrics."""
-    sys.path.insert(0, ROOT)
     import numpy as np
 
     from td3fg_jax import report
 
     all_cells = cells()
-    by_dir = {c["dir"]: c for c in all_cells}
     runs, rows = [], []
     for cell in all_cells:
         for folder in report.find_runs(cell["dir"]) if os.path.isdir(cell["dir"]) else []:
@@ -250,7 +236,7 @@ def write_results() -> None:
                      "generator": generator, "steps": min(c[0][-1] for c in curves), "seeds": len(curves),
                      "wall": wall_seconds(cell), "code": code_versions(cell)})
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
-             f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine()}. "
+             f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine.description()}. "
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "## Settings", "",
              f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`).",

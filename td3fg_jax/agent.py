@@ -42,9 +42,6 @@ class TrainState:
 # fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
 SAC_EXPLORATION_STREAM = 7
 
-# Metrics only the (delayed) actor step produces: averaged over actor steps, not critic steps.
-ACTOR_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep", "entropy", "temperature", "temperature_loss")
-
 
 @dataclasses.dataclass(frozen=True)
 class Networks:
@@ -150,10 +147,14 @@ def _apply_gradients(params, grads, opt_state, learning_rate, weight_decay):
     return optax.apply_updates(params, updates), opt_state
 
 
-def update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+def update(config: Config, nets: Networks, state: TrainState, key, update_index,
+           weights: schedules.Weights | None = None) -> tuple[TrainState, dict]:
+    """One gradient update. `weights` are the schedule weights at the state's clock: the chunk
+    computes them once per env step for all of that step's updates (default: computed here)."""
+    weights = weights if weights is not None else schedules.weights_at(state.env_steps, state.hparams)
     if config.learner == "sac":
-        return sac_update(config, nets, state, key, update_index)
-    return td3_update(config, nets, state, key, update_index)
+        return sac_update(config, nets, state, key, update_index, weights)
+    return td3_update(config, nets, state, key, update_index, weights)
 
 
 def run_if(predicate, step, state):
@@ -217,32 +218,29 @@ def _delayed(config: Config, update_index, step, state):
     return state, {**metrics, "actor_updated": do_step.astype(jnp.float32)}
 
 
-def td3_update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+def td3_update(config: Config, nets: Networks, state: TrainState, key, update_index,
+               weights: schedules.Weights) -> tuple[TrainState, dict]:
     """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0.
 
     `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
     so the delay stays a real branch under vmap, and skipped actor steps cost nothing.
     """
-    hp = state.hparams
+    hp, loss = state.hparams, losses.make_losses(config, nets)
     sample_key, smoothing_key = jax.random.split(key)
     # 1. Sample a minibatch (online ring, plus the demo region if there is one)
     batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
                           config.demo_sampling == "exact")
-    weights = schedules.weights_at(state.env_steps, hp)
     # 2. Clipped double-Q target with target policy smoothing
-    target = losses.td3_target(state.critic_target, state.actor_target, batch, smoothing_key, hp,
-                               nets.actor, nets.critic, config.ibrl, state.generator, nets.generator,
-                               config.critic_target_subset, nets.target_critic)
+    target = loss.td3_target(state.critic_target, state.actor_target, state.generator, batch, smoothing_key, hp)
     # 3. Critic step on both twins
-    critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch, nets.critic)
+    critic_grads, critic_metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
     critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)
     state = state.replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1)
 
     # 4. Delayed actor step (TD3 / TD3fG / Q-filter loss), then soft target updates
     def actor_step(state):
-        actor_grads, actor_metrics = jax.grad(losses.actor_loss, has_aux=True)(
-            state.actor, state.critic, state.generator, batch, weights, hp, config.bc_loss,
-            nets.actor, nets.critic, nets.generator)
+        actor_grads, actor_metrics = jax.grad(loss.actor, has_aux=True)(state.actor, state.critic, state.generator,
+                                                                        batch, weights, hp)
         actor, actor_opt = _apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr, hp.weight_decay)
         state = state.replace(actor=actor, actor_opt=actor_opt,
                               actor_target=soft_update(state.actor_target, actor, hp.tau),
@@ -253,22 +251,21 @@ def td3_update(config: Config, nets: Networks, state: TrainState, key, update_in
     return state, {**critic_metrics, **actor_metrics}
 
 
-def sac_update(config: Config, nets: Networks, state: TrainState, key, update_index) -> tuple[TrainState, dict]:
+def sac_update(config: Config, nets: Networks, state: TrainState, key, update_index,
+               weights: schedules.Weights) -> tuple[TrainState, dict]:
     """One SAC critic step (as RLPD: the target critic follows every critic step); every
     policy_delay-th call also one actor and one temperature step. RLPD's UTD 20 = 20 calls per env
     step with policy_delay 20: one actor step per env step, after the 20 critic steps."""
-    hp = state.hparams
+    hp, loss = state.hparams, losses.make_losses(config, nets)
     sample_key, target_key, actor_key = jax.random.split(key, 3)
     temperature = jnp.exp(state.log_temperature)
     # 1. Sample a minibatch (half from the demo region with demo_sampling=exact, demo_ratio=0.5)
     batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
                           config.demo_sampling == "exact")
     # 2. Soft target: min over a random subset of target critics, minus the entropy term
-    target = losses.sac_target(state.critic_target, state.actor, temperature, batch, target_key, hp, nets.gaussian,
-                               nets.target_critic, config.critic_target_subset, config.backup_entropy)
+    target = loss.sac_target(state.critic_target, state.actor, temperature, batch, target_key, hp)
     # 3. Critic step on every member, then the target critic's soft update
-    critic_grads, critic_metrics = jax.grad(losses.critic_loss, has_aux=True)(state.critic, target, batch,
-                                                                              nets.critic, "mean")
+    critic_grads, critic_metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
     critic, critic_opt = _apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr, hp.weight_decay)
     state = state.replace(critic=critic, critic_opt=critic_opt, critic_target=soft_update(state.critic_target, critic,
                                                                                            hp.tau),
@@ -276,10 +273,8 @@ def sac_update(config: Config, nets: Networks, state: TrainState, key, update_in
 
     # 4. Delayed actor step, then the temperature step on the actor's entropy estimate
     def actor_step(state):
-        weights = schedules.weights_at(state.env_steps, hp)
-        actor_grads, metrics = jax.grad(losses.sac_actor_loss, has_aux=True)(
-            state.actor, state.critic, state.generator, temperature, batch, actor_key, weights, hp, config.bc_loss,
-            nets.gaussian, nets.critic, nets.generator)
+        actor_grads, metrics = jax.grad(loss.sac_actor, has_aux=True)(
+            state.actor, state.critic, state.generator, temperature, batch, actor_key, weights, hp)
         actor, actor_opt = _apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr, hp.weight_decay)
         target_entropy = hp.target_entropy_per_dim * _action_size(state)
         temp_loss, temp_grad = jax.value_and_grad(losses.temperature_loss)(state.log_temperature, metrics["entropy"],

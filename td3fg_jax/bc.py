@@ -31,7 +31,7 @@ def init(key, hidden, obs_size, action_size) -> BCState:
 
 def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int, seed_group: int = 0):
     """jit(vmap over seeds(scan of `steps` minibatch updates)); seed_group = k > 0 vmaps k seeds at a
-    time, the groups one after another (as the training chunk, train.seed_group_size)."""
+    time, the groups one after another (as the training chunk, rows.seed_group_size)."""
     apply = networks.actor_apply(hidden, action_size)
 
     def one_seed(state: BCState, obs, actions, count, learning_rate, weight_decay):

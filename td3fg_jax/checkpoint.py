@@ -1,4 +1,6 @@
-"""Orbax save/restore of the whole TrainState plus a JSON record of config, clock and layout.
+"""Saving and loading what a run keeps: orbax checkpoints of the whole TrainState with a JSON
+record of config, clock and layout; the frozen generator beside them; one seed's actor back
+from a checkpoint; and an actor as a flat .npz (the demo pipeline's expert snapshots).
 
 Orbax writes each step into a temporary folder and renames it when complete, so a crash
 mid-save leaves the previous checkpoint intact. The state is stored as its flat list of array
@@ -13,10 +15,15 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import signal
+import threading
+import time
 
 import jax
+from jax.experimental import multihost_utils
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -50,8 +57,6 @@ def digest(leaf) -> str:
     """sha256 of a leaf's dtype, shape and bytes. Under jax.distributed a leaf that spans other
     processes is gathered first (a collective: every process digests the same leaves in order)."""
     if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
-        from jax.experimental import multihost_utils
-
         leaf = multihost_utils.process_allgather(leaf, tiled=True)
     array = np.ascontiguousarray(np.asarray(jax.device_get(leaf)))
     return hashlib.sha256(array.dtype.str.encode() + str(array.shape).encode() + array.tobytes()).hexdigest()
@@ -141,8 +146,6 @@ def all_steps(directory: str) -> list[int]:
 def set_aside(directory: str, steps: list[int]) -> list[str]:
     """Rename checkpoint folders out of orbax's sight (STEP.damaged-TIME), so that training past them
     writes new ones; nothing is deleted."""
-    import time
-
     moved = []
     for step in steps:
         target = os.path.join(directory, f"{step}.damaged-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -186,11 +189,68 @@ def restore_leaf(directory: str, step: int, path_prefix: str):
     return {path: restored[key] for key, path in wanted.items() if key in restored}
 
 
+def changed_hparams(stored, wanted, log=print):
+    """`wanted`, the traced settings of a resuming command, after logging those that differ from the
+    checkpoint's `stored` ones (a resume may change them; config.json records the command)."""
+    changed = [name for name in stored.__dataclass_fields__
+               if not np.array_equal(np.asarray(getattr(wanted, name)), np.asarray(getattr(stored, name)))]
+    if changed:
+        log("[run] traced settings changed on resume: " + ", ".join(
+            f"{name} {np.asarray(getattr(stored, name)).ravel()[0]:g} -> "
+            f"{np.asarray(getattr(wanted, name)).ravel()[0]:g}" for name in changed))
+    return wanted
+
+
+def actor_of_seed(directory: str, step: int, like, seed_index: int):
+    """One row's actor params from a checkpoint's vmapped state, shaped like `like` (one seed's actor)."""
+    stored = restore_leaf(directory, step, ".actor[")
+    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+    return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(stored[p][seed_index]) for p in paths])
+
+
+GENERATOR = "generator"  # the folder, beside the checkpoints, that holds the frozen generators
+
+
+def save_generator(run_dir: str, params, info: dict) -> None:
+    """The generators (all rows) with orbax, and their BC record as generator.json. Made once, before
+    training; a resumed run reads them back instead of pretraining again."""
+    path = os.path.abspath(os.path.join(run_dir, GENERATOR))
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(path, params, force=True)
+    if jax.process_index() == 0:
+        with open(os.path.join(run_dir, "generator.json"), "w") as f:
+            json.dump(info, f, indent=2)
+
+
+def load_generator(run_dir: str, like):
+    """The saved generators shaped like `like`, or None when the folder has none."""
+    path = os.path.abspath(os.path.join(run_dir, GENERATOR))
+    if not os.path.isdir(path):
+        return None
+    with ocp.StandardCheckpointer() as checkpointer:
+        try:
+            return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+        except Exception as err:
+            raise CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
+
+
+def save_actor_file(path: str, params) -> None:
+    """An actor's params as a flat .npz keyed by tree path, written atomically (no pickle)."""
+    flat = {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **flat)
+    os.replace(tmp, path)
+
+
+def load_actor_file(path: str, like):
+    with np.load(path) as blob:
+        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(blob[p]) for p in paths])
+
+
 @contextlib.contextmanager
 def deferred_interrupts():
     """Hold Ctrl-C and SIGTERM until the block ends (a checkpoint write), then raise KeyboardInterrupt."""
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return

@@ -10,7 +10,6 @@ import dataclasses
 import difflib
 import json
 import math
-import os
 from typing import Any
 
 import flax.struct
@@ -84,20 +83,15 @@ class Config:
     # Training loop
     seed: int = _field(0, "first seed; seeds run seed, seed+1, ...")
     seeds: int = _field(1, "independent seeds, run in one compiled program (vmapped; see seed_group)")
-    seed_group: int = _field(0, "seeds (sweep rows) vmapped together. 0 = all in one vmap (timed alternately on this "
-                                "CPU, 8 seeds cost 0.97x eight single runs, against 0.95x with 1: "
-                                "benchmarks/RESULTS.md); k > 0 = groups of k, run one after another "
-                                "inside the same compiled program; 1 makes each seed bitwise equal to a single run")
+    seed_group: int = _field(0, "rows vmapped together: 0 = all; k = groups of k in turn, in one program; 1 makes "
+                                "each seed bitwise equal to a single run")
     num_envs: int = _field(1, "parallel environments per seed")
-    reset_pool: int = _field(0, "0 = every auto-reset runs the env's reset inside the training chunk; K > 0 = it "
-                                "draws one of K initial states made per seed at the start, which takes the reset's "
-                                "physics out of the chunk (a faster cold compile on MJX envs) but makes the "
-                                "initial-state distribution that finite sample. Evaluation always resets exactly")
+    reset_pool: int = _field(0, "0 = auto-resets run the env's reset; K = they draw from K initial states made per "
+                                "seed up front (faster compile; evaluation always resets exactly)")
     total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
-    updates_per_step: float = _field(1.0, "gradient updates per env step (update-to-data ratio). Fractions are fine when "
-                                      "updates_per_step * num_envs is whole: 0.25 with num_envs=20 = 5 updates per 20 "
-                                      "env steps, the many-envs, low-UTD regime that is fastest on a CPU")
+    updates_per_step: float = _field(1.0, "gradient updates per env step (UTD); a fraction needs updates_per_step * "
+                                      "num_envs whole (0.25 with num_envs=20)")
     policy_delay: int = _field(2, "critic updates per actor and target update")
     batch_size: int = _field(256, "minibatch size")
     buffer_size: int = _field(50_000, "online replay capacity (transitions per seed)")
@@ -265,6 +259,19 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
     return overrides
 
 
+def keyword_overrides(settings: dict) -> dict[str, Any]:
+    """Python keyword settings (`seeds=5, actor_hidden=(64, 64), quiet=True`) as parsed overrides,
+    checked as the command line's are."""
+    def text(value):
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, (tuple, list)):
+            return ",".join(map(str, value))
+        return str(value)
+
+    return parse_overrides([f"{key}={text(value)}" for key, value in settings.items()])
+
+
 def fields_help(fields: dict) -> list[str]:
     lines = []
     for name, spec in fields.items():
@@ -281,15 +288,15 @@ def fields_help(fields: dict) -> list[str]:
 SHIPPED_DEMO_ENVS = ("ant", "halfcheetah", "walker2d")
 
 
-def shipped_demos_path(env: str) -> str:
-    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", f"{env}.npz")
-
-
-def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
+def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = None) -> tuple[Config, Hparams]:
     """Defaults, then the method preset, then explicit overrides; then validate.
-    With resume=true the stored config of run_dir replaces the defaults and the preset."""
+    With resume=true, `stored` (the run folder's config, which `rundir.resolve` reads) replaces
+    the defaults and the preset."""
     if overrides.get("resume"):
-        return resolve_resume(overrides)
+        if stored is None:
+            raise ConfigError("resume=true continues a stored config: resolve it with td3fg_jax.rundir.resolve, "
+                              "which reads run_dir's config.json")
+        return resolve_resume(overrides, stored)
     config_kwargs = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     hparam_kwargs = {k: v for k, v in overrides.items() if k in _HPARAM_FIELDS}
     method = config_kwargs.get("method", Config.method)
@@ -312,19 +319,10 @@ def resolve(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
 RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir")
 
 
-def resolve_resume(overrides: dict[str, Any]) -> tuple[Config, Hparams]:
-    """For resume=true: the stored config of run_dir, with only RESUME_MAY_CHANGE keys overridable."""
+def resolve_resume(overrides: dict[str, Any], stored: tuple[Config, Hparams]) -> tuple[Config, Hparams]:
+    """For resume=true: the stored config, with only RESUME_MAY_CHANGE keys and traced settings overridable."""
+    stored_config, stored_hparams = stored
     run_dir = overrides.get("run_dir", "")
-    stored_path = f"{run_dir}/config.json"
-    if not run_dir:
-        raise ConfigError("resume=true needs run_dir=<the run folder to continue>")
-    try:
-        with open(stored_path) as f:
-            stored_config, stored_hparams = from_json(json.load(f))
-    except FileNotFoundError:
-        raise ConfigError(f"resume=true but {stored_path} does not exist: nothing to resume") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ConfigError(f"{stored_path} is unreadable ({err}); cannot resume") from None
     stored = {**dataclasses.asdict(stored_config), **dataclasses.asdict(stored_hparams)}
     changed = [f"{k}: stored {stored[k]!r}, given {v!r}" for k, v in overrides.items()
                if k not in RESUME_MAY_CHANGE and k not in _HPARAM_FIELDS and stored[k] != v]

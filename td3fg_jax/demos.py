@@ -1,4 +1,5 @@
-"""Demonstration datasets: the on-disk format, validation against an env, selection, and rollouts.
+"""Demonstration datasets: the on-disk format, its readers, validation against an env, selection,
+and where the shipped datasets are.
 
 Format (one `.npz` file, arrays indexed by transition unless noted):
   observations       float32 [N, obs_size]
@@ -21,22 +22,21 @@ Also read: D4RL-style HDF5 (`observations`, `actions`, `rewards`, `terminals`, `
 holding `episode_<i>` groups with `observations` [T+1], `actions`, `rewards`, `terminations`,
 `truncations`). `load` picks the reader from the path. `save_d4rl` writes the D4RL layout.
 
-`python -m td3fg_jax.demos env=ant ...` makes datasets; see td3fg_jax/demo_pipeline.py.
+`python -m td3fg_jax.demos env=ant ...` makes datasets: the package td3fg_jax/make_demos.
 """
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import sys
 import zipfile
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import buffer
+from td3fg_jax.config import Config
 
 REQUIRED = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts",
             "episode_starts", "episode_lengths", "episode_returns")
@@ -347,56 +347,27 @@ def from_episodes(obs, actions, rewards, next_obs, terminals, timeouts, lengths,
                  metadata=metadata)
 
 
-@functools.lru_cache(maxsize=16)
-def _rollout_program(env, policy, episode_length: int):
-    def one_episode(key, params, action_noise):
-        reset_key, run_key = jax.random.split(key)
-        physics, obs = env.reset(reset_key)
-
-        def step(carry, step_key):
-            physics, obs, alive = carry
-            policy_key, noise_key = jax.random.split(step_key)
-            action = policy(params, obs, policy_key)
-            action = jnp.clip(action + action_noise * jax.random.normal(noise_key, action.shape), -1.0, 1.0)
-            physics, next_obs, reward, terminated = env.step(physics, action)
-            record = (obs, action, reward, next_obs, terminated > 0, alive)
-            return (physics, next_obs, alive & (terminated == 0)), record
-
-        _, (o, a, r, no, term, alive) = jax.lax.scan(step, (physics, obs, jnp.array(True)),
-                                                       jax.random.split(run_key, episode_length))
-        return o, a, r, no, term, jnp.sum(alive)
-
-    return jax.jit(jax.vmap(one_episode))
+def shipped_path(env: str) -> str:
+    """Where the dataset shipped for `env` lives (config.SHIPPED_DEMO_ENVS names the envs that have one)."""
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", f"{env}.npz")
 
 
-def rollout(env, policy, key, episodes: int, episode_length: int, action_noise=0.0, params=None):
-    """Run `episodes` episodes of `policy(params, obs, key) -> action` in parallel; jitted once per policy.
-
-    `params` (leading axis = episodes) and `action_noise` (scalar or per episode) may differ per
-    episode. Returns per-episode arrays [E, T, ...], terminals, timeouts and valid lengths (up to
-    the first termination or the time limit)."""
-    noise = jnp.broadcast_to(jnp.asarray(action_noise, jnp.float32), (episodes,))
-    program = _rollout_program(env, policy, episode_length)
-    outputs = program(jax.random.split(key, episodes), params, noise)
-    o, a, r, no, term, lengths = map(np.asarray, outputs)
-    timeouts = np.zeros_like(term)
-    for e, length in enumerate(lengths):
-        timeouts[e, length - 1] = not term[e, length - 1]
-    return o, a, r, no, term, timeouts, lengths
-
-
-def random_policy(action_size: int):
-    return _random_policies.setdefault(action_size, lambda params, obs, key: jax.random.uniform(
-        key, (action_size,), minval=-1.0, maxval=1.0))
-
-
-_random_policies: dict = {}
+def find(config: Config) -> str:
+    """The dataset a config trains from: demos=FILE, else the one shipped for its env."""
+    if config.demos:
+        return config.demos
+    shipped = shipped_path(config.env)
+    if os.path.isfile(shipped):
+        return shipped
+    raise DemoError(
+        f"method={config.method} needs demonstrations, and no dataset for env={config.env} ships with this version. "
+        f"Make one with `python -m td3fg_jax.demos env={config.env} out=demos_{config.env}.npz` and pass "
+        f"demos=demos_{config.env}.npz, or use method=td3.")
 
 
 if __name__ == "__main__":
-    # `python -m td3fg_jax.demos` is the demo pipeline's command line. Run as a script this file is
-    # __main__, so importing the pipeline here (it imports the library module td3fg_jax.demos) forms
-    # no import cycle; the library module itself never imports the pipeline.
-    from td3fg_jax import demo_pipeline
+    # `python -m td3fg_jax.demos` stays the demo-making command: it hands over to td3fg_jax.make_demos
+    # (as this file runs as __main__, the library module td3fg_jax.demos is imported apart from it).
+    from td3fg_jax.make_demos import pipeline
 
-    raise SystemExit(demo_pipeline.main(sys.argv[1:]))
+    raise SystemExit(pipeline.main(sys.argv[1:]))

@@ -7,6 +7,10 @@ terminated). `reset`/`step` below add the episode clock and the auto-reset.
 """
 from __future__ import annotations
 
+import contextlib
+import io
+import warnings
+
 import difflib
 from typing import Any
 
@@ -38,10 +42,6 @@ class BraxEnv(_BraxLikeEnv):
     """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
 
     def __init__(self, name: str, backend: str):
-        import contextlib
-        import io
-        import warnings
-
         # Imported lazily (loading Brax costs seconds). MJX prints "Failed to import warp" on
         # machines without the GPU-only warp package, and Brax warns that it is in maintenance
         # mode; neither concerns a user of this trainer.

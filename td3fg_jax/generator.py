@@ -1,37 +1,21 @@
-"""The generator and the demos around it: which demo transitions train each seed's generator,
-its jitted BC pretraining over all rows, saving and loading it beside a run, and each seed's
-permanent replay region of demo transitions (DDPGfD, td3fg_replay, RLPD). The generator is
-saved with orbax as the checkpoints are, but apart from them: it is made once, before training,
-and a resumed run reads it back instead of pretraining again."""
+"""The generator and the demos around it: which demo transitions train each seed's generator, its
+jitted BC pretraining over all rows, the shapes of its params, and each seed's permanent replay
+region of demo transitions (DDPGfD, td3fg_replay, RLPD). Saving it is checkpoint.py's job."""
 from __future__ import annotations
 
-import json
-import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import bc, checkpoint, demos as demo_io
-from td3fg_jax.config import Config, Hparams, shipped_demos_path
+from td3fg_jax import bc, demos as demo_io
+from td3fg_jax.config import Config, Hparams
 from td3fg_jax.rows import Rows, row_sharding, seed_group_size
 
 # The replay region's trajectory choice draws from its own numpy stream, apart from the generator's
 # (which uses the seed itself), so the two selections are independent.
 DEMO_REGION_SEED_OFFSET = 1_000_003
-
-
-def find_demos(config: Config) -> str:
-    if config.demos:
-        return config.demos
-    shipped = shipped_demos_path(config.env)
-    if os.path.isfile(shipped):
-        return shipped
-    raise demo_io.DemoError(
-        f"method={config.method} needs demonstrations, and no dataset for env={config.env} ships with this version. "
-        f"Make one with `python -m td3fg_jax.demos env={config.env} out=demos_{config.env}.npz` and pass "
-        f"demos=demos_{config.env}.npz, or use method=td3.")
 
 
 def generator_datasets(config: Config, demos: demo_io.Demos, seeds=None):
@@ -84,30 +68,6 @@ def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=N
     final_mse = np.asarray(bc.evaluate_mse(states.params, config.generator_hidden, env.action_size, obs, actions,
                                            counts))
     return states.params, {"bc_mse_per_seed": final_mse.tolist(), "bc_transitions_per_seed": counts.tolist()}
-
-
-def save_generator(run_dir: str, params, info: dict) -> None:
-    import orbax.checkpoint as ocp
-
-    path = os.path.abspath(os.path.join(run_dir, "generator"))
-    with ocp.StandardCheckpointer() as checkpointer:
-        checkpointer.save(path, params, force=True)
-    if jax.process_index() == 0:
-        with open(os.path.join(run_dir, "generator.json"), "w") as f:
-            json.dump(info, f, indent=2)
-
-
-def load_generator(run_dir: str, like):
-    import orbax.checkpoint as ocp
-
-    path = os.path.abspath(os.path.join(run_dir, "generator"))
-    if not os.path.isdir(path):
-        return None
-    with ocp.StandardCheckpointer() as checkpointer:
-        try:
-            return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
-        except Exception as err:
-            raise checkpoint.CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
 
 
 def generator_like(config: Config, env, rows: Rows):

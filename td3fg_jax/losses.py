@@ -4,10 +4,28 @@ target, actor and temperature losses (RLPD's base learner); plus BC.
 Pure functions, batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
 loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by delta(t).
 """
+from __future__ import annotations
+
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
 from td3fg_jax import networks
+
+# Every metric name the updates report, declared once: the chunk averages ACTOR_METRICS over actor
+# steps (the delayed ones), the rest over critic steps; rundir's CSV columns are built from them.
+CRITIC_METRICS = ("critic_loss", "q_mean", "target_mean")
+# Every TD3-family actor loss reports these, zero where its method has no such term, so that all
+# methods' CSVs have the same columns; SAC adds its entropy terms.
+ACTOR_LOSS_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep")
+SAC_METRICS = ("entropy", "temperature", "temperature_loss")
+ACTOR_METRICS = ACTOR_LOSS_METRICS + SAC_METRICS
+
+
+def actor_metrics(**values) -> dict:
+    """The actor loss's metrics: ACTOR_LOSS_METRICS (zeros for the terms a method lacks) plus any extras."""
+    return {**{name: jnp.zeros(()) for name in ACTOR_LOSS_METRICS}, **values}
 
 # fold_in streams of the target computation's key: the random critic subset, and soft IBRL's draw.
 TARGET_SUBSET_STREAM = 2
@@ -94,7 +112,6 @@ def actor_loss(actor_params, critic_params, generator_params, batch, weights, hp
     metrics = {"q_pi": jnp.mean(q1)}
     if bc_mode == "none":
         loss = -jnp.mean(q1)
-        metrics["bc_mse"] = jnp.zeros(())
     else:
         reference = jax.lax.stop_gradient(generator_fn(generator_params, batch.obs))  # the generator is frozen
         per_sample_mse = jnp.mean((action - reference) ** 2, axis=-1)
@@ -108,9 +125,7 @@ def actor_loss(actor_params, critic_params, generator_params, batch, weights, hp
             metrics["qfilter_keep"] = jnp.mean(keep)
         else:
             raise ValueError(f"unknown bc_loss mode {bc_mode!r}")
-    metrics["actor_loss"] = loss
-    metrics.setdefault("qfilter_keep", jnp.zeros(()))
-    return loss, metrics
+    return loss, actor_metrics(**metrics, actor_loss=loss)
 
 
 def sac_actor_loss(actor_params, critic_params, generator_params, temperature, batch, key, weights, hp,
@@ -128,8 +143,7 @@ def sac_actor_loss(actor_params, critic_params, generator_params, temperature, b
         bc_mse = jnp.mean((jnp.tanh(mean) - reference) ** 2)
         q_weight, bc_term = weights.delta, hp.c_bc * weights.gamma * bc_mse
     loss = jnp.mean(jax.lax.stop_gradient(temperature) * log_prob - q_weight * q) + bc_term
-    return loss, {"actor_loss": loss, "q_pi": jnp.mean(q), "bc_mse": bc_mse, "qfilter_keep": jnp.zeros(()),
-                  "entropy": entropy}
+    return loss, actor_metrics(actor_loss=loss, q_pi=jnp.mean(q), bc_mse=bc_mse, entropy=entropy)
 
 
 def temperature_loss(log_temperature, entropy, target_entropy):
@@ -144,3 +158,41 @@ def bc_loss(params, obs, demo_action, actor_fn, mask=None):
     if mask is None:
         return jnp.mean(per_sample)
     return jnp.sum(per_sample * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Losses:
+    """The losses above with a config's static choices and its apply functions bound, so that an
+    update passes only arrays (built by `make_losses`)."""
+
+    config: object  # config.Config
+    nets: object  # agent.Networks
+
+    def td3_target(self, critic_target, actor_target, generator, batch, key, hp):
+        config, nets = self.config, self.nets
+        return td3_target(critic_target, actor_target, batch, key, hp, nets.actor, nets.critic, config.ibrl, generator,
+                          nets.generator, config.critic_target_subset, nets.target_critic)
+
+    def sac_target(self, critic_target, actor, temperature, batch, key, hp):
+        config, nets = self.config, self.nets
+        return sac_target(critic_target, actor, temperature, batch, key, hp, nets.gaussian, nets.target_critic,
+                          config.critic_target_subset, config.backup_entropy)
+
+    def critic(self, critic_params, target, batch):
+        """Summed over the twins for TD3 (the reference code), averaged over the ensemble for SAC (RLPD)."""
+        return critic_loss(critic_params, target, batch, self.nets.critic,
+                           "mean" if self.config.learner == "sac" else "sum")
+
+    def actor(self, actor_params, critic_params, generator, batch, weights, hp):
+        nets = self.nets
+        return actor_loss(actor_params, critic_params, generator, batch, weights, hp, self.config.bc_loss, nets.actor,
+                          nets.critic, nets.generator)
+
+    def sac_actor(self, actor_params, critic_params, generator, temperature, batch, key, weights, hp):
+        nets = self.nets
+        return sac_actor_loss(actor_params, critic_params, generator, temperature, batch, key, weights, hp,
+                              self.config.bc_loss, nets.gaussian, nets.critic, nets.generator)
+
+
+def make_losses(config, nets) -> Losses:
+    return Losses(config, nets)

@@ -7,10 +7,9 @@ import json
 import os
 
 import jax
-import jax.numpy as jnp
 
 from td3fg_jax import checkpoint, config as C, envs, networks, rundir
-from td3fg_jax.generator import generator_like, load_generator
+from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
 
@@ -32,11 +31,8 @@ def load_actor(run_dir: str, seed_index: int = 0):
     env = envs.make(config.env, config.backend)
     like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
                                config.learner)
-    stored = checkpoint.restore_leaf(ckpt_dir, step, ".actor[")
-    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-    leaves = [jnp.asarray(stored[p][seed_index]) for p in paths]
-    return jax.tree.unflatten(jax.tree.structure(like), leaves), networks.actor_apply(config.actor_hidden,
-                                                                                      env.action_size, config.learner)
+    return (checkpoint.actor_of_seed(ckpt_dir, step, like, seed_index),
+            networks.actor_apply(config.actor_hidden, env.action_size, config.learner))
 
 
 def policy_of_run(run_dir: str, seed: int, which: str):
@@ -56,7 +52,7 @@ def policy_of_run(run_dir: str, seed: int, which: str):
             with open(os.path.join(home, "generator.json")) as f:
                 rows = len(json.load(f)["bc_mse_per_seed"])
         like = generator_like(config, env, Rows(tuple(range(rows)), (C.Hparams(),) * rows))
-        params = load_generator(home, like)
+        params = checkpoint.load_generator(home, like)
         if params is None:
             raise PolicyError(f"{run_dir} holds no saved generator")
         params = jax.tree.map(lambda x: x[first_row + index], params)

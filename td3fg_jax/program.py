@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, buffer, envs, noise, schedules
+from td3fg_jax import agent, buffer, envs, losses, noise, schedules
 from td3fg_jax.config import Config, ConfigError, Hparams
 from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
@@ -79,15 +79,18 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
                 episode_return=jnp.where(episode_over, 0.0, episode_return), key=key,
                 env_steps=state.env_steps + num_envs)
 
-            # 4. Update, updates_per_iter times, once warm-up is over
+            # 4. Update, updates_per_iter times, once warm-up is over, all at this step's schedule weights
             def run_updates(state):
+                update_weights = schedules.weights_at(state.env_steps, hp)
+
                 def one_update(state, j):
                     update_index = (global_iter - warmup_iters) * updates_per_iter + j
-                    return agent.update(config, nets, state, jax.random.fold_in(update_key, j), update_index)
+                    return agent.update(config, nets, state, jax.random.fold_in(update_key, j), update_index,
+                                        update_weights)
 
                 state, metrics = jax.lax.scan(one_update, state, jnp.arange(updates_per_iter))
                 actor_steps = metrics.pop("actor_updated")
-                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in agent.ACTOR_METRICS
+                summary = {k: (jnp.sum(v * actor_steps), jnp.sum(actor_steps)) if k in losses.ACTOR_METRICS
                            else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
                 return state, summary
 

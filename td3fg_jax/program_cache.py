@@ -25,10 +25,11 @@ others is not used at all: a stored program runs as code in this process.
 """
 from __future__ import annotations
 
+import ast
+import dataclasses
 import functools
 import hashlib
 import json
-import ast
 import os
 import re
 import stat
@@ -216,6 +217,22 @@ def program_key(name: str, identity: dict, leaves: list, trees: list) -> str:
                       ("jax_enable_x64", "jax_default_matmul_precision", "jax_default_prng_impl")},
     }
     return hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode()).hexdigest()[:40]
+
+
+# Config fields that only the Python outer loop reads; the traced programs do not depend on them.
+OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
+
+
+def stored_programs(config, chunk, evaluate, chunk_options: dict, log=print):
+    """(chunk, evaluate) run through stored programs, keyed by the config's traced-program fields;
+    None when the cache is off or cannot be used here."""
+    folder = cache_dir()
+    if folder is None or not usable():
+        return None
+    identity = {k: v for k, v in dataclasses.asdict(config).items() if k not in OUTER_LOOP_ONLY}
+    return (ExportedProgram("chunk", chunk, folder, identity, donate_argnums=(0,), log=log,
+                            compiler_options=chunk_options),
+            ExportedProgram("evaluate", evaluate, folder, identity, log=log))
 
 
 class ProgramNotStored(RuntimeError):

@@ -20,9 +20,11 @@ import dataclasses
 import os
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import config as C
+from td3fg_jax import cli, config as C, demos as demo_io, envs
 from td3fg_jax.policy import PolicyError, policy_of_run
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
@@ -56,8 +58,6 @@ FIELDS = {f.name: f for f in dataclasses.fields(RenderConfig)}
 
 def rollout(env, policy, key, episode_length: int, episodes: int):
     """Physics states of deterministic episodes, each cut at its termination."""
-    import jax
-
     def one_episode(key):
         physics, obs = env.reset(key)
 
@@ -80,11 +80,6 @@ def rollout(env, policy, key, episode_length: int, episodes: int):
 
 def states_from_demos(path: str, env_name: str, episode: int):
     """Brax pipeline states rebuilt from one demo trajectory's observations."""
-    import jax
-    import jax.numpy as jnp
-
-    from td3fg_jax import demos as demo_io, envs
-
     data = demo_io.load(path)
     env_name = env_name or data.metadata.get("env", "")
     if env_name not in EXCLUDED_ROOT:
@@ -177,8 +172,6 @@ def write_frames(images: list, out: str, fps: float, strip: int) -> None:
 
 
 def render(settings: RenderConfig) -> str:
-    import jax
-
     if not settings.out.endswith((".html", ".gif", ".mp4", ".png")):
         raise RenderError(f"out={settings.out!r}: give a file ending in .html, .gif, .mp4 or .png")
     if bool(settings.run_dir) == bool(settings.demos):
@@ -220,17 +213,12 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         print("Keys:\n" + "\n".join(C.fields_help(FIELDS)))
         return 0
-    from td3fg_jax.checkpoint import CheckpointError
-    from td3fg_jax.demos import DemoError
-
-    try:
-        settings = RenderConfig(**C.parse_overrides(argv, FIELDS))
-        out = render(settings)
-    except (C.ConfigError, RenderError, DemoError, CheckpointError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {out}")
-    return 0
+    written = []
+    status = cli.run_job(lambda: written.append(render(RenderConfig(**C.parse_overrides(argv, FIELDS)))),
+                         (*cli.FAILURES, RenderError, OSError))
+    if status == 0:
+        print(f"wrote {written[0]}")
+    return status
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.experimental import multihost_utils
 import numpy as np
 
 from td3fg_jax.config import Config, ConfigError, Hparams
@@ -58,8 +59,6 @@ def place_rows(tree, sharding):
     if jax.process_count() == 1:
         return jax.device_put(tree, sharding)
 
-    from jax.experimental import multihost_utils
-
     def place(leaf):
         if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
             host = np.asarray(multihost_utils.process_allgather(leaf, tiled=True))  # e.g. a restored generator
@@ -74,6 +73,4 @@ def gather(tree):
     """Host copies of (possibly multi-host) arrays: every process gets every row."""
     if jax.process_count() == 1:
         return jax.device_get(tree)
-    from jax.experimental import multihost_utils
-
     return multihost_utils.process_allgather(tree, tiled=True)

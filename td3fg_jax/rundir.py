@@ -1,5 +1,5 @@
-"""The run folder: what may be written there, its lock, config.json with its command list, the
-per-seed metric CSVs, the log, and the curve plot.
+"""The run folder: resolving a resume from its config.json, what may be written there, its lock,
+config.json with its command list, the per-seed metric CSVs, the log, and the curve plot.
 
 A folder is one of: new (absent or empty), a run that can be resumed (config.json and a
 checkpoint), a run that stopped before its first checkpoint (config.json, no checkpoint: it
@@ -9,6 +9,7 @@ released by the kernel when the process dies); a second process is told the pid 
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import fcntl
@@ -21,13 +22,14 @@ import warnings
 import jax
 import numpy as np
 
-from td3fg_jax import checkpoint
+from td3fg_jax import checkpoint, config as C, losses
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
-
+WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
+# One CSV column per metric (the temperature's own loss is not logged); older runs' files have
+# exactly these, in this order, which a resume checks.
 METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
-                  "train_episodes",
-                  "critic_loss", "q_mean", "target_mean", "actor_loss", "q_pi", "bc_mse", "qfilter_keep",
-                  "entropy", "temperature", "alpha", "beta", "gamma", "delta", "bc_weight", "buffer_size", "wall_s")
+                  "train_episodes", *losses.CRITIC_METRICS, *losses.ACTOR_LOSS_METRICS,
+                  *(m for m in losses.SAC_METRICS if m != "temperature_loss"), *WEIGHT_COLUMNS, "buffer_size", "wall_s")
 
 
 class RunFolderError(ConfigError):
@@ -114,6 +116,24 @@ def checkpoint_home(run_dir: str, seeds: int) -> tuple[str, int]:
             if name in labels:
                 return os.path.join(sweep_dir, "_groups", f"group_{index:02d}"), labels.index(name) * seeds
     return run_dir, 0
+
+
+def resolve(overrides: dict) -> tuple[Config, Hparams]:
+    """`config.resolve`, given run_dir's stored config when resume=true."""
+    if not overrides.get("resume"):
+        return C.resolve(overrides)
+    run_dir = overrides.get("run_dir", "")
+    if not run_dir:
+        raise ConfigError("resume=true needs run_dir=<the run folder to continue>")
+    path = os.path.join(run_dir, "config.json")
+    try:
+        with open(path) as f:
+            stored = from_json(json.load(f))
+    except FileNotFoundError:
+        raise ConfigError(f"resume=true but {path} does not exist: nothing to resume") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ConfigError(f"{path} is unreadable ({err}); cannot resume") from None
+    return C.resolve(overrides, stored)
 
 
 def read_stored(run_dir: str) -> dict:
@@ -265,6 +285,32 @@ def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
 
 
 
+def format_duration(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def active_weights(config: Config) -> tuple[str, ...]:
+    """The schedule weights that act in this config, for the progress line: alpha scales the OU
+    noise (SAC explores without it), beta the generator noise, gamma and delta the BC and Q terms
+    of the actor loss."""
+    return (*(("alpha",) if config.learner != "sac" else ()), *(("beta",) if config.generator_noise else ()),
+            *(("gamma", "delta") if config.bc_loss != "none" else ()))
+
+
+def progress_line(config: Config, step: int, rows: int, chunk_times: list, returns, metrics: dict) -> str:
+    """The log line after each chunk: clock, throughput (the median chunk, past the compiling first),
+    time left, the evaluation over rows, the critic loss and the acting schedule weights."""
+    seconds_per_chunk = float(np.median(chunk_times[1:] or chunk_times))
+    rate = config.eval_every * rows / seconds_per_chunk
+    chunks_left = (config.total_steps - step) // config.eval_every
+    return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs) | "
+            f"ETA {format_duration(seconds_per_chunk * chunks_left)} | "
+            f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
+            f"critic {np.mean(metrics['critic_loss']):.3g} | "
+            + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
+
+
 def open_log(path: str, quiet: bool):
     log_file = open(path, "a")
 
@@ -308,7 +354,6 @@ class TensorBoardLog:
             writer.close()
 
 
-WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 
 
 def check_run_dir(config: Config, hparams: Hparams) -> str:
@@ -334,6 +379,25 @@ def check_run_dir(config: Config, hparams: Hparams) -> str:
             raise RunFolderError(f"total_steps={config.total_steps:,} is below the {done:,} env steps this run has "
                                  f"already done; give total_steps={done:,} or more")
     return state
+
+
+@contextlib.contextmanager
+def opened(config: Config, hparams: Hparams, state: str):
+    """Lock a checked run folder (its state as `check_run_dir` found it) for the block, write a new
+    run's config.json, and yield (log function, the commands stored before this one)."""
+    run_dir = config.run_dir
+    with FolderLock(run_dir):
+        if folder_state(run_dir) != state:  # another process got there between the check and the lock
+            raise RunFolderError(f"{run_dir} changed while this run started; rerun the command")
+        commands = stored_commands(run_dir) if state != "new" else []
+        os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
+        if state == "new":
+            write_config(os.path.join(run_dir, "config.json"), config, hparams)
+        log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
+        try:
+            yield log, commands
+        finally:
+            log_file.close()
 
 
 def last_checkpoint_text(ckpt_dir: str) -> str:

@@ -29,8 +29,12 @@ import re
 import sys
 import time
 
-from td3fg_jax import config as C
+import jax
+from jax.experimental import multihost_utils
+
+from td3fg_jax import checkpoint, cli, config as C, envs, generator, program, rundir, train
 from td3fg_jax.config import ConfigError, setting as _field
+from td3fg_jax.rows import Rows
 
 SWEEP_FIELDS = {
     "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>"),
@@ -108,8 +112,6 @@ def plan(fixed: dict, axes: list) -> list[Group]:
 
 def group_rows(group: Group, device_count: int):
     """Rows (combo-major, then seeds), padded with repeats of row 0 to a multiple of the device count."""
-    from td3fg_jax.train import Rows
-
     seeds, hparams, owners = [], [], []
     for combo_index, (_, _, hp) in enumerate(group.combos):
         for i in range(group.config.seeds):
@@ -128,8 +130,6 @@ def init_distributed() -> None:
     coordinator, process count and id come from TD3FG_COORDINATOR, TD3FG_NUM_PROCESSES and
     TD3FG_PROCESS_ID when set (any machines, localhost included), else from JAX's cluster
     auto-detection (SLURM, Open MPI, Cloud TPU, ...)."""
-    import jax
-
     if not os.environ.get("TD3FG_DISTRIBUTED"):
         return
     explicit = {}
@@ -146,21 +146,13 @@ def init_distributed() -> None:
 
 def _barrier(name: str) -> None:
     """Wait for every process of a jax.distributed job (a no-op in a single process)."""
-    import jax
-
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(name)
 
 
 def run(argv: list[str]) -> str:
-    import jax
-
-    from td3fg_jax import rundir, train
-
     init_distributed()
-    train.enable_compilation_cache()
+    program.enable_compilation_cache()
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)
     first = groups[0].config
@@ -189,10 +181,6 @@ def run(argv: list[str]) -> str:
 
 def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
                 primary: bool) -> None:
-    import jax
-
-    from td3fg_jax import envs, rundir, train
-
     existed = os.path.exists(plan_path)
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
     if existed:
@@ -225,7 +213,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             config = dataclasses.replace(group.config, quiet=fixed.get("quiet", False))
             env = envs.make(config.env, config.backend)
             rows, owners, real = group_rows(group, devices)
-            estimate = train.check_memory(config, len(rows), env, options["memory_limit_gb"], f"group {index}")
+            estimate = program.check_memory(config, len(rows), env, options["memory_limit_gb"], f"group {index}")
             log(f"[sweep] group {index}: {len(group.combos)} combinations x {config.seeds} seeds = {real} runs "
                 f"({len(rows)} rows on {devices} device(s)), state about {estimate / 2e9:.2f} GB")
             folders = []
@@ -237,14 +225,14 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                                         hp)
                 members = tuple(r for r in range(real) if owners[r] == combo_index)
                 folders.append(rundir.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
-            generator = None
+            generator_params = None
             if config.uses_generator:
-                generator = train.load_generator(group_dir, train.generator_like(config, env, rows))
-            trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator, log=log,
-                                          rows=rows)
+                generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows))
+            trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator_params,
+                                          log=log, rows=rows)
             trainer.use_program_cache(log)  # env came from envs.make(config.env, ...)
-            if config.uses_generator and generator is None:  # every process: orbax coordinates the write
-                train.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
+            if config.uses_generator and generator_params is None:  # every process: orbax coordinates the write
+                checkpoint.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
             ckpt_dir = os.path.join(group_dir, "checkpoints")
             history, start = train.resume_state(trainer, folders, ckpt_dir, log)
             train.run_chunks(trainer, folders, ckpt_dir, log, start, history, None, {"sweep": record})
@@ -262,25 +250,16 @@ def main(argv: list[str]) -> int:
         print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
         print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
         return 0
-    import signal
+    sweep_dir = []
 
-    from td3fg_jax.checkpoint import CheckpointError
-    from td3fg_jax.demos import DemoError
-    from td3fg_jax.run import stop_on_sigterm
-    from td3fg_jax.train import Interrupted, RunIOError, TrainingDiverged
-
-    signal.signal(signal.SIGTERM, stop_on_sigterm)
-    try:
+    def job():
         refuse_repeated_keys(argv)
-        sweep_dir = run(argv)
-    except (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except Interrupted as err:
-        print(f"\n{err}", file=sys.stderr)
-        return 130
-    print(f"sweep finished: {sweep_dir}  (summarise with: python -m td3fg_jax.report {sweep_dir})")
-    return 0
+        sweep_dir.append(run(argv))
+
+    status = cli.run_job(job)
+    if status == 0:
+        print(f"sweep finished: {sweep_dir[0]}  (summarise with: python -m td3fg_jax.report {sweep_dir[0]})")
+    return status
 
 
 if __name__ == "__main__":

@@ -17,34 +17,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, checkpoint, demos as demo_io, envs, program_cache, rundir, schedules
-from td3fg_jax.config import Config, ConfigError, Hparams, parse_overrides, resolve, to_json
-from td3fg_jax.checkpoint import deferred_interrupts
-from td3fg_jax.generator import (demo_regions, find_demos, generator_datasets, generator_like,  # noqa: F401
-                                 load_generator, pretrain_generators, save_generator)
-from td3fg_jax.policy import load_actor  # noqa: F401
-from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, TRACE_COUNTS, available_memory_bytes,  # noqa: F401
-                               check_memory, chunk_compiler_options, enable_compilation_cache, initial_states,
-                               make_chunk, make_evaluate, state_memory_bytes)
-from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size  # noqa: F401
-from td3fg_jax.rundir import (METRIC_COLUMNS, OutputFolder, RunFolderError, check_run_dir,  # noqa: F401
-                              last_checkpoint_text, open_log, write_generator_returns)
-
-
-class TrainingDiverged(RuntimeError):
-    """NaN or inf appeared during training; the last checkpoint on disk is untouched."""
-
-
-class Interrupted(RuntimeError):
-    """Ctrl-C or SIGTERM stopped the run; the message says what was saved and how to resume."""
-
-
-class RunIOError(RuntimeError):
-    """An OS error (unwritable folder, full disk, ...); the message names the path and the last checkpoint."""
-
-
-# Config fields that only the Python outer loop reads; the traced programs do not depend on them.
-OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
+from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, errors, program_cache, render, rundir,
+                       schedules)
+from td3fg_jax.config import Config, ConfigError, Hparams
+from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged  # noqa: F401 (callers name train.TrainingDiverged)
+from td3fg_jax.generator import demo_regions, generator_like, pretrain_generators
+from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory, chunk_compiler_options,
+                               enable_compilation_cache, initial_states, make_chunk, make_evaluate)
+from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size
+from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, last_checkpoint_text
 
 
 @dataclasses.dataclass
@@ -74,7 +55,7 @@ class Trainer:
         info, regions, region_counts = {}, None, None
         needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
         if needs_demos and demos is None:
-            demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
+            demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size)
         # Committed (sharded over the local devices), as a restored checkpoint is: committed and
         # uncommitted inputs compile separately.
         sharding = row_sharding(len(rows))
@@ -95,14 +76,10 @@ class Trainer:
         """Run the chunk and the evaluator through stored jax.export programs (program_cache.py), so
         that a later process skips tracing them. Only for an env made from the config: the key
         names the env by config.env, so a hand-made env would collide. Returns whether it is on."""
-        folder = program_cache.cache_dir()
-        if folder is None or not program_cache.usable():
-            return False
-        identity = {k: v for k, v in dataclasses.asdict(self.config).items() if k not in OUTER_LOOP_ONLY}
-        self.chunk = program_cache.ExportedProgram("chunk", self.chunk, folder, identity, donate_argnums=(0,),
-                                                   log=log, compiler_options=chunk_compiler_options())
-        self.evaluate = program_cache.ExportedProgram("evaluate", self.evaluate, folder, identity, log=log)
-        return True
+        stored = program_cache.stored_programs(self.config, self.chunk, self.evaluate, chunk_compiler_options(), log)
+        if stored is not None:
+            self.chunk, self.evaluate = stored
+        return stored is not None
 
     def run_chunk(self, chunk_index: int):
         self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
@@ -115,15 +92,6 @@ class Trainer:
         keys = place_rows(keys, row_sharding(len(self.rows)))
         return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys,
                                                jnp.asarray(of_generator))))
-
-
-# --------------------------------------------------------------------------------------------
-# The outer loop: run folder, logging, checkpoints
-
-def _format_time(seconds: float) -> str:
-    seconds = int(max(seconds, 0))
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
-
 
 def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
                history: list[dict] | None = None, stop_after_chunks: int | None = None, meta: dict | None = None):
@@ -162,29 +130,16 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
         metrics = trainer.run_chunk(chunk_index)
         chunk_seconds = time.time() - started
         step = (chunk_index + 1) * config.eval_every
-        bad = np.nonzero((metrics["nonfinite_steps"] > 0) | (metrics["nonfinite_params"] > 0)
-                         | ~np.isfinite(metrics["critic_loss"]))[0]
-        if len(bad):
-            raise TrainingDiverged(
-                f"NaN/inf during training at env steps {step - config.eval_every:,}-{step:,} in seeds "
-                f"{[trainer.rows.seeds[int(s)] for s in bad]} (env produced non-finite values in "
-                f"{metrics['nonfinite_steps'][bad].tolist()} steps). {last_checkpoint_text(ckpt_dir)} A plain resume "
-                f"would diverge again at the same step: resume with lower rates, e.g. resume=true "
-                f"actor_lr={trainer.rows.hparams[0].actor_lr / 10:g} critic_lr={trainer.rows.hparams[0].critic_lr / 10:g} "
-                f"(traced settings may change on a resume; config.json records every command), or check the env.")
+        diverged = errors.divergence(metrics, trainer.rows, step, config.eval_every, last_checkpoint_text(ckpt_dir))
+        if diverged:
+            raise diverged
         returns = trainer.eval_returns(chunk_index)
         entry = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
         entry.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
                      generator_return=generator_return, wall_s=np.full(len(trainer.rows), chunk_seconds))
         history.append(entry)
         chunk_times.append(chunk_seconds)
-        seconds_per_chunk = float(np.median(chunk_times[1:] or chunk_times))
-        rate = config.eval_every * len(trainer.rows) / seconds_per_chunk
-        log(f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({len(trainer.rows)} runs) | "
-            f"ETA {_format_time(seconds_per_chunk * (total_chunks - chunk_index - 1))} | "
-            f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
-            f"critic {np.mean(metrics['critic_loss']):.3g} | "
-            + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
+        log(rundir.progress_line(config, step, len(trainer.rows), chunk_times, returns, metrics))
         if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
             for folder in folders:
                 rundir.write_metrics(folder, history)
@@ -192,7 +147,7 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
             for board in boards:
                 board.write(entry)
         if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
-            with deferred_interrupts():  # a Ctrl-C waits for the write to finish, then stops the run
+            with checkpoint.deferred_interrupts():  # a Ctrl-C waits for the write to finish, then stops the run
                 checkpoint.save(ckpt_dir, step, trainer.state, {"env_steps": step, **(meta or {})})
     return history
 
@@ -218,18 +173,10 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
         message += f" | generator eval {generator.mean():.1f} ± {generator.mean(axis=1).std():.1f}"
         if jax.process_index() == 0:
             for folder in folders:
-                write_generator_returns(folder, {seed: (float(generator[r].mean()), float(generator[r].std()))
+                rundir.write_generator_returns(folder, {seed: (float(generator[r].mean()), float(generator[r].std()))
                                                  for r, seed in zip(folder.rows, folder.seeds)})
     log(message)
     return entry
-
-
-def active_weights(config: Config) -> tuple[str, ...]:
-    """The schedule weights that act in this config, for the progress line: alpha scales the OU
-    noise (SAC explores without it), beta the generator noise, gamma and delta the BC and Q terms
-    of the actor loss."""
-    return (*(("alpha",) if config.learner != "sac" else ()), *(("beta",) if config.generator_noise else ()),
-            *(("gamma", "delta") if config.bc_loss != "none" else ()))
 
 
 def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chunks: int | None = None):
@@ -242,7 +189,7 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     enable_compilation_cache()
     run_dir = config.run_dir or rundir.default_run_dir(config)
     config = dataclasses.replace(config, run_dir=run_dir)
-    state = check_run_dir(config, hparams)
+    state = rundir.check_run_dir(config, hparams)
     ckpt_dir = os.path.join(run_dir, rundir.CHECKPOINTS)
     env_from_config = env is None
     env = env if env is not None else envs.make(config.env, config.backend)
@@ -250,23 +197,13 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     check_memory(config, len(rows), env)
     generator = None
     if state != "new" and config.uses_generator:
-        generator = load_generator(run_dir, generator_like(config, env, rows))
+        generator = checkpoint.load_generator(run_dir, generator_like(config, env, rows))
     if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
-        demos = demo_io.load(find_demos(config), env.observation_size, env.action_size)
+        demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size)
     try:
-        with rundir.FolderLock(run_dir):
-            if rundir.folder_state(run_dir) != state:  # another process got there between the check and the lock
-                raise RunFolderError(f"{run_dir} changed while this run started; rerun the command")
-            commands = rundir.stored_commands(run_dir) if state != "new" else []
-            os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
-            if state == "new":
-                rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams)
-            log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
-            try:
-                return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state,
-                                        commands, ckpt_dir, log, stop_after_chunks)
-            finally:
-                log_file.close()
+        with rundir.opened(config, hparams, state) as (log, commands):
+            return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands,
+                                    ckpt_dir, log, stop_after_chunks)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted. {last_checkpoint_text(ckpt_dir)} Continue with: python -m td3fg_jax.run "
                           f"run_dir={run_dir} resume=true") from None
@@ -283,17 +220,15 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
     if env_from_config:
         trainer.use_program_cache(log)
     if config.uses_generator and generator is None:
-        save_generator(run_dir, trainer.state.generator, trainer.generator_info)
+        checkpoint.save_generator(run_dir, trainer.state.generator, trainer.generator_info)
     folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
     history, start_chunk = resume_state(trainer, folders, ckpt_dir, log) if state == "resumable" else ([], 0)
     if state != "new":  # the command is recorded once the restore has worked
         rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
     history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
-                         {"config": to_json(config, hparams)})
+                         {"config": C.to_json(config, hparams)})
     finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
     if config.render_final and finished and hasattr(env, "_env"):
-        from td3fg_jax import render
-
         out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))
         log(f"[run] final policy rendered: {out}")
     return trainer, history
@@ -307,38 +242,19 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     if step is None:
         return [], 0
     restored, step = checkpoint.restore_newest_intact(ckpt_dir, trainer.state, log)
-    wanted = trainer.state.hparams  # built from this command's config
-    changed = [f.name for f in dataclasses.fields(wanted)
-               if not np.array_equal(np.asarray(getattr(wanted, f.name)), np.asarray(getattr(restored.hparams, f.name)))]
-    if changed:
-        log("[run] traced settings changed on resume: " + ", ".join(
-            f"{name} {np.asarray(getattr(restored.hparams, name)).ravel()[0]:g} -> "
-            f"{np.asarray(getattr(wanted, name)).ravel()[0]:g}" for name in changed))
-        restored = restored.replace(hparams=wanted)
-    trainer.state = restored
+    # traced settings given on this command (trainer.state's) replace the checkpoint's
+    trainer.state = restored.replace(hparams=checkpoint.changed_hparams(restored.hparams, trainer.state.hparams, log))
     log(f"[run] restored checkpoint at env step {step:,}")
     return rundir.read_history(folders, len(trainer.rows), step, trainer.config.eval_every), step // trainer.config.eval_every
-
-
-def run_training(**settings):
-    """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
-    `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history)."""
-    def text(value):
-        if isinstance(value, bool):
-            return "true" if value else "false"
-        if isinstance(value, (tuple, list)):
-            return ",".join(map(str, value))
-        return str(value)
-
-    config, hparams = resolve(parse_overrides([f"{key}={text(value)}" for key, value in settings.items()]))
-    return train(config, hparams)
 
 
 class _CallableModule(types.ModuleType):
     """Lets `td3fg_jax.train(...)` run training while `td3fg_jax.train.Trainer` stays this module's."""
 
     def __call__(self, **settings):
-        return run_training(**settings)
+        """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
+        `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history)."""
+        return train(*rundir.resolve(C.keyword_overrides(settings)))
 
 
 sys.modules[__name__].__class__ = _CallableModule

@@ -3,7 +3,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from td3fg_jax.train import enable_compilation_cache  # noqa: E402
+from td3fg_jax.program import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 

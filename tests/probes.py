@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import config as C
+from td3fg_jax import config as C, rundir
 
 
 class ConstantReward:
@@ -72,7 +72,7 @@ SMALL = ("env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=
 
 def small(*overrides: str, **kw):
     """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
-    return C.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
+    return rundir.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
 
 
 def leaves(tree):

@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from td3fg_jax import config as C
+from td3fg_jax import config as C, demos as demo_io
 from td3fg_jax.config import ConfigError
 
 
@@ -63,7 +63,7 @@ def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
     assert C.resolve(C.parse_overrides(["env=pointmass"]))[0].method == "td3"
     assert C.resolve(C.parse_overrides(["env=pointmass", f"demos={tmp_path / 'd.npz'}"]))[0].method == "td3fg"
     for env in ("ant", "walker2d", "halfcheetah"):
-        expected = "td3fg" if os.path.isfile(C.shipped_demos_path(env)) else "td3"
+        expected = "td3fg" if os.path.isfile(demo_io.shipped_path(env)) else "td3"
         config, _ = C.resolve(C.parse_overrides([f"env={env}"]))
         assert config.method == expected and config.bc_loss == ("decay" if expected == "td3fg" else "none")
 

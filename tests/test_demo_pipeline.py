@@ -3,7 +3,8 @@ import os
 
 import numpy as np
 
-from td3fg_jax import demo_pipeline, demos as demo_io
+from td3fg_jax import checkpoint, demos as demo_io
+from td3fg_jax.make_demos import pipeline as demo_pipeline
 
 EXPERT = ("warmup_steps=100 eval_episodes=2 batch_size=32 buffer_size=1000 actor_lr=1e-3 critic_lr=1e-3 "
           "tau=0.01 T1=1e9")
@@ -75,18 +76,19 @@ def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path):
     first = os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160))
     assert demo_pipeline.main([*argv, "expert_steps=320", f"out={tmp_path / 'b.npz'}"]) == 0
     assert os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160)) == first  # resumed, not retrained
-    from td3fg_jax import envs, ppo_expert
+    from td3fg_jax import envs
+    from td3fg_jax.make_demos import ppo_expert
 
     env = envs.make("pointmass")
     actor, like = demo_pipeline.snapshot_actor(env, "ppo", None, PPO)
-    counts = [int(demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(str(work), s), like)[0].count)
+    counts = [int(checkpoint.load_actor_file(demo_pipeline.snapshot_file(str(work), s), like)[0].count)
               for s in (0, 160, 320)]
     # the observation statistics carry over the resume: 160 env steps of data, then 160 more
     assert counts == [0, 160, 320]
     data = demo_io.load(str(tmp_path / "b.npz"), 4, 2)
     assert data.metadata["expert_learner"] == "ppo" and set(data.metadata["snapshot_returns"]) == {"0", "160", "320"}
     assert data.metadata["expert_args"] == PPO
-    params = demo_pipeline.load_actor_file(demo_pipeline.snapshot_file(str(work), 320), like)
+    params = checkpoint.load_actor_file(demo_pipeline.snapshot_file(str(work), 320), like)
     obs = np.random.default_rng(0).normal(size=(16, 4)).astype(np.float32)
     action = np.asarray(actor(params, obs))
     assert np.all(np.abs(action) <= 1.0) and np.array_equal(action, np.asarray(actor(params, obs)))

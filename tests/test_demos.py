@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 
 from td3fg_jax import demos as demo_io, envs
+from td3fg_jax.make_demos import rollouts
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     env = envs.make("pointmass")
     policy = lambda params, obs, key: jax.random.uniform(key, (2,), minval=-1, maxval=1)
-    arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(3), 6, 40)
+    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(3), 6, 40)
     data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass", "source": "random"})
     path = str(tmp_path_factory.mktemp("d") / "demos.npz")
     demo_io.save(path, data)

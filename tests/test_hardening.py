@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from probes import same, small
-from td3fg_jax import checkpoint, program_cache, report, rundir, sweep, train
+from td3fg_jax import checkpoint, program, program_cache, report, rundir, sweep, train
 from td3fg_jax.config import ConfigError
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
@@ -222,12 +222,12 @@ def test_swept_values_that_clean_to_the_same_label_get_different_folders():
 # ---- 8. memory is checked before anything is allocated
 
 def test_a_run_that_cannot_fit_is_refused_before_allocating(tmp_path):
-    before = train.TRACE_COUNTS["chunk"]
+    before = program.TRACE_COUNTS["chunk"]
     config, hparams = small("seeds=100000", "buffer_size=100000", f"run_dir={tmp_path / 'huge'}")
     started = time.time()
     with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
         train.train(config, hparams)
-    assert time.time() - started < 60 and train.TRACE_COUNTS["chunk"] == before
+    assert time.time() - started < 60 and program.TRACE_COUNTS["chunk"] == before
     assert not (tmp_path / "huge").exists()
 
 
@@ -236,7 +236,7 @@ def test_a_run_that_cannot_fit_is_refused_before_allocating(tmp_path):
 def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write():
     finished = []
     with pytest.raises(KeyboardInterrupt):
-        with train.deferred_interrupts():
+        with checkpoint.deferred_interrupts():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.2)
             finished.append(True)  # the write goes on to its end

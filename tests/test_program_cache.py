@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from probes import same, small
-from td3fg_jax import program_cache, train
+from td3fg_jax import program, program_cache, train
 
 
 @pytest.fixture
@@ -36,10 +36,10 @@ def test_stored_program_equals_plain_chunk_and_skips_tracing(program_dir):
     assert len(list(program_dir.glob("chunk-*.jaxexport"))) == 1
     assert same(first.state, plain.state) and same(metrics, plain_metrics) and np.array_equal(returns, plain_eval)
 
-    before = dict(train.TRACE_COUNTS)
+    before = dict(program.TRACE_COUNTS)
     second, metrics, returns = run(config, hparams, cached=True)
     assert second.chunk.last_source == "disk" and second.evaluate.last_source == "disk"
-    assert train.TRACE_COUNTS["chunk"] == before["chunk"] and train.TRACE_COUNTS["evaluate"] == before["evaluate"]
+    assert program.TRACE_COUNTS["chunk"] == before["chunk"] and program.TRACE_COUNTS["evaluate"] == before["evaluate"]
     assert same(second.state, plain.state) and np.array_equal(returns, plain_eval)
 
 
@@ -80,10 +80,10 @@ def test_cli_runs_use_the_cache_and_a_second_run_repeats_the_first(program_dir, 
     config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path / 'a'}")
     first, history = train.train(config, hparams)
     assert isinstance(first.chunk, program_cache.ExportedProgram)
-    before = train.TRACE_COUNTS["chunk"]
+    before = program.TRACE_COUNTS["chunk"]
     config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path / 'b'}")
     second, history_b = train.train(config, hparams)
-    assert train.TRACE_COUNTS["chunk"] == before and second.chunk.last_source == "disk"
+    assert program.TRACE_COUNTS["chunk"] == before and second.chunk.last_source == "disk"
     assert same(first.state, second.state)
 
 

@@ -36,6 +36,6 @@ def test_the_list_of_shipped_demo_envs_matches_the_files():
 
     from td3fg_jax import config as C
 
-    folder = os.path.dirname(C.shipped_demos_path("ant"))
+    folder = os.path.dirname(demo_io.shipped_path("ant"))
     assert sorted(os.path.basename(p)[:-4] for p in glob.glob(os.path.join(folder, "*.npz"))) == \
         sorted(C.SHIPPED_DEMO_ENVS)

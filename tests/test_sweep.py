@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from probes import SMALL, small
-from td3fg_jax import report, sweep, train
+from td3fg_jax import program, report, sweep, train
 from td3fg_jax.config import ConfigError
 
 BASE = [a for a in SMALL if not a.startswith(("quiet", "total_steps", "checkpoint_every"))] + [
@@ -19,9 +19,9 @@ def table(path):
 
 
 def test_traced_sweep_compiles_once_and_matches_separate_runs(tmp_path):
-    before = train.TRACE_COUNTS["chunk"]
+    before = program.TRACE_COUNTS["chunk"]
     sweep.run([*BASE, "seeds=4", "T1=300,900", f"sweep_dir={tmp_path}"])
-    assert train.TRACE_COUNTS["chunk"] - before == 1
+    assert program.TRACE_COUNTS["chunk"] - before == 1
     for T1 in ("300.0", "900.0"):
         for seed in (0, 3):
             config, hparams = small(f"T1={T1}", f"seed={seed}", "total_steps=400", "checkpoint_every=200",
@@ -93,11 +93,11 @@ def test_interrupted_sweep_reruns_only_unfinished_groups(tmp_path):
 
 
 def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):
-    before = train.TRACE_COUNTS["chunk"]
+    before = program.TRACE_COUNTS["chunk"]
     with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
         sweep.run([*BASE, "seeds=4", "T1=300,900", "buffer_size=100000", "memory_limit_gb=0.01",
                    f"sweep_dir={tmp_path}"])
-    assert train.TRACE_COUNTS["chunk"] == before
+    assert program.TRACE_COUNTS["chunk"] == before
 
 
 def test_sweep_cli_errors(tmp_path):

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from probes import leaves, same, small
-from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, train
+from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, program, rundir, train
+from td3fg_jax.make_demos import rollouts
 from td3fg_jax.config import ConfigError
 
 
@@ -22,7 +23,7 @@ def seed_slice(tree, i):
 def pointmass_demos(tmp_path_factory):
     env = envs.make("pointmass")
     policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)  # a decent hand-made controller
-    arrays = demo_io.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
     data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass"})
     path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
     demo_io.save(path, data)
@@ -64,12 +65,12 @@ def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
 def test_no_recompilation_between_chunks():
     config, hparams = small("seeds=2", "warmup_steps=300")  # chunk 0 and part of chunk 1 are warm-up
     trainer = train.Trainer.build(config, hparams)
-    before = dict(train.TRACE_COUNTS)
+    before = dict(program.TRACE_COUNTS)
     for i in range(3):
         trainer.run_chunk(i)
         trainer.eval_returns(i)
-    assert train.TRACE_COUNTS["chunk"] - before.get("chunk", 0) == 1
-    assert train.TRACE_COUNTS["evaluate"] - before.get("evaluate", 0) == 1
+    assert program.TRACE_COUNTS["chunk"] - before.get("chunk", 0) == 1
+    assert program.TRACE_COUNTS["evaluate"] - before.get("evaluate", 0) == 1
 
 
 def test_restored_state_reuses_the_compiled_chunk(tmp_path):
@@ -123,11 +124,11 @@ def test_traced_hyperparameters_vary_per_seed_without_recompiling():
     config, hparams = small("seeds=2")
     trainer = train.Trainer.build(config, hparams)
     trainer.run_chunk(0)
-    before = train.TRACE_COUNTS["chunk"]
+    before = program.TRACE_COUNTS["chunk"]
     trainer.state = trainer.state.replace(hparams=trainer.state.hparams.replace(
         T3=jnp.array([400.0, 800.0]), actor_lr=jnp.array([1e-4, 1e-3])))
     metrics = trainer.run_chunk(1)
-    assert train.TRACE_COUNTS["chunk"] == before
+    assert program.TRACE_COUNTS["chunk"] == before
     np.testing.assert_allclose(metrics["gamma"], [0.0, 0.5], atol=1e-6)
 
 
@@ -286,14 +287,14 @@ def test_reset_pool_draws_every_auto_reset_from_the_pool_and_resumes(tmp_path):
                                               ("generator_noise", ("alpha", "beta")), ("rlpd", ())])
 def test_progress_line_shows_only_the_weights_that_act(method, expected):
     config, _ = C.resolve(C.parse_overrides([f"method={method}"]))
-    assert train.active_weights(config) == expected
+    assert rundir.active_weights(config) == expected
 
 
 @pytest.mark.parametrize("overrides", [(), ("seeds=2",), ("method=ddpgfd", "num_envs=2")])
 def test_chunk_writes_the_ring_in_place_and_the_option_changes_no_result(monkeypatch, pointmass_demos, overrides):
     """Each env step writes the ring and then samples it. Without region-analysis copy insertion,
     XLA:CPU copied the ring's sampled columns on every step (O(capacity) per step); the chunk is
-    compiled with it (`train.chunk_compiler_options`), which must leave no ring-sized copy in the
+    compiled with it (`program.chunk_compiler_options`), which must leave no ring-sized copy in the
     compiled chunk and change no result. One seed with one env is where XLA made the copies; vmapped
     seeds and several envs with a demo region showed none even without the option, and are checked
     so that they stay that way."""
@@ -354,12 +355,12 @@ def test_generator_evaluation_is_the_generator_and_not_the_actor(pointmass_demos
     the same whether the actor has trained or not (the generator is frozen)."""
     config, hparams = small("method=td3fg", "seeds=2", f"demos={pointmass_demos}")
     trainer = train.Trainer.build(config, hparams)
-    before = trainer.eval_returns(train.INITIAL_EVAL_INDEX, of_generator=True)
-    actor = trainer.eval_returns(train.INITIAL_EVAL_INDEX)
+    before = trainer.eval_returns(program.INITIAL_EVAL_INDEX, of_generator=True)
+    actor = trainer.eval_returns(program.INITIAL_EVAL_INDEX)
     assert not np.array_equal(before, actor)
     trainer.run_chunk(0)
     trainer.run_chunk(1)
-    np.testing.assert_array_equal(trainer.eval_returns(train.INITIAL_EVAL_INDEX, of_generator=True), before)
+    np.testing.assert_array_equal(trainer.eval_returns(program.INITIAL_EVAL_INDEX, of_generator=True), before)
 
 
 def read_events(folder):

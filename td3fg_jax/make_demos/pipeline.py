@@ -3,7 +3,7 @@
 `python -m td3fg_jax.demos env=ant` (the CLI conventions of `run`; `help` lists the keys):
   1. trains an expert, saving a snapshot every `snapshot_every` env steps: TD3 or SAC with this
      project's trainer, in segments (resumable: finished segments are skipped and the trainer
-     resumes from its checkpoint), or Brax's PPO (td3fg_jax/ppo_expert.py; resumes from the
+     resumes from its checkpoint), or Brax's PPO (td3fg_jax/make_demos/ppo_expert.py; resumes from the
      newest snapshot);
   2. evaluates every snapshot deterministically;
   3. rolls out `episodes` trajectories from a mix of snapshots: the best ones, mediocre ones
@@ -28,7 +28,8 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import envs, networks, policy, ppo_expert, program_cache, train
+from td3fg_jax import checkpoint, envs, networks, policy, program_cache, rundir, train
+from td3fg_jax.make_demos import ppo_expert, rollouts
 from td3fg_jax.config import ConfigError, setting as _field
 
 
@@ -110,41 +111,29 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     if config.expert_learner == "ppo":
         ppo_config = ppo_expert.parse(expert_args(config), config.snapshot_every)
         if not os.path.exists(initial):
-            save_actor(initial, ppo_expert.init_params(ppo_config, env, config.seed))
+            checkpoint.save_actor_file(initial, ppo_expert.init_params(ppo_config, env, config.seed))
         ppo_expert.train(ppo_config, env, config.seed, config.episode_length, config.expert_steps,
-                         config.snapshot_every, snapshot_path, save_actor, load_actor_file, log)
+                         config.snapshot_every, snapshot_path, checkpoint.save_actor_file, checkpoint.load_actor_file,
+                         log)
         return [(steps, snapshot_path(steps)) for steps in range(0, config.expert_steps + 1, config.snapshot_every)]
     if not os.path.exists(initial):
         params = networks.init_actor(jax.random.PRNGKey(config.seed), config.expert_hidden, env.observation_size,
                                      env.action_size, config.expert_learner)
-        save_actor(initial, params)
+        checkpoint.save_actor_file(initial, params)
     snapshots = [(0, initial)]
     run_dir = os.path.join(work, "run")
     for steps in range(config.snapshot_every, config.expert_steps + 1, config.snapshot_every):
         path = snapshot_path(steps)
         if not os.path.exists(path):
             resume = os.path.exists(os.path.join(run_dir, "config.json"))
-            cfg, hp = C.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
+            cfg, hp = rundir.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
             started = time.time()
             train.train(cfg, hp)
             params, _ = policy.load_actor(run_dir, 0)
-            save_actor(path, params)
+            checkpoint.save_actor_file(path, params)
             log(f"[expert] snapshot at {steps:,} env steps ({time.time() - started:.0f}s)")
         snapshots.append((steps, path))
     return snapshots
-
-
-def save_actor(path: str, params) -> None:
-    flat = {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, **flat)
-    os.replace(tmp, path)
-
-
-def load_actor_file(path: str, like):
-    with np.load(path) as blob:
-        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-        return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(blob[p]) for p in paths])
 
 
 def snapshot_actor(env, learner: str, hidden, args: str = ""):
@@ -174,7 +163,7 @@ def stack(tree, count: int):
 
 
 def deterministic_returns(env, actor_fn, params, key, episodes: int, episode_length: int) -> np.ndarray:
-    o, a, r, no, term, timeouts, lengths = demo_io.rollout(env, actor_policy(actor_fn), key, episodes,
+    o, a, r, no, term, timeouts, lengths = rollouts.rollout(env, actor_policy(actor_fn), key, episodes,
                                                            episode_length, params=stack(params, episodes))
     return np.array([r[e, :lengths[e]].sum() for e in range(episodes)])
 
@@ -201,7 +190,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
                             ["python -m td3fg_jax.demos", *argv]), "versions": package_versions()}
     labels = []
     if config.source == "random":
-        arrays = demo_io.rollout(env, demo_io.random_policy(env.action_size), key, config.episodes,
+        arrays = rollouts.rollout(env, rollouts.random_policy(env.action_size), key, config.episodes,
                                  config.episode_length)
         labels += [{"tier": "random", "snapshot_steps": None, "noise": None}] * config.episodes
     elif config.source == "expert" or os.path.isdir(config.source):
@@ -212,12 +201,12 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
 
             params, _ = policy.load_actor(config.source, 0)
             snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]
-            save_actor(snapshots[0][1], params)
+            checkpoint.save_actor_file(snapshots[0][1], params)
             with open(os.path.join(config.source, "config.json")) as f:
                 stored = json.load(f)["config"]
             hidden, learner = stored["actor_hidden"], stored.get("learner", "td3")
         actor_fn, like = snapshot_actor(env, learner, hidden, expert_args(config))
-        actors = {steps: load_actor_file(path, like) for steps, path in snapshots}
+        actors = {steps: checkpoint.load_actor_file(path, like) for steps, path in snapshots}
         score_key, key = jax.random.split(key)
         scores = {steps: float(deterministic_returns(env, actor_fn, params, score_key, config.expert_eval_episodes,
                                                      config.episode_length).mean())
@@ -238,7 +227,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
                 noises.append(noise)
                 labels.append({"tier": tier, "snapshot_steps": int(chosen[-1]), "noise": noise})
         per_episode = jax.tree.map(lambda *x: jnp.stack(x), *[actors[s] for s in chosen])
-        arrays = demo_io.rollout(env, actor_policy(actor_fn), key, config.episodes, config.episode_length,
+        arrays = rollouts.rollout(env, actor_policy(actor_fn), key, config.episodes, config.episode_length,
                                  action_noise=np.array(noises), params=per_episode)
     else:
         raise ConfigError(f"source={config.source!r}: use expert, random, or an existing run folder")

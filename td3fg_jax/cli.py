@@ -1,0 +1,35 @@
+"""What the command-line entry points (run, sweep, render) share: SIGTERM stops a job the way
+Ctrl-C does, and a known failure (bad input, a damaged file, divergence, an OS error) ends it
+with one line on stderr and exit status 2; an interruption exits with 130."""
+from __future__ import annotations
+
+import signal
+import sys
+from typing import Callable
+
+from td3fg_jax.checkpoint import CheckpointError
+from td3fg_jax.config import ConfigError
+from td3fg_jax.demos import DemoError
+from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged
+
+FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError)
+
+
+def stop_on_sigterm(number, frame):
+    """SIGTERM stops a run the way Ctrl-C does: the checkpoint being written is finished first, and one
+    line says what was saved and how to resume."""
+    raise KeyboardInterrupt
+
+
+def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> int:
+    """Run `job()` as a command's body; returns the exit status."""
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
+    try:
+        job()
+    except failures as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except Interrupted as err:
+        print(f"\n{err}", file=sys.stderr)
+        return 130
+    return 0

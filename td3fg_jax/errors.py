@@ -1,0 +1,35 @@
+"""The ways a training job stops early, one class each, and the divergence check with its advice
+(bad input has its own classes where it is read: config.ConfigError, demos.DemoError,
+checkpoint.CheckpointError, rundir.RunFolderError)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class TrainingDiverged(RuntimeError):
+    """NaN or inf appeared during training; the last checkpoint on disk is untouched."""
+
+
+class Interrupted(RuntimeError):
+    """Ctrl-C or SIGTERM stopped the run; the message says what was saved and how to resume."""
+
+
+class RunIOError(RuntimeError):
+    """An OS error (unwritable folder, full disk, ...); the message names the path and the last checkpoint."""
+
+
+def divergence(metrics: dict, rows, step: int, eval_every: int, last_checkpoint: str) -> TrainingDiverged | None:
+    """The error to raise when a chunk's metrics show NaN or inf (in the env, the parameters or the
+    critic loss), naming the seeds and a resume command that can get past it; else None."""
+    bad = np.nonzero((metrics["nonfinite_steps"] > 0) | (metrics["nonfinite_params"] > 0)
+                     | ~np.isfinite(metrics["critic_loss"]))[0]
+    if not len(bad):
+        return None
+    return TrainingDiverged(
+        f"NaN/inf during training at env steps {step - eval_every:,}-{step:,} in seeds "
+        f"{[rows.seeds[int(s)] for s in bad]} (env produced non-finite values in "
+        f"{metrics['nonfinite_steps'][bad].tolist()} steps). {last_checkpoint} A plain resume "
+        f"would diverge again at the same step: resume with lower rates, e.g. resume=true "
+        f"actor_lr={rows.hparams[0].actor_lr / 10:g} critic_lr={rows.hparams[0].critic_lr / 10:g} "
+        f"(traced settings may change on a resume; config.json records every command), or check the env.")

@@ -1,0 +1,89 @@
+"""The package's shape: every module says what it is for, imports point one way (no cycles, none
+hidden inside functions), and no module reaches for another's private names."""
+import ast
+import os
+
+import pytest
+
+PACKAGE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "td3fg_jax")
+
+
+def modules() -> dict:
+    found = {}
+    for root, _, files in os.walk(PACKAGE):
+        for name in files:
+            if name.endswith(".py"):
+                path = os.path.join(root, name)
+                dotted = os.path.relpath(path[:-3], os.path.dirname(PACKAGE)).replace(os.sep, ".")
+                found[dotted.removesuffix(".__init__")] = ast.parse(open(path).read(), path)
+    return found
+
+
+def imported_modules(node, known) -> list[str]:
+    """The td3fg_jax modules an import statement names."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names if a.name in known]
+    if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("td3fg_jax"):
+        subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in known]
+        return subs or [node.module]
+    return []
+
+
+def test_every_module_says_what_it_is_for():
+    for name, tree in modules().items():
+        assert ast.get_docstring(tree), f"{name} has no docstring"
+
+
+def test_imports_form_no_cycle_and_none_hides_in_a_function():
+    found = modules()
+    graph = {}
+    for name, tree in found.items():
+        graph[name] = {dep for node in tree.body for dep in imported_modules(node, found)} - {name}
+        for function in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+            for node in ast.walk(function):
+                inner = imported_modules(node, found)
+                # the package's own lazy API (import td3fg_jax stays light) is the one allowed case
+                assert not inner or name == "td3fg_jax", f"{name}.{function.name} imports {inner} inside a function"
+    visiting, done = set(), set()
+
+    def visit(name, path):
+        if name in done:
+            return
+        assert name not in visiting, "import cycle: " + " -> ".join(path)
+        visiting.add(name)
+        for dep in sorted(graph.get(name, ())):
+            visit(dep, [*path, dep])
+        visiting.discard(name)
+        done.add(name)
+
+    for name in graph:
+        visit(name, [name])
+
+
+def test_no_module_uses_another_modules_private_names():
+    found = modules()
+    for name, tree in found.items():
+        aliases = set()
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("td3fg_jax"):
+                for alias in node.names:
+                    assert not alias.name.startswith("_"), f"{name} imports private {node.module}.{alias.name}"
+                    if f"{node.module}.{alias.name}" in found:
+                        aliases.add(alias.asname or alias.name)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+                private = node.attr.startswith("_") and not node.attr.startswith("__")
+                assert not private, f"{name} uses private {node.value.id}.{node.attr}"
+
+
+@pytest.mark.parametrize("module", ["td3fg_jax.train", "td3fg_jax.demos", "td3fg_jax.config"])
+def test_the_hub_modules_stay_small_and_config_reads_no_files(module):
+    tree = modules()[module]
+    if module == "td3fg_jax.train":
+        assert len(open(os.path.join(PACKAGE, "train.py")).read().splitlines()) <= 270
+    calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+    if module == "td3fg_jax.config":
+        assert "open" not in calls
+    if module == "td3fg_jax.demos":  # the format only: the rollouts live in make_demos
+        names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+        assert not names & {"rollout", "random_policy"}
