@@ -189,7 +189,7 @@ def restore_leaf(directory: str, step: int, path_prefix: str):
     return {path: restored[key] for key, path in wanted.items() if key in restored}
 
 
-def changed_hparams(stored, wanted, log=print):
+def resumed_hparams(stored, wanted, log=print):
     """`wanted`, the traced settings of a resuming command, after logging those that differ from the
     checkpoint's `stored` ones (a resume may change them; config.json records the command)."""
     changed = [name for name in stored.__dataclass_fields__

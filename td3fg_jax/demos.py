@@ -1,5 +1,5 @@
-"""Demonstration datasets: the on-disk format, its readers, validation against an env, selection,
-and where the shipped datasets are.
+"""Demonstration datasets: the on-disk format, its readers, validation against an env, selection
+(each seed's generator data and permanent replay region), and where the shipped datasets are.
 
 Format (one `.npz` file, arrays indexed by transition unless noted):
   observations       float32 [N, obs_size]
@@ -345,6 +345,43 @@ def from_episodes(obs, actions, rewards, next_obs, terminals, timeouts, lengths,
                  episode_starts=starts, episode_lengths=lengths,
                  episode_returns=np.add.reduceat(flat_rewards.astype(np.float64), starts).astype(np.float32),
                  metadata=metadata)
+
+
+# The replay region's trajectory choice draws from its own numpy stream, apart from the generator's
+# (which uses the seed itself), so the two selections are independent.
+DEMO_REGION_SEED_OFFSET = 1_000_003
+
+
+def generator_datasets(config: Config, demos: Demos, seeds=None):
+    """Each seed's BC data (padded to a common size) and real counts."""
+    obs, actions, counts = [], [], []
+    for seed in seeds if seeds is not None else range(config.seed, config.seed + config.seeds):
+        rng = np.random.default_rng(seed)
+        episodes = choose_episodes(demos, config.gen_trajectories, config.gen_select, rng)
+        index = demos.episode_indices(episodes)
+        if 0 < config.gen_transitions < len(index):
+            index = np.sort(rng.choice(index, size=config.gen_transitions, replace=False))
+        obs.append(demos.observations[index].astype(np.float32))
+        actions.append(demos.actions[index].astype(np.float32))
+        counts.append(len(index))
+    size = max(counts)
+    pad = lambda a: a[np.arange(size) % len(a)]
+    return np.stack([pad(o) for o in obs]), np.stack([pad(a) for a in actions]), np.asarray(counts, np.int32)
+
+
+def demo_regions(config: Config, demos: Demos, seeds):
+    """Each seed's permanent replay region: transitions of the chosen trajectories, up to capacity."""
+    regions, counts = [], []
+    for seed in seeds:
+        rng = np.random.default_rng(seed + DEMO_REGION_SEED_OFFSET)
+        episodes = choose_episodes(demos, config.replay_demo_trajectories, config.replay_demo_select, rng)
+        index = demos.episode_indices(episodes)
+        if len(index) > config.replay_demo_transitions:
+            index = np.sort(rng.choice(index, size=config.replay_demo_transitions, replace=False))
+        region, count = pad_transitions(as_transitions(demos, index), config.replay_demo_transitions)
+        regions.append(region)
+        counts.append(count)
+    return jax.tree.map(lambda *x: np.stack(x), *regions), np.asarray(counts, np.int32)
 
 
 def shipped_path(env: str) -> str:

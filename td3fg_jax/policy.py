@@ -13,15 +13,21 @@ from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
 
-class PolicyError(RuntimeError):
-    """A policy that this run folder does not hold (a seed it did not run, a generator it has not)."""
+class PolicyError(C.ConfigError):
+    """A policy that this folder does not hold (not a run, a seed it did not run, a generator it has not)."""
+
+
+def run_config(run_dir: str) -> C.Config:
+    """The stored config of a run folder (or of a sweep's combination folder)."""
+    if not os.path.isfile(os.path.join(run_dir, "config.json")):
+        raise PolicyError(f"{run_dir} is not a run folder: it has no config.json")
+    return C.from_json(rundir.read_stored(run_dir))[0]
 
 
 def load_actor(run_dir: str, seed_index: int = 0):
     """The actor params of one seed (an index into the run's seeds) from a run's latest checkpoint,
     and its apply function."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        config, _ = C.from_json(json.load(f))
+    config = run_config(run_dir)
     home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
     seed_index += first_row
     ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
@@ -37,8 +43,7 @@ def load_actor(run_dir: str, seed_index: int = 0):
 
 def policy_of_run(run_dir: str, seed: int, which: str):
     """(env, jitted obs -> action, config) for a run's actor or generator."""
-    with open(os.path.join(run_dir, "config.json")) as f:
-        config, _ = C.from_json(json.load(f))
+    config = run_config(run_dir)
     index = 0 if seed < 0 else seed - config.seed
     if not 0 <= index < config.seeds:
         raise PolicyError(f"seed={seed}: the run has seeds {config.seed}..{config.seed + config.seeds - 1}")

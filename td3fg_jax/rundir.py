@@ -130,10 +130,14 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
         with open(path) as f:
             stored = from_json(json.load(f))
     except FileNotFoundError:
-        raise ConfigError(f"resume=true but {path} does not exist: nothing to resume") from None
+        raise nothing_to_resume(run_dir) from None
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise ConfigError(f"{path} is unreadable ({err}); cannot resume") from None
     return C.resolve(overrides, stored)
+
+
+def nothing_to_resume(run_dir: str) -> ConfigError:
+    return ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
 
 
 def read_stored(run_dir: str) -> dict:
@@ -362,7 +366,7 @@ def check_run_dir(config: Config, hparams: Hparams) -> str:
     run_dir = config.run_dir
     state = folder_state(run_dir)
     if state == "new" and config.resume:
-        raise ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
+        raise nothing_to_resume(run_dir)
     if state == "resumable" and not config.resume:
         raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
                              f"or choose another run_dir.")

@@ -21,7 +21,7 @@ from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, e
                        schedules)
 from td3fg_jax.config import Config, ConfigError, Hparams
 from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged  # noqa: F401 (callers name train.TrainingDiverged)
-from td3fg_jax.generator import demo_regions, generator_like, pretrain_generators
+from td3fg_jax.generator import generator_like, pretrain_generators
 from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory, chunk_compiler_options,
                                enable_compilation_cache, initial_states, make_chunk, make_evaluate)
 from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size
@@ -62,7 +62,7 @@ class Trainer:
         if config.uses_generator and generator_params is None:
             generator_params, info = pretrain_generators(config, rows, env, demos, bc_keys, sharding, log=log)
         if config.demos_in_replay:
-            regions, region_counts = demo_regions(config, demos, rows.seeds)
+            regions, region_counts = demo_io.demo_regions(config, demos, rows.seeds)
         if not config.uses_generator:
             generator_params = None
         state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
@@ -243,7 +243,7 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
         return [], 0
     restored, step = checkpoint.restore_newest_intact(ckpt_dir, trainer.state, log)
     # traced settings given on this command (trainer.state's) replace the checkpoint's
-    trainer.state = restored.replace(hparams=checkpoint.changed_hparams(restored.hparams, trainer.state.hparams, log))
+    trainer.state = restored.replace(hparams=checkpoint.resumed_hparams(restored.hparams, trainer.state.hparams, log))
     log(f"[run] restored checkpoint at env step {step:,}")
     return rundir.read_history(folders, len(trainer.rows), step, trainer.config.eval_every), step // trainer.config.eval_every
 

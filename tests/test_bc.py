@@ -20,7 +20,7 @@ def test_pretrainer_fits_and_round_trips(tmp_path):
     env, data = make_demos()
     config, hparams = small("seeds=2", "gen_trajectories=3", "gen_transitions=50", "bc_steps=600", "bc_chunk=300",
                             "bc_lr=3e-3", "bc_batch_size=32")
-    obs, actions, counts = generator.generator_datasets(config, data)
+    obs, actions, counts = demo_io.generator_datasets(config, data)
     assert counts.tolist() == [50, 50] and not np.array_equal(obs[0], obs[1])  # per-seed random subsets
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     untrained = jax.vmap(lambda k: bc.init(k, config.generator_hidden, 4, 2))(keys).params
@@ -38,7 +38,7 @@ def test_unequal_subsets_pad_with_real_rows():
     o, a, r, no, term, timeouts, _ = rollouts.rollout(env, lambda params, obs, key: jnp.zeros(2), jax.random.PRNGKey(0), 8, 30)
     data = demo_io.from_episodes(o, a, r, no, term, timeouts, [30, 5, 17, 9, 30, 2, 11, 23], metadata={})
     config, _ = small("seeds=3", "gen_trajectories=2", "gen_transitions=0", "gen_select=random")
-    obs, actions, counts = generator.generator_datasets(config, data)
+    obs, actions, counts = demo_io.generator_datasets(config, data)
     assert obs.shape[1] == max(counts) and len(set(counts.tolist())) > 1
     for seed in range(3):
         n = counts[seed]

@@ -327,7 +327,7 @@ def test_step_zero_row_and_the_generators_return_on_the_actors_episodes(tmp_path
     messages = []
     common = ["seeds=2", "total_steps=400", "checkpoint_every=400", f"demos={pointmass_demos}"]
     config, hparams = small("method=bc_finetune", *common, f"run_dir={tmp_path / 'bc'}")
-    monkeypatch.setattr(train, "open_log", lambda path, quiet: (messages.append, open(os.devnull, "w")))
+    monkeypatch.setattr(rundir, "open_log", lambda path, quiet: (messages.append, open(os.devnull, "w")))
     train.train(config, hparams)
     for seed in (0, 1):
         rows = np.genfromtxt(tmp_path / "bc" / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)

@@ -50,7 +50,7 @@ class DemoConfig:
     snapshot_every: int = _field(25_000, "env steps between saved actor snapshots")
     expert_hidden: tuple = _field((256, 256), "expert actor and critic hidden sizes")
     expert_learner: str = _field("td3", "the expert's learner: td3, sac (its snapshots act with the squashed "
-                                 "mean), or ppo (Brax's PPO; keys in td3fg_jax/ppo_expert.py)", ("td3", "sac", "ppo"))
+                                 "mean), or ppo (Brax's PPO; keys in td3fg_jax/make_demos/ppo_expert.py)", ("td3", "sac", "ppo"))
     expert_eval_episodes: int = _field(5, "episodes to score each snapshot")
     expert_args: str = _field("", "the expert's other keys, space-separated key=value: trainer keys for td3 "
                               "and sac, PPOConfig keys for ppo; empty = EXPERT_DEFAULTS[expert_learner]")
