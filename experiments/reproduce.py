@@ -160,6 +160,8 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
         log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} code {code_version}: "
                   f"{' '.join(command(cell, state == 'started'))}\n")
         log.flush()
+        with open(cell["dir"] + ".code", "a") as f:  # at the start, so that a running cell names its code too
+            f.write(code_version + "\n")
         # run from the snapshot: `python -m` puts the working folder first on sys.path
         process = subprocess.Popen(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
         try:
@@ -168,8 +170,6 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
             process.send_signal(signal.SIGTERM)
             process.wait()
         done = process
-    with open(cell["dir"] + ".code", "a") as f:
-        f.write(code_version + "\n")
     elapsed = time.time() - started
     with open(cell["dir"] + ".seconds", "a") as f:  # one file per cell: two queues may run at once
         f.write(f"{elapsed:.1f}\n")
