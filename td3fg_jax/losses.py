@@ -1,5 +1,6 @@
 """Losses: TD3 critic, and the actor losses of TD3, TD3fG (decaying BC) and the Q-filter; SAC's
-target, actor and temperature losses (RLPD's base learner); plus BC.
+target, actor and temperature losses (RLPD's base learner); plus BC. Also the names of every
+metric the updates report, and `make_losses`, which binds a config's choices and networks.
 
 Pure functions, batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
 loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by delta(t).

@@ -1,5 +1,6 @@
 """The run folder: resolving a resume from its config.json, what may be written there, its lock,
-config.json with its command list, the per-seed metric CSVs, the log, and the curve plot.
+config.json with its command list, the per-seed metric CSVs and TensorBoard events, the log and
+its progress line, and the curve plot.
 
 A folder is one of: new (absent or empty), a run that can be resumed (config.json and a
 checkpoint), a run that stopped before its first checkpoint (config.json, no checkpoint: it

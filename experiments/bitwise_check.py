@@ -1,0 +1,104 @@
+"""Is a change behaviour-neutral? Small runs of eight methods at two commits, compared bitwise.
+
+    python experiments/bitwise_check.py BASE [OTHER]     # OTHER defaults to the work tree
+
+Each side trains pointmass (16-16 networks, 2 seeds, 400 env steps, hand-made demos) with td3,
+td3fg, ddpgfd, qfilter, ibrl, bc_finetune, rlpd_cpu (4 critics, 2 updates per step) and
+td3fg_replay, from a `git worktree` of the commit in a fresh process. It then compares every
+leaf of the final TrainState and every metric CSV cell except `wall_s` (a clock). Prints one line
+per method and exits 1 on any difference. A few minutes per side on a 2-core CPU.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+METHODS = ("td3", "td3fg", "ddpgfd", "qfilter", "ibrl", "bc_finetune", "rlpd_cpu", "td3fg_replay")
+
+# Run inside the checkout under test (its own td3fg_jax first on sys.path).
+FINGERPRINT = r'''
+import hashlib, json, os, sys
+sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
+import jax, jax.numpy as jnp, numpy as np
+from probes import small
+from td3fg_jax import demos as demo_io, envs, train
+try:
+    from td3fg_jax.make_demos import rollouts
+except ImportError:  # before the make_demos package (86ed5ab and earlier)
+    rollouts = demo_io
+out_dir, methods = sys.argv[1], sys.argv[2].split(",")
+env = envs.make("pointmass")
+policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
+arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+demo_path = os.path.join(out_dir, "pointmass.npz")
+demo_io.save(demo_path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+states = {}
+for method in methods:
+    extra = ["critic_ensemble=4", "critic_target_subset=2", "updates_per_step=2"] if method == "rlpd_cpu" else []
+    config, hp = small(f"method={method}", f"run_dir={os.path.join(out_dir, method)}", "seeds=2", "total_steps=400",
+                       f"demos={demo_path}", *extra)
+    trainer, _ = train.train(config, hp)
+    digest = hashlib.sha256()
+    for leaf in jax.tree.leaves(trainer.state):
+        digest.update(np.asarray(leaf).tobytes())
+    states[method] = digest.hexdigest()
+json.dump(states, open(os.path.join(out_dir, "states.json"), "w"))
+'''
+
+
+def fingerprint(checkout: str, out_dir: str) -> dict:
+    os.makedirs(out_dir, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": checkout, "TD3FG_JAX_PROGRAM_CACHE": "off"}
+    subprocess.run([sys.executable, "-c", FINGERPRINT, out_dir, ",".join(METHODS)], cwd=checkout, env=env, check=True)
+    with open(os.path.join(out_dir, "states.json")) as f:
+        return json.load(f)
+
+
+def csv_cells(run_dir: str) -> list:
+    rows = []
+    for name in sorted(os.listdir(os.path.join(run_dir, "metrics"))):
+        with open(os.path.join(run_dir, "metrics", name)) as f:
+            rows.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)])
+    return rows
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return 0
+    work = tempfile.mkdtemp(prefix="bitwise_check_")
+    sides = {}
+    try:
+        for label, rev in (("base", argv[0]), ("other", argv[1] if len(argv) > 1 else None)):
+            checkout = ROOT
+            if rev:
+                checkout = os.path.join(work, f"tree_{label}")
+                subprocess.run(["git", "worktree", "add", "--detach", "-f", checkout, rev], cwd=ROOT, check=True,
+                               capture_output=True)
+            sides[label] = (os.path.join(work, f"runs_{label}"), fingerprint(checkout, os.path.join(work, f"runs_{label}")))
+        (base_dir, base), (other_dir, other) = sides["base"], sides["other"]
+        same = True
+        for method in METHODS:
+            state_same = base[method] == other[method]
+            csv_same = csv_cells(os.path.join(base_dir, method)) == csv_cells(os.path.join(other_dir, method))
+            same &= state_same and csv_same
+            print(f"{method:14s} state {'same' if state_same else 'DIFFERENT'}   "
+                  f"metric CSVs (all but wall_s) {'same' if csv_same else 'DIFFERENT'}")
+        print("bitwise the same" if same else "DIFFERENT")
+        return 0 if same else 1
+    finally:
+        for label in ("base", "other"):
+            tree = os.path.join(work, f"tree_{label}")
+            if os.path.isdir(tree):
+                subprocess.run(["git", "worktree", "remove", "--force", tree], cwd=ROOT, capture_output=True)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
