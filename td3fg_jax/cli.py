@@ -21,15 +21,14 @@ def stop_on_sigterm(number, frame):
     raise KeyboardInterrupt
 
 
-def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> int:
-    """Run `job()` as a command's body; returns the exit status."""
+def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int, object]:
+    """Run `job()` as a command's body; returns (exit status, what the job returned or None)."""
     signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
-        job()
+        return 0, job()
     except failures as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return 2, None
     except Interrupted as err:
         print(f"\n{err}", file=sys.stderr)
-        return 130
-    return 0
+        return 130, None

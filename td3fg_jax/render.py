@@ -213,11 +213,10 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         print("Keys:\n" + "\n".join(C.fields_help(FIELDS)))
         return 0
-    written = []
-    status = cli.run_job(lambda: written.append(render(RenderConfig(**C.parse_overrides(argv, FIELDS)))),
-                         (*cli.FAILURES, RenderError, OSError))
+    status, out = cli.run_job(lambda: render(RenderConfig(**C.parse_overrides(argv, FIELDS))),
+                              (*cli.FAILURES, RenderError, OSError))
     if status == 0:
-        print(f"wrote {written[0]}")
+        print(f"wrote {out}")
     return status
 
 

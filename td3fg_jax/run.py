@@ -20,7 +20,7 @@ def main(argv: list[str]) -> int:
         reason = ("demos available" if config.method == "td3fg" else
                   f"no demonstrations ship for env={config.env}; pass demos=FILE for TD3fG")
         print(f"[run] method=auto -> {config.method} ({reason})")
-    return cli.run_job(lambda: train.train(config, hparams))
+    return cli.run_job(lambda: train.train(config, hparams))[0]
 
 
 if __name__ == "__main__":

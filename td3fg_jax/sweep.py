@@ -42,14 +42,15 @@ SWEEP_FIELDS = {
 }
 
 
-def refuse_repeated_keys(argv: list[str]) -> None:
-    """On the command line a key may appear once (commas separate a swept key's values)."""
+def refuse_repeated_keys(argv: list[str]) -> list[str]:
+    """`argv`, once checked: on the command line a key may appear once (commas separate a swept key's values)."""
     seen = set()
     for arg in argv:
         key = arg.split("=", 1)[0].strip()
         if key in seen:
             raise ConfigError(f"{key} is given twice; give it once (commas separate the values of a swept key)")
         seen.add(key)
+    return argv
 
 
 def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
@@ -250,15 +251,9 @@ def main(argv: list[str]) -> int:
         print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
         print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
         return 0
-    sweep_dir = []
-
-    def job():
-        refuse_repeated_keys(argv)
-        sweep_dir.append(run(argv))
-
-    status = cli.run_job(job)
+    status, sweep_dir = cli.run_job(lambda: run(refuse_repeated_keys(argv)))
     if status == 0:
-        print(f"sweep finished: {sweep_dir[0]}  (summarise with: python -m td3fg_jax.report {sweep_dir[0]})")
+        print(f"sweep finished: {sweep_dir}  (summarise with: python -m td3fg_jax.report {sweep_dir})")
     return status
 
 
