@@ -38,6 +38,7 @@ class TrainState:
     log_temperature: Any = None  # SAC's entropy temperature, as a log (None for TD3)
     temperature_opt: Any = None
     reset_pool: Any = None  # envs.ResetPool with config.reset_pool > 0: the auto-resets' initial states
+    obs_stats: Any = None  # running mean/std of the observations (normalize_obs=true), Brax's RunningStatisticsState
 
 # fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
 SAC_EXPLORATION_STREAM = 7
@@ -53,6 +54,20 @@ class Networks:
     gaussian: Callable | None = None  # SAC: obs -> (mean, log_std) before the tanh
     target_critic: Callable | None = None  # an ensemble of critic_target_subset members, for the TD target
 
+    def normalized(self, obs_stats) -> "Networks":
+        """These networks with the actor's and critics' observations normalised by `obs_stats`
+        (None: unchanged). The generator keeps raw observations: it was trained on the demos'."""
+        if obs_stats is None:
+            return self
+        norm = lambda obs: normalize_obs(obs, obs_stats)
+        actor, critic, gaussian, target_critic = self.actor, self.critic, self.gaussian, self.target_critic
+        return dataclasses.replace(
+            self, actor=lambda params, obs: actor(params, norm(obs)),
+            critic=lambda params, obs, action: critic(params, norm(obs), action),
+            gaussian=None if gaussian is None else (lambda params, obs: gaussian(params, norm(obs))),
+            target_critic=None if target_critic is None else
+            (lambda params, obs, action: target_critic(params, norm(obs), action)))
+
     @classmethod
     def from_config(cls, config: Config, action_size: int) -> "Networks":
         sac, dtype = config.learner == "sac", config.matmul_dtype
@@ -63,6 +78,32 @@ class Networks:
                    gaussian=networks.gaussian_apply(config.actor_hidden, action_size, dtype) if sac else None,
                    target_critic=networks.critic_apply(config.critic_hidden, config.critic_target_subset,
                                                        config.critic_layernorm, dtype))
+
+
+def init_obs_stats(obs_size: int):
+    """Brax's running statistics (count, mean, summed variance, std) of an observation vector;
+    every leaf an array of fixed dtype, so the scan carry keeps its types."""
+    from brax.training import types as brax_types  # imported on use: loading Brax costs seconds
+    from brax.training.acme import running_statistics
+
+    stats = running_statistics.init_state(jnp.zeros((obs_size,), jnp.float32), std_eps=0.0)
+    zero = jnp.zeros((), jnp.uint32)
+    return stats.replace(count=brax_types.UInt64(hi=zero, lo=zero), std_eps=jnp.zeros((), jnp.float32))
+
+
+def update_obs_stats(obs_stats, obs):
+    """The statistics with a batch of observations [n, obs_size] added (None stays None)."""
+    if obs_stats is None:
+        return None
+    from brax.training.acme import running_statistics
+
+    return running_statistics.update(obs_stats, obs)
+
+
+def normalize_obs(obs, obs_stats):
+    from brax.training.acme import running_statistics
+
+    return running_statistics.normalize(obs, obs_stats)
 
 
 def make_optimizer(learning_rate, weight_decay):
@@ -100,14 +141,15 @@ def init_state(config: Config, hparams: Hparams, key, env_state: EnvState, obs_s
         buffer=replay, env=env_state, ou=noise.ou_init(config.num_envs, action_size),
         episode_return=jnp.zeros((config.num_envs,), jnp.float32),
         hparams=hparams_as_arrays(hparams), key=run_key,
-        env_steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32))
+        env_steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32),
+        obs_stats=init_obs_stats(obs_size) if config.normalize_obs else None)
 
 
 def explore_action(config: Config, nets: Networks, state: TrainState, obs, ou_noise, weights, key=None):
     """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1).
     With IBRL, that noisy RL proposal competes with the generator's action, by Q (see `ibrl_choice`).
     SAC explores by sampling its tanh-Gaussian instead (no OU noise)."""
-    hp = state.hparams
+    hp, nets = state.hparams, nets.normalized(state.obs_stats)
     if config.learner == "sac":
         mean, log_std = nets.gaussian(state.actor, obs)
         return networks.tanh_gaussian_sample(mean, log_std, jax.random.fold_in(key, SAC_EXPLORATION_STREAM))[0]
@@ -225,7 +267,7 @@ def td3_update(config: Config, nets: Networks, state: TrainState, key, update_in
     `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
     so the delay stays a real branch under vmap, and skipped actor steps cost nothing.
     """
-    hp, loss = state.hparams, losses.make_losses(config, nets)
+    hp, loss = state.hparams, losses.make_losses(config, nets.normalized(state.obs_stats))
     sample_key, smoothing_key = jax.random.split(key)
     # 1. Sample a minibatch (online ring, plus the demo region if there is one)
     batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
@@ -256,7 +298,7 @@ def sac_update(config: Config, nets: Networks, state: TrainState, key, update_in
     """One SAC critic step (as RLPD: the target critic follows every critic step); every
     policy_delay-th call also one actor and one temperature step. RLPD's UTD 20 = 20 calls per env
     step with policy_delay 20: one actor step per env step, after the 20 critic steps."""
-    hp, loss = state.hparams, losses.make_losses(config, nets)
+    hp, loss = state.hparams, losses.make_losses(config, nets.normalized(state.obs_stats))
     sample_key, target_key, actor_key = jax.random.split(key, 3)
     temperature = jnp.exp(state.log_temperature)
     # 1. Sample a minibatch (half from the demo region with demo_sampling=exact, demo_ratio=0.5)

@@ -201,10 +201,12 @@ def resumed_hparams(stored, wanted, log=print):
     return wanted
 
 
-def actor_of_seed(directory: str, step: int, like, seed_index: int):
-    """One row's actor params from a checkpoint's vmapped state, shaped like `like` (one seed's actor)."""
-    stored = restore_leaf(directory, step, ".actor[")
-    paths = [".actor" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+def field_of_seed(directory: str, step: int, like, seed_index: int, field: str = "actor"):
+    """One row of a TrainState field (the actor's params, or its obs_stats) from a checkpoint's
+    vmapped state, shaped like `like` (that field for one seed)."""
+    prefix = "." + field
+    stored = restore_leaf(directory, step, prefix + "[" if field == "actor" else prefix + ".")
+    paths = [prefix + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
     return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(stored[p][seed_index]) for p in paths])
 
 

@@ -43,6 +43,10 @@ class Config:
     env: str = _field("ant", "environment", ENV_NAMES)
     backend: str = _field("mjx", "Brax physics backend", BACKENDS)
     episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
+    recipe: str = _field("paper", "training recipe: paper (the paper's Adam 1e-4, L2 1e-4, tau 0.001, 256-512-256, "
+                                  "750k steps) or fast (256-256, Adam 3e-4, tau 0.005, no L2, 100k steps, schedules "
+                                  "scaled to total_steps, generator from every demo); see RECIPES. Explicit keys win",
+                         ("paper", "fast"))
     method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
                                  "when demos are available (demos= or shipped for env), else td3")
     # Component switches (method presets set these)
@@ -77,6 +81,9 @@ class Config:
     actor_hidden: tuple = _field((256, 512, 256), "actor hidden sizes (tanh)")
     critic_hidden: tuple = _field((256, 512, 256), "critic hidden sizes (ReLU)")
     generator_hidden: tuple = _field((256, 512, 256), "generator hidden sizes (tanh)")
+    normalize_obs: bool = _field(False, "normalise the actor's and critics' inputs by running mean/std of the observations "
+                                        "seen in training (Welford, as Brax's SAC and PPO), kept in the train state "
+                                        "and frozen in evaluation; the generator keeps raw observations")
     matmul_dtype: str = _field("float32", "operand dtype of the networks' matmuls in training and acting: float32, or "
                                           "bfloat16 (f32 parameters, accumulation and gradients; the generator's BC "
                                           "pretraining stays f32)", ("float32", "bfloat16"))
@@ -184,6 +191,21 @@ PRESETS["rlpd"] = RLPD
 # NOT the published configuration: 2 critics (both in the target) and UTD 2, so it fits a laptop CPU.
 PRESETS["rlpd_cpu"] = {**RLPD, "critic_ensemble": 2, "critic_target_subset": 2, "updates_per_step": 2,
                        "policy_delay": 2, "buffer_size": 300_000}
+
+# Recipes: the settings around a method. `paper` is the dataclass defaults (the paper's values, or
+# its authors' code's where the paper is silent). `fast` is the recipe that learns in minutes on a CPU
+# (benchmarks/TIME_TO_RETURN.md): the TD3 rates and sizes most implementations use, and the
+# decay horizons placed at the paper's fractions of the run (T1 = 0.8, T2 = T3 = 0.4 of total_steps,
+# as 6e5 and 3e5 of 750k), unless given. Its generator trains on every demo trajectory: the paper's
+# 640 transitions of 10 trajectories give halfcheetah a generator no better than a random policy
+# (experiments/results/demo_quality.md).
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "fast": dict(actor_hidden=(256, 256), critic_hidden=(256, 256), generator_hidden=(256, 256), actor_lr=3e-4,
+                 critic_lr=3e-4, weight_decay=0.0, tau=0.005, total_steps=100_000, buffer_size=200_000,
+                 warmup_steps=5000, bc_steps=20_000, gen_trajectories=0, gen_transitions=0),
+}
+RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}
@@ -306,12 +328,58 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
         config_kwargs["method"] = method
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
-    preset = PRESETS[method]
+    # defaults < recipe < method preset < explicit keys
+    recipe = RECIPES[config_kwargs.get("recipe", Config.recipe)]
+    preset = {**recipe, **PRESETS[method]}
     merged = {**{k: v for k, v in preset.items() if k in _CONFIG_FIELDS}, **config_kwargs}
     merged_hparams = {**{k: v for k, v in preset.items() if k in _HPARAM_FIELDS}, **hparam_kwargs}
+    total_steps = merged.get("total_steps", Config.total_steps)
+    for name, fraction in RECIPE_SCHEDULE_FRACTIONS.get(merged.get("recipe", Config.recipe), {}).items():
+        merged_hparams.setdefault(name, float(round(fraction * total_steps)))
+    notices = derive_coupled(merged, set(config_kwargs))
     config, hparams = Config(**merged), Hparams(**merged_hparams)
+    if notices and not config.quiet:
+        print("[config] " + "; ".join(notices))
     validate(config, hparams)
     return config, hparams
+
+
+def derive_coupled(merged: dict, explicit: set) -> list[str]:
+    """Fit the keys that must divide or bound each other (eval_every, checkpoint_every, warmup_steps,
+    bc_chunk) to the ones given, changing only keys that were not given explicitly; returns one
+    notice per change. Keys given explicitly that still conflict are refused by validate()."""
+    get = lambda name: merged.get(name, _CONFIG_FIELDS[name].default)
+    notices = []
+
+    def derive(name, value, why):
+        notices.append(f"{name}={value} ({why}; was {get(name)})")
+        merged[name] = value
+
+    total, num_envs = get("total_steps"), get("num_envs")
+    if min(total, num_envs, get("eval_every"), get("bc_steps"), get("bc_chunk")) <= 0:
+        return notices  # validate() names the value that must be positive
+    if "eval_every" not in explicit and (total % get("eval_every") or get("eval_every") % num_envs):
+        # the fewest chunks, at least as many as the default spacing gives, that split total_steps evenly
+        # into chunks of whole env iterations
+        start = max(1, -(-total // get("eval_every")))
+        for chunks in range(start, min(total, start + 100_000) + 1):
+            if total % chunks == 0 and (total // chunks) % num_envs == 0:
+                derive("eval_every", total // chunks, f"evaluations split total_steps={total} evenly")
+                break
+    elif "total_steps" not in explicit and total % get("eval_every"):
+        derive("total_steps", -(-total // get("eval_every")) * get("eval_every"),
+               f"a multiple of eval_every={get('eval_every')}")
+    every, total = get("eval_every"), get("total_steps")
+    if "checkpoint_every" not in explicit and get("checkpoint_every") % every:
+        if get("checkpoint_every") >= total:  # the last chunk always checkpoints: nothing changes, nothing to say
+            merged["checkpoint_every"] = total
+        else:
+            derive("checkpoint_every", -(-get("checkpoint_every") // every) * every, f"a multiple of eval_every={every}")
+    if "warmup_steps" not in explicit and get("warmup_steps") > total // 2:
+        derive("warmup_steps", total // 10, f"a tenth of total_steps={total}, so that the run learns")
+    if "bc_chunk" not in explicit and get("bc_steps") % get("bc_chunk"):
+        derive("bc_chunk", math.gcd(get("bc_steps"), get("bc_chunk")), f"divides bc_steps={get('bc_steps')}")
+    return notices
 
 
 # A resume may also change any traced setting (Hparams): the run continues from the checkpoint

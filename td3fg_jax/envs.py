@@ -18,6 +18,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from td3fg_jax import versions
 from td3fg_jax.config import BACKENDS, ENV_NAMES, PLAYGROUND_PREFIX, ConfigError
 
 
@@ -38,10 +39,30 @@ class _BraxLikeEnv:
         return state, state.obs, state.reward, state.done
 
 
+# MuJoCo warnings about Brax's own model files that say nothing to a user of this trainer.
+HARMLESS_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+@contextlib.contextmanager
+def quiet_mujoco_warnings():
+    """While loading a model, MuJoCo's warnings are collected into the list this yields instead of
+    going to stderr and a MUJOCO_LOG.TXT in the working folder; the harmless ones are dropped."""
+    import mujoco  # imported on use, as Brax is
+
+    previous, kept = mujoco.get_mju_user_warning(), []
+    mujoco.set_mju_user_warning(
+        lambda message: None if any(known in message for known in HARMLESS_MUJOCO_WARNINGS) else kept.append(message))
+    try:
+        yield kept
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 class BraxEnv(_BraxLikeEnv):
     """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
 
     def __init__(self, name: str, backend: str):
+        versions.check()  # a mismatched MuJoCo/MJX fails inside Brax with an AttributeError; say what to install
         # Imported lazily (loading Brax costs seconds). MJX prints "Failed to import warp" on
         # machines without the GPU-only warp package, and Brax warns that it is in maintenance
         # mode; neither concerns a user of this trainer.
@@ -50,10 +71,13 @@ class BraxEnv(_BraxLikeEnv):
             from brax import envs as brax_envs
 
             try:
-                self._env = brax_envs.get_environment(name, backend=backend)
+                with quiet_mujoco_warnings() as mujoco_warnings:
+                    self._env = brax_envs.get_environment(name, backend=backend)
             except ValueError as err:  # e.g. swimmer has no MJX version
                 others = [b for b in BACKENDS if b != backend]
                 raise ConfigError(f"Brax's {name} refuses backend={backend} ({err}); try backend={others[0]}") from None
+        for message in mujoco_warnings:
+            warnings.warn(f"MuJoCo, loading {name}: {message}", stacklevel=2)
 
         self.name = name
         # Brax's observation_size property runs reset eagerly, op by op: about 1,000 tiny
@@ -94,6 +118,7 @@ class PlaygroundEnv(_BraxLikeEnv):
 
     def __init__(self, task: str, load=None):
         if load is None:
+            versions.check()
             try:
                 from mujoco_playground import registry
             except ImportError:

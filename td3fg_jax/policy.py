@@ -8,7 +8,7 @@ import os
 
 import jax
 
-from td3fg_jax import checkpoint, config as C, envs, networks, rundir
+from td3fg_jax import agent, checkpoint, config as C, envs, networks, rundir
 from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
@@ -37,8 +37,13 @@ def load_actor(run_dir: str, seed_index: int = 0):
     env = envs.make(config.env, config.backend)
     like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
                                config.learner)
-    return (checkpoint.actor_of_seed(ckpt_dir, step, like, seed_index),
-            networks.actor_apply(config.actor_hidden, env.action_size, config.learner))
+    apply = networks.actor_apply(config.actor_hidden, env.action_size, config.learner)
+    if config.normalize_obs:  # the actor reads observations through the training statistics, frozen
+        stats = checkpoint.field_of_seed(ckpt_dir, step, agent.init_obs_stats(env.observation_size), seed_index,
+                                         "obs_stats")
+        raw_apply = apply
+        apply = lambda params, obs: raw_apply(params, agent.normalize_obs(obs, stats))
+    return checkpoint.field_of_seed(ckpt_dir, step, like, seed_index), apply
 
 
 def policy_of_run(run_dir: str, seed: int, which: str):

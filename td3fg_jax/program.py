@@ -76,6 +76,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
             episode_return = state.episode_return + result.reward
             state = state.replace(
                 env=env_state, buffer=buffer.add(state.buffer, stored), ou=noise.ou_reset_where(ou, episode_over),
+                obs_stats=agent.update_obs_stats(state.obs_stats, stored.obs),
                 episode_return=jnp.where(episode_over, 0.0, episode_return), key=key,
                 env_steps=state.env_steps + num_envs)
 
@@ -135,16 +136,18 @@ def chunk_compiler_options() -> dict:
 
 
 def make_evaluate(config: Config, env, nets: agent.Networks):
-    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes].
+    """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]. Takes
+    (actor, critic, generator, obs_stats, keys, of_generator).
 
     `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
     the actor, on the same episodes: one compiled program serves both."""
 
-    def one_seed(actor_params, critic_params, generator_params, key, of_generator):
+    def one_seed(actor_params, critic_params, generator_params, obs_stats, key, of_generator):
         TRACE_COUNTS["evaluate"] += 1
+        normalized = nets.normalized(obs_stats)  # the training statistics, frozen: evaluation adds none
 
         def policy(obs):
-            action = agent.greedy_action(config, nets, actor_params, critic_params, generator_params, obs)
+            action = agent.greedy_action(config, normalized, actor_params, critic_params, generator_params, obs)
             if generator_params is None:
                 return action
             return jnp.where(of_generator, nets.generator(generator_params, obs), action)
@@ -165,7 +168,7 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
 
         return agent.vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
 
-    return jax.jit(agent.vmap_rows(one_seed, in_axes=(0, 0, 0, 0, None)))
+    return jax.jit(agent.vmap_rows(one_seed, in_axes=(0, 0, 0, 0, 0, None)))
 
 
 def initial_states(config: Config, rows: Rows, env, keys, generator_params=None, regions=None,

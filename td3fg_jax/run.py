@@ -20,6 +20,10 @@ def main(argv: list[str]) -> int:
         reason = ("demos available" if config.method == "td3fg" else
                   f"no demonstrations ship for env={config.env}; pass demos=FILE for TD3fG")
         print(f"[run] method=auto -> {config.method} ({reason})")
+    complete = rundir.complete_message(config)
+    if complete:  # say so before anything is built or compiled
+        print(complete)
+        return 0
     return cli.run_job(lambda: train.train(config, hparams))[0]
 
 

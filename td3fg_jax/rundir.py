@@ -137,6 +137,19 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
     return C.resolve(overrides, stored)
 
 
+def complete_message(config: Config) -> str | None:
+    """For a resume of a run whose checkpoints already reach total_steps: that it is complete, and
+    how to extend it; else None."""
+    if not config.resume or not config.run_dir:
+        return None
+    step = checkpoint.latest_step(os.path.join(config.run_dir, CHECKPOINTS))
+    if step is None or step < config.total_steps:
+        return None
+    return (f"[run] {config.run_dir} is complete: {step:,} of total_steps={config.total_steps:,} env steps done, nothing "
+            f"to train. To train further, resume with a larger total_steps, e.g. python -m td3fg_jax.run "
+            f"run_dir={config.run_dir} resume=true total_steps={2 * config.total_steps}")
+
+
 def nothing_to_resume(run_dir: str) -> ConfigError:
     return ConfigError(f"resume=true but {os.path.join(run_dir, 'config.json')} does not exist: nothing to resume")
 

@@ -90,7 +90,8 @@ class Trainer:
         depend only on the row's seed and `eval_index`."""
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), eval_index))(self.rows.keys())
         keys = place_rows(keys, row_sharding(len(self.rows)))
-        return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator, keys,
+        return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator,
+                                               self.state.obs_stats, keys,
                                                jnp.asarray(of_generator))))
 
 def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
@@ -190,6 +191,9 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     run_dir = config.run_dir or rundir.default_run_dir(config)
     config = dataclasses.replace(config, run_dir=run_dir)
     state = rundir.check_run_dir(config, hparams)
+    complete = rundir.complete_message(config)
+    if complete and not config.quiet:
+        print(complete)
     ckpt_dir = os.path.join(run_dir, rundir.CHECKPOINTS)
     env_from_config = env is None
     env = env if env is not None else envs.make(config.env, config.backend)

@@ -116,7 +116,7 @@ def actor_fn(config: PPOConfig, env):
 
 
 @contextlib.contextmanager
-def _single_device_replication():
+def single_device_replication():
     """Brax 0.14's PPO calls jax.device_put_replicated, which jax 0.10 removed. On one device it
     only adds a leading axis of size 1, which is what this stand-in does, for the call's duration."""
     if "device_put_replicated" in jax.__dict__:
@@ -184,7 +184,7 @@ def train(config: PPOConfig, env, seed: int, episode_length: int, expert_steps: 
 
     remaining = expert_steps - done
     net = _network_for(config, env)
-    with _single_device_replication():
+    with single_device_replication():
         brax_ppo.train(
             as_brax_env(env), num_timesteps=remaining, max_devices_per_host=1, num_envs=config.num_envs,
             episode_length=episode_length, batch_size=config.batch_size, num_minibatches=config.num_minibatches,

@@ -1,0 +1,412 @@
+"""Time to a return: deterministic evaluation return against training wall-clock, for ours (TD3 and
+TD3fG at the paper's recipe and at the fast one), Brax's own SAC and rejax's TD3, on halfcheetah,
+walker2d and ant, one seed per process, cells run back to back.
+
+    python benchmarks/time_to_return.py                       # every cell not done yet (resumable)
+    python benchmarks/time_to_return.py envs=halfcheetah seeds=3 agents=ours_fast_td3fg,brax_sac
+    python benchmarks/time_to_return.py report=true           # rewrite the results from the cells done
+    python benchmarks/time_to_return.py quick=true out=/tmp/ttr  # tiny sizes: checks that the code runs
+
+Each cell (env, agent, seed) runs in a fresh process and writes RUNS/<env>/<agent>/seed_<s>/cell.json
+with its curve: (env steps, training seconds, evaluation return). Training seconds are what a user
+waits for: the compile of the first chunk, the generator's BC pretraining for methods that have
+one, and every training chunk; evaluation time is measured apart and excluded. The XLA compilation
+cache stays on, as it is for a user's later runs; each cell records its first-chunk seconds. A cell
+cut off before it finished is run again from the start (its timing would not be one run's). The
+machine's load average at the start and end of each cell is recorded, since timing needs a quiet
+machine. Results: benchmarks/TIME_TO_RETURN.md and benchmarks/time_to_return_<env>.png.
+
+Thresholds are fixed here, before the runs: the generator's return in the first study
+(experiments/results/reproduction.md: halfcheetah 1,908, walker2d 255, ant 1,830) and the targets
+of the project (halfcheetah 3,000, walker2d 1,000).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+
+from machine import description  # noqa: E402
+
+ENVS = ("halfcheetah", "walker2d", "ant")
+THRESHOLDS = {"halfcheetah": (1908.0, 3000.0), "walker2d": (255.0, 1000.0), "ant": (1830.0,)}
+# Env steps per cell. Enough for the fast recipe to pass the thresholds in the trial runs the
+# issue describes (halfcheetah near 3,000 at 50k steps); the same budget for every agent.
+BUDGET = {"halfcheetah": 100_000, "walker2d": 100_000, "ant": 100_000}
+EVAL_EVERY, EVAL_EPISODES = 5000, 10
+# The fast recipe's sizes and rates, which the peers are given too (Brax SAC's and rejax's defaults
+# differ; what each was given is in the results file).
+HIDDEN, LR, TAU, BATCH, WARMUP, REPLAY = (256, 256), 3e-4, 0.005, 256, 5000, 200_000
+
+AGENTS = {
+    "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo)",
+    "ours_fast_td3": "ours, recipe=fast method=td3",
+    "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001; "
+                        "schedules T1/T2/T3 at 0.8/0.4/0.4 of the budget)",
+    "ours_paper_td3": "ours, recipe=paper method=td3",
+    "brax_sac": f"Brax 0.14.2's SAC (brax.training.agents.sac): normalize_observations=True, 16 envs, "
+                f"grad_updates_per_step=16 (one update per env step), batch {BATCH}, lr {LR}, tau {TAU}, "
+                f"discount 0.99, {HIDDEN[0]}-{HIDDEN[1]} networks (its default), min_replay_size {WARMUP}, "
+                f"replay {REPLAY:,}, deterministic evaluation",
+    "rejax_td3": f"rejax 0.1.3's TD3: {HIDDEN[0]}-{HIDDEN[1]} tanh actor and ReLU critics, 1 env, batch {BATCH}, "
+                 f"lr {LR}, polyak {1 - TAU}, policy delay 2, {WARMUP} random steps, replay {REPLAY:,}, its "
+                 "Gaussian exploration; evaluated by this script with rejax's deterministic act",
+}
+ORDER = ("ours_fast_td3fg", "brax_sac", "rejax_td3", "ours_fast_td3", "ours_paper_td3fg", "ours_paper_td3")
+
+
+def cell_dir(runs: str, env: str, agent: str, seed: int) -> str:
+    return os.path.join(runs, env, agent, f"seed_{seed}")
+
+
+# ---- one cell, in its own process
+
+
+def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool) -> dict:
+    """Our trainer in this process, timed around its BC pretraining and its evaluations."""
+    from td3fg_jax import config as C, generator, rundir, train
+
+    _, recipe, method = agent.split("_")
+    keys = [f"env={env}", f"method={method}", f"recipe={recipe}", f"seed={seed}", f"total_steps={steps}",
+            f"eval_every={EVAL_EVERY}", f"eval_episodes={EVAL_EPISODES}", f"checkpoint_every={steps}",
+            f"run_dir={os.path.join(folder, 'run')}", "quiet=true", f"T1={0.8 * steps:g}", f"T2={0.4 * steps:g}",
+            f"T3={0.4 * steps:g}"]
+    if recipe == "paper":
+        keys.append(f"warmup_steps={WARMUP}")  # the same warm-up for every agent
+    if quick:
+        keys += ["actor_hidden=16,16", "critic_hidden=16,16", "generator_hidden=16,16", "bc_steps=1000",
+                 "batch_size=32", "warmup_steps=100", "episode_length=50", "eval_episodes=2"]
+    timings = {"bc_s": 0.0, "eval_s": 0.0}
+
+    def timed(fn, name):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            result = fn(*args, **kwargs)
+            timings[name] += time.perf_counter() - start
+            return result
+        return wrapper
+
+    train.pretrain_generators = timed(generator.pretrain_generators, "bc_s")
+    train.Trainer.eval_returns = timed(train.Trainer.eval_returns, "eval_s")
+    config, hparams = rundir.resolve(C.parse_overrides(keys))
+    _, history = train.train(config, hparams)
+    chunk_s = [float(row["wall_s"][0]) for row in history[1:]]
+    curve = [(float(row["env_steps"][0]), timings["bc_s"] + float(np.sum(chunk_s[:i])), float(row["eval_return"][0]))
+             for i, row in enumerate(history)]
+    generator_return = float(history[0]["generator_return"][0])
+    return {"curve": curve, "eval_s": timings["eval_s"], "bc_s": timings["bc_s"], "first_chunk_s": chunk_s[0],
+            "generator_return": None if np.isnan(generator_return) else generator_return,
+            "settings": " ".join(keys)}
+
+
+def brax_sac_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
+    import jax
+    from brax import envs as brax_envs
+    from brax.training.agents.sac import networks as sac_networks, train as sac
+
+    from td3fg_jax.make_demos.ppo_expert import single_device_replication
+
+    curve, start = [], time.perf_counter()
+    marks = {"eval_s": 0.0, "last": start}
+
+    def progress(step, metrics):
+        curve.append((float(step), float(metrics.get("training/walltime", 0.0)),
+                      float(metrics["eval/episode_reward"])))
+        marks["eval_s"] = float(metrics.get("eval/walltime", 0.0))
+
+    episode_length = 50 if quick else 1000
+    hidden = (16, 16) if quick else HIDDEN
+    with single_device_replication():
+        sac.train(environment=brax_envs.get_environment(env, backend="mjx"), num_timesteps=steps,
+                  episode_length=episode_length, num_envs=16, num_eval_envs=2 if quick else EVAL_EPISODES,
+                  learning_rate=LR, discounting=0.99, seed=seed, batch_size=32 if quick else BATCH,
+                  num_evals=steps // EVAL_EVERY + 1, normalize_observations=True, tau=TAU,
+                  min_replay_size=100 if quick else WARMUP, max_replay_size=REPLAY, grad_updates_per_step=16,
+                  deterministic_eval=True, progress_fn=progress,
+                  network_factory=lambda *a, **k: sac_networks.make_sac_networks(*a, hidden_layer_sizes=hidden, **k))
+    del jax
+    first = curve[1][1] if len(curve) > 1 else float("nan")
+    return {"curve": curve, "eval_s": marks["eval_s"], "bc_s": 0.0, "first_chunk_s": first, "generator_return": None,
+            "settings": AGENTS["brax_sac"]}
+
+
+def rejax_td3_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
+    """rejax's TD3, advanced EVAL_EVERY env steps at a time through its own resume path, and
+    evaluated between advances by deterministic episodes of its act function."""
+    import jax
+    import jax.numpy as jnp
+    from brax import envs as brax_envs
+    from flax import linen as nn
+    from rejax import TD3
+    from rejax.compat.brax2gymnax import Brax2GymnaxEnv
+    from rejax.networks import DeterministicPolicy, QNetwork
+
+    hidden = (16, 16) if quick else HIDDEN
+    episode_length = 50 if quick else 1000
+    every = 500 if quick else EVAL_EVERY
+    warmup = 100 if quick else WARMUP
+    batch = 32 if quick else BATCH
+
+    class SizedTD3(TD3):
+        @classmethod
+        def create_agent(cls, config, env, env_params):
+            space = env.action_space(env_params)
+            sizes = tuple(config.pop("hidden"))
+            actor = DeterministicPolicy(int(np.prod(space.shape)), (space.low, space.high), hidden_layer_sizes=sizes,
+                                        activation=nn.tanh)
+            return {"actor": actor, "critic": QNetwork(hidden_layer_sizes=sizes, activation=nn.relu)}
+
+    gym_env = Brax2GymnaxEnv(brax_envs.create(env, backend="mjx", episode_length=episode_length))
+
+    def algorithm(total: int):
+        algo = SizedTD3.create(env=gym_env, hidden=hidden, num_envs=1, batch_size=batch, num_epochs=1,
+                               policy_delay=2, fill_buffer=warmup, buffer_size=REPLAY, total_timesteps=total,
+                               eval_freq=total, skip_initial_evaluation=True, learning_rate=LR, polyak=1 - TAU,
+                               gamma=0.99)
+        return algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
+
+    first, later = algorithm(every), algorithm(every)  # rejax's warm-up (fill_buffer) counts in its steps
+    raw = brax_envs.get_environment(env, backend="mjx")
+    act = first.make_act  # deterministic: the actor's output, no exploration noise
+
+    @jax.jit
+    def evaluate(train_state, key):
+        policy = act(train_state)
+
+        def episode(key):
+            state = raw.reset(key)
+
+            def step(carry, _):
+                state, alive, total = carry
+                action = policy(state.obs, key)
+                state = raw.step(state, action)
+                total = total + jnp.where(alive, state.reward, 0.0)
+                return (state, alive & (state.done == 0), total), None
+
+            (_, _, total), _ = jax.lax.scan(step, (state, jnp.array(True), jnp.zeros(())), None, length=episode_length)
+            return total
+
+        return jax.vmap(episode)(jax.random.split(key, 2 if quick else EVAL_EPISODES))
+
+    run_first = jax.jit(lambda key: first.train(key)[0])
+    run_later = jax.jit(lambda ts: later.train(train_state=ts)[0], donate_argnums=0)
+    eval_key = jax.random.PRNGKey(10_000 + seed)
+    eval_s, train_s, chunk_times = 0.0, 0.0, []
+
+    def record(ts, env_steps):
+        nonlocal eval_s
+        begin = time.perf_counter()
+        returns = np.asarray(evaluate(ts, jax.random.fold_in(eval_key, env_steps)))
+        eval_s += time.perf_counter() - begin
+        return float(env_steps), train_s, float(returns.mean())
+
+    begin = time.perf_counter()
+    ts = jax.block_until_ready(run_first(jax.random.PRNGKey(seed)))
+    chunk_times.append(time.perf_counter() - begin)
+    train_s += chunk_times[-1]
+    done = every
+    curve = [record(ts, done)]
+    while done < steps:
+        begin = time.perf_counter()
+        ts = jax.block_until_ready(run_later(ts))
+        chunk_times.append(time.perf_counter() - begin)
+        train_s += chunk_times[-1]
+        done += every
+        curve.append(record(ts, done))
+    return {"curve": curve, "eval_s": eval_s, "bc_s": 0.0, "first_chunk_s": chunk_times[0], "generator_return": None,
+            "settings": AGENTS["rejax_td3"]}
+
+
+def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool) -> None:
+    from td3fg_jax import program
+
+    program.enable_compilation_cache()
+    steps = 2000 if quick else BUDGET[env]
+    load_start = os.getloadavg()
+    started = time.time()
+    if agent.startswith("ours_"):
+        result = ours_cell(env, agent, seed, folder, steps, quick)
+    elif agent == "brax_sac":
+        result = brax_sac_cell(env, seed, steps, quick)
+    else:
+        result = rejax_td3_cell(env, seed, steps, quick)
+    import jax
+
+    result.update(env=env, agent=agent, seed=seed, env_steps=steps, process_s=time.time() - started,
+                  load_start=load_start, load_end=os.getloadavg(), finished=time.strftime("%Y-%m-%d %H:%M UTC",
+                                                                                           time.gmtime()),
+                  commit=git_commit(), machine=description(), jax=jax.__version__)
+    tmp = os.path.join(folder, "cell.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(result, f, indent=1)
+    os.replace(tmp, os.path.join(folder, "cell.json"))
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+# ---- the driver and the report
+
+
+def read_cells(runs: str, envs=ENVS, agents=ORDER) -> dict:
+    cells = {}
+    for env in envs:
+        for agent in agents:
+            base = os.path.join(runs, env, agent)
+            for name in sorted(os.listdir(base)) if os.path.isdir(base) else []:
+                path = os.path.join(base, name, "cell.json")
+                if os.path.exists(path):
+                    with open(path) as f:
+                        cells.setdefault((env, agent), []).append(json.load(f))
+    return cells
+
+
+def time_to(curve, threshold: float):
+    """(training seconds, env steps) at the first evaluation at or above threshold; None if never."""
+    for steps, seconds, value in curve:
+        if value >= threshold:
+            return seconds, steps
+    return None
+
+
+def interval(values, reps: int = 2000, seed: int = 0):
+    """Mean with a 95% bootstrap interval of the mean."""
+    values = np.asarray(values, float)
+    if len(values) < 2:
+        return float(values.mean()), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = rng.choice(values, (reps, len(values))).mean(axis=1)
+    return float(values.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def fmt_interval(values, scale=1.0, digits=0) -> str:
+    mean, low, high = interval(np.asarray(values) * scale)
+    if np.isnan(low):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def report(runs: str, out: str, command: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = read_cells(runs)
+    lines = ["# Time to a return on a CPU", "",
+             f"Command: `{command}` (cells run one after another, one seed per process). Thresholds and budgets "
+             "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
+             "generator's BC pretraining; evaluation is excluded and reported apart. Written "
+             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+             "Agents:", *[f"- `{name}`: {text}" for name, text in AGENTS.items()], ""]
+    for env in ENVS:
+        rows = [(agent, cells[(env, agent)]) for agent in ORDER if (env, agent) in cells]
+        if not rows:
+            lines += [f"## {env}", "", "No cell finished yet.", ""]
+            continue
+        thresholds = THRESHOLDS[env]
+        budgets = ", ".join(f"{b:,}" for b in sorted({c["env_steps"] for _, rs in rows for c in rs}))
+        lines += [f"## {env} ({budgets} env steps per cell)", "",
+                  "| agent | seeds | final return | best return | " +
+                  " | ".join(f"minutes to {t:,.0f} (reached)" for t in thresholds) +
+                  " | training min | eval min | first chunk s | load at start/end | code |",
+                  "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|"]
+        for agent, runs_of in rows:
+            finals = [c["curve"][-1][2] for c in runs_of]
+            bests = [max(v for _, _, v in c["curve"]) for c in runs_of]
+            cells_text = []
+            for t in thresholds:
+                hits = [time_to(c["curve"], t) for c in runs_of]
+                reached = [h[0] / 60 for h in hits if h]
+                cells_text.append(f"{fmt_interval(reached, digits=1)} ({len(reached)}/{len(hits)})" if reached
+                                  else f"- (0/{len(hits)})")
+            train_min = [c["curve"][-1][1] / 60 for c in runs_of]
+            loads = "; ".join(f"{c['load_start'][0]:.1f}/{c['load_end'][0]:.1f}" for c in runs_of)
+            commits = ", ".join(sorted({c["commit"] for c in runs_of}))
+            lines.append(f"| {agent} | {len(runs_of)} | {fmt_interval(finals)} | {fmt_interval(bests)} | "
+                         + " | ".join(cells_text) + f" | {fmt_interval(train_min, digits=1)} | "
+                         f"{fmt_interval([c['eval_s'] / 60 for c in runs_of], digits=1)} | "
+                         f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} |")
+        generators = [c["generator_return"] for _, rs in rows for c in rs if c.get("generator_return") is not None]
+        if generators:
+            lines += ["", f"Generator return (step 0, TD3fG cells): {fmt_interval(generators)}."]
+        machines = sorted({c["machine"] for _, rs in rows for c in rs})
+        lines += ["", f"Machine: {'; '.join(machines)}.", "", f"![{env}](time_to_return_{env}.png)", ""]
+        figure, axis = plt.subplots(figsize=(7, 4.2))
+        for agent, runs_of in rows:
+            for i, c in enumerate(runs_of):
+                minutes = [s / 60 for _, s, _ in c["curve"]]
+                axis.plot(minutes, [v for _, _, v in c["curve"]], color=f"C{ORDER.index(agent)}", alpha=0.8,
+                          label=agent if i == 0 else None)
+        for t in thresholds:
+            axis.axhline(t, color="grey", linestyle="--", linewidth=0.8)
+        axis.set(xlabel="training wall-clock (minutes, evaluation excluded)", ylabel="deterministic return",
+                 title=f"{env}: return against minutes, one line per seed")
+        axis.legend(fontsize=8)
+        figure.tight_layout()
+        figure.savefig(os.path.join(os.path.dirname(out), f"time_to_return_{env}.png"), dpi=90)
+        plt.close(figure)
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    os.replace(tmp, out)
+    print("\n".join(lines))
+
+
+def main(argv) -> int:
+    options = dict(a.split("=", 1) for a in argv if "=" in a)
+    quick = options.get("quick", "false") == "true"
+    runs = options.get("runs", os.path.join(ROOT, "runs", "time_to_return" + ("_quick" if quick else "")))
+    out = options.get("out", os.path.join(HERE, "TIME_TO_RETURN.md"))
+    if argv and argv[0] == "cell":
+        folder = cell_dir(runs, options["env"], options["agent"], int(options["seed"]))
+        run_cell(options["env"], options["agent"], int(options["seed"]), folder, quick)
+        return 0
+    envs = options.get("envs", ",".join(ENVS)).split(",")
+    agents = options.get("agents", ",".join(ORDER)).split(",")
+    seeds = int(options.get("seeds", 3))
+    unknown = [a for a in agents if a not in AGENTS] + [e for e in envs if e not in ENVS]
+    if unknown:
+        print(f"error: unknown agents or envs {unknown}; agents: {', '.join(AGENTS)}; envs: {', '.join(ENVS)}",
+              file=sys.stderr)
+        return 2
+    command = "python benchmarks/time_to_return.py " + " ".join(a for a in argv if not a.startswith("report="))
+    if options.get("report", "false") != "true":
+        for env in envs:
+            for seed in range(seeds):  # seeds outermost: every agent has a first seed before any has a second
+                for agent in agents:
+                    folder = cell_dir(runs, env, agent, seed)
+                    if os.path.exists(os.path.join(folder, "cell.json")):
+                        continue
+                    shutil.rmtree(folder, ignore_errors=True)  # a cut-off cell starts again
+                    os.makedirs(folder)
+                    print(f"[ttr] {env} {agent} seed {seed}", flush=True)
+                    child = [sys.executable, os.path.abspath(__file__), "cell", f"env={env}", f"agent={agent}",
+                             f"seed={seed}", f"runs={runs}", f"quick={str(quick).lower()}"]
+                    with open(os.path.join(folder, "log.txt"), "w") as log:
+                        code = subprocess.run(child, stdout=log, stderr=subprocess.STDOUT).returncode
+                    if code:
+                        print(f"[ttr] failed with exit status {code}: see {folder}/log.txt", flush=True)
+                    else:
+                        report(runs, out, command)
+    report(runs, out, command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,79 @@
+"""Observation normalisation (normalize_obs=true): running statistics of what training saw, frozen
+in evaluation and in a loaded policy, kept raw for the generator, resumed bitwise."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import td3fg_jax
+from probes import same, small
+from td3fg_jax import agent, envs, train
+from td3fg_jax.make_demos import rollouts
+from td3fg_jax import demos as demo_io
+
+
+@pytest.fixture(scope="module")
+def pointmass_demos(tmp_path_factory):
+    env = envs.make("pointmass")
+    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
+    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+    path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
+    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+    return path
+
+
+def test_statistics_are_the_moments_of_every_observation_stored():
+    config, hparams = small("normalize_obs=true", "num_envs=2", "seeds=2")
+    trainer = train.Trainer.build(config, hparams)
+    for i in range(2):
+        trainer.run_chunk(i)
+    stats, replay = trainer.state.obs_stats, trainer.state.buffer
+    for row in range(2):
+        size = int(replay.size[row])
+        seen = np.asarray(replay.online.obs[row, :size], np.float64)
+        assert size == 400
+        np.testing.assert_allclose(np.asarray(stats.mean[row]), seen.mean(axis=0), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(stats.std[row]), seen.std(axis=0), rtol=1e-3, atol=1e-5)
+        assert int(stats.count.lo[row]) == size
+
+
+def test_the_networks_read_normalised_observations_and_the_generator_raw_ones():
+    config, hparams = small("normalize_obs=true")
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)
+    stats = jax.tree.map(lambda x: x[0], trainer.state.obs_stats)
+    actor = jax.tree.map(lambda x: x[0], trainer.state.actor)
+    obs = jnp.asarray([[0.5, -0.2, 0.1, 0.0]])
+    normalized = trainer.nets.normalized(stats)
+    expected = trainer.nets.actor(actor, (obs - stats.mean) / stats.std)
+    np.testing.assert_allclose(normalized.actor(actor, obs), expected, rtol=1e-6)
+    assert not np.allclose(normalized.actor(actor, obs), trainer.nets.actor(actor, obs))
+    assert normalized.generator is trainer.nets.generator
+    assert trainer.nets.normalized(None) is trainer.nets
+
+
+def test_evaluation_leaves_the_statistics_frozen():
+    config, hparams = small("normalize_obs=true")
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)
+    before = jax.tree.map(np.asarray, trainer.state.obs_stats)
+    first, second = trainer.eval_returns(0), trainer.eval_returns(0)
+    np.testing.assert_array_equal(first, second)
+    assert same(before, trainer.state.obs_stats)
+
+
+def test_resume_is_bitwise_and_the_loaded_policy_normalises(tmp_path, pointmass_demos):
+    common = ["method=td3fg", f"demos={pointmass_demos}", "normalize_obs=true", "total_steps=800",
+              "checkpoint_every=400"]
+    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
+    straight, _ = train.train(config, hparams)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'cut'}")
+    train.train(config, hparams, stop_after_chunks=3)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'cut'}", "resume=true")
+    resumed, _ = train.train(config, hparams)
+    assert same(straight.state, resumed.state)
+    policy, _ = td3fg_jax.load_policy(str(tmp_path / "straight"))
+    stats = jax.tree.map(lambda x: x[0], straight.state.obs_stats)
+    actor = jax.tree.map(lambda x: x[0], straight.state.actor)
+    obs = jnp.asarray([0.3, 0.1, -0.4, 0.2])
+    np.testing.assert_allclose(policy(obs), straight.nets.actor(actor, agent.normalize_obs(obs, stats)), rtol=1e-6)
