@@ -98,7 +98,7 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
 
     train.pretrain_generators = timed(generator.pretrain_generators, "bc_s")
     train.Trainer.eval_returns = timed(train.Trainer.eval_returns, "eval_s")
-    config, hparams = rundir.resolve(C.parse_overrides(keys))
+    config, hparams = rundir.resolve(C.parse_overrides(keys, later_wins=True))
     _, history = train.train(config, hparams)
     chunk_s = [float(row["wall_s"][0]) for row in history[1:]]
     curve = [(float(row["env_steps"][0]), timings["bc_s"] + float(np.sum(chunk_s[:i])), float(row["eval_return"][0]))
@@ -126,11 +126,12 @@ def brax_sac_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
 
     episode_length = 50 if quick else 1000
     hidden = (16, 16) if quick else HIDDEN
+    every = 500 if quick else EVAL_EVERY
     with single_device_replication():
         sac.train(environment=brax_envs.get_environment(env, backend="mjx"), num_timesteps=steps,
                   episode_length=episode_length, num_envs=16, num_eval_envs=2 if quick else EVAL_EPISODES,
                   learning_rate=LR, discounting=0.99, seed=seed, batch_size=32 if quick else BATCH,
-                  num_evals=steps // EVAL_EVERY + 1, normalize_observations=True, tau=TAU,
+                  num_evals=steps // every + 1, normalize_observations=True, tau=TAU,
                   min_replay_size=100 if quick else WARMUP, max_replay_size=REPLAY, grad_updates_per_step=16,
                   deterministic_eval=True, progress_fn=progress,
                   network_factory=lambda *a, **k: sac_networks.make_sac_networks(*a, hidden_layer_sizes=hidden, **k))

@@ -217,6 +217,9 @@ def _suggest(word: str, options) -> str:
     return f" Did you mean: {', '.join(close)}?" if close else ""
 
 
+MAX_INT = 2**31 - 1  # int32: the env-step clock, counters and PRNG seeds of the compiled program
+
+
 def _parse_value(name: str, text: str, default: Any, choices) -> Any:
     kind = type(default)
     try:
@@ -229,13 +232,17 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
             raise ValueError("expected true or false")
         if kind is int:
             number = float(text)
+            if not math.isfinite(number):
+                raise ValueError("expected a finite whole number")
             if not number.is_integer():
                 raise ValueError("expected a whole number")
+            if abs(number) > MAX_INT:
+                raise ValueError(f"at most {MAX_INT:,} (what the compiled program's int32 counters hold)")
             return int(number)
         if kind is float:
             value = float(text)
-            if math.isnan(value):
-                raise ValueError("NaN is not a valid setting")
+            if not math.isfinite(value):
+                raise ValueError("expected a finite number")
             return value
         if kind is tuple:
             parts = text.replace("-", ",").replace("x", ",").split(",")
@@ -246,8 +253,9 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
                 raise ValueError("expected positive layer sizes like 256,512,256")
             return sizes
         value = text
-    except ValueError as err:
-        raise ConfigError(f"bad value for {name}={text!r}: {err} (default is {default!r})") from None
+    except (ValueError, OverflowError) as err:
+        shown = text if len(text) <= 40 else text[:37] + "..."
+        raise ConfigError(f"bad value for {name}={shown!r}: {err} (default is {default!r})") from None
     if choices is ENV_NAMES and value.startswith(PLAYGROUND_PREFIX) and len(value) > len(PLAYGROUND_PREFIX):
         return value  # checked when the env is made: the task list is the installed package's
     if choices is not None and value not in choices:
@@ -406,7 +414,10 @@ def resolve_resume(overrides: dict[str, Any], stored: tuple[Config, Hparams]) ->
 
 NON_NEGATIVE_HPARAMS = ("actor_lr", "critic_lr", "bc_lr", "temperature_lr", "weight_decay", "target_noise",
                         "target_noise_clip", "ou_theta", "ou_sigma", "explore_noise_clip", "T1", "T2", "T3", "c_bc",
-                        "qfilter_bc_weight", "ibrl_beta")
+                        "qfilter_bc_weight", "ibrl_beta", "theta")
+# Counts where 0 means "all" (or "off"); a negative one would silently act as "all", so it is refused.
+NON_NEGATIVE_CONFIG = ("gen_trajectories", "gen_transitions", "replay_demo_trajectories",
+                       "replay_demo_transitions", "warmup_steps", "bc_steps", "reset_pool", "seed_group")
 MAX_ROWS = 100_000  # far past any memory; the memory estimate refuses much less, this only guards the arithmetic
 
 
@@ -415,13 +426,22 @@ def validate(config: Config, hparams: Hparams) -> None:
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
                 "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
                 "bc_chunk", "critic_ensemble")
-    if config.reset_pool < 0:
-        problems.append(f"reset_pool={config.reset_pool} must be 0 (exact resets) or a pool size")
-    if config.seed_group < 0:
-        problems.append(f"seed_group={config.seed_group} must be 0 (all vmapped) or a group size")
+    for name in NON_NEGATIVE_CONFIG:
+        if getattr(config, name) < 0:
+            problems.append(f"{name}={getattr(config, name)} must be >= 0 (0 means all, or off)")
+    if config.seed < 0:
+        problems.append(f"seed={config.seed} must be >= 0 (PRNG keys are made from unsigned seeds)")
+    if config.seed + config.seeds > MAX_INT:
+        problems.append(f"seed={config.seed} plus seeds={config.seeds} passes {MAX_INT:,}, the largest seed the "
+                        "program's PRNG keys take")
+    if any(ord(ch) < 32 for ch in config.run_dir):
+        problems.append(f"run_dir={config.run_dir!r} holds a control character (a newline splits the log and every "
+                        "printed command); choose a plain name")
     for name in positive:
         if getattr(config, name) <= 0:
             problems.append(f"{name} must be positive, got {getattr(config, name)}")
+    if not math.isfinite(config.updates_per_step) or config.updates_per_step > 1000:
+        problems.append(f"updates_per_step={config.updates_per_step} must be finite and at most 1000 per env step")
     if problems:  # the checks below divide by these
         raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
     if config.batch_size > config.buffer_size:
@@ -475,8 +495,9 @@ def validate(config: Config, hparams: Hparams) -> None:
     if hparams.ou_dt <= 0:
         problems.append(f"ou_dt must be positive, got {hparams.ou_dt}")
     for name in dataclasses.fields(hparams):
-        if math.isinf(getattr(hparams, name.name)):
-            problems.append(f"{name.name} must be finite")
+        if not math.isfinite(getattr(hparams, name.name)):
+            problems.append(f"{name.name}={getattr(hparams, name.name)} must be finite")
+
     if problems:
         raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
 

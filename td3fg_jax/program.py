@@ -222,13 +222,33 @@ def available_memory_bytes() -> int:
     return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
+def evaluation_memory_bytes(config: Config, rows: int, env) -> int:
+    """Bytes the evaluator holds at once: every episode's env state (vmapped over rows and episodes),
+    with the scan's in/out copies."""
+    physics, obs = jax.eval_shape(env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    per_episode = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves((physics, obs)))
+    return 3 * per_episode * config.eval_episodes * rows
+
+
+def bc_memory_bytes(config: Config, rows: int, env) -> int:
+    """Bytes of one BC minibatch's activations and gradients (forward and backward, float32)."""
+    widths = env.observation_size + env.action_size + sum(config.generator_hidden)
+    return 3 * 4 * widths * config.bc_batch_size * rows if config.uses_generator else 0
+
+
 def check_memory(config: Config, rows: int, env, limit_gb: float = 0.0, what: str = "this run") -> int:
-    """Refuse, before anything is allocated, a state that would not fit 90% of the free memory."""
-    estimate = state_memory_bytes(config, rows, env)
+    """Refuse, before anything is allocated, a run whose train state, evaluation episodes or BC
+    minibatch would not fit 90% of the free memory."""
     limit = limit_gb * 1e9 or available_memory_bytes()
-    if estimate > 0.9 * limit:
-        raise ConfigError(
-            f"{what} ({rows} rows) needs about {estimate / 1e9:.2f} GB for its train state (replay buffers: "
-            f"buffer_size={config.buffer_size} per row), more than 90% of the {limit / 1e9:.2f} GB available. Use "
-            f"fewer seeds or values per program, a smaller buffer_size, or more devices.")
-    return estimate
+    parts = {"its train state (replay buffers: buffer_size=%d per row)" % config.buffer_size:
+             (state_memory_bytes(config, rows, env), "a smaller buffer_size"),
+             f"its evaluation (eval_episodes={config.eval_episodes} episodes per row at once)":
+             (evaluation_memory_bytes(config, rows, env), "fewer eval_episodes"),
+             f"its generator pretraining (bc_batch_size={config.bc_batch_size})":
+             (bc_memory_bytes(config, rows, env), "a smaller bc_batch_size")}
+    for part, (estimate, remedy) in parts.items():
+        if estimate > 0.9 * limit:
+            raise ConfigError(
+                f"{what} ({rows} rows) needs about {estimate / 1e9:.2f} GB for {part}, more than 90% of the "
+                f"{limit / 1e9:.2f} GB available. Use fewer seeds or values per program, {remedy}, or more devices.")
+    return parts[next(iter(parts))][0]

@@ -16,6 +16,7 @@ import errno
 import fcntl
 import json
 import os
+import shlex
 import sys
 import time
 import warnings
@@ -147,7 +148,7 @@ def complete_message(config: Config) -> str | None:
         return None
     return (f"[run] {config.run_dir} is complete: {step:,} of total_steps={config.total_steps:,} env steps done, nothing "
             f"to train. To train further, resume with a larger total_steps, e.g. python -m td3fg_jax.run "
-            f"run_dir={config.run_dir} resume=true total_steps={2 * config.total_steps}")
+            f"{shlex.quote(f'run_dir={config.run_dir}')} resume=true total_steps={2 * config.total_steps}")
 
 
 def nothing_to_resume(run_dir: str) -> ConfigError:
@@ -317,16 +318,41 @@ def active_weights(config: Config) -> tuple[str, ...]:
 
 
 def progress_line(config: Config, step: int, rows: int, chunk_times: list, returns, metrics: dict) -> str:
-    """The log line after each chunk: clock, throughput (the median chunk, past the compiling first),
-    time left, the evaluation over rows, the critic loss and the acting schedule weights."""
-    seconds_per_chunk = float(np.median(chunk_times[1:] or chunk_times))
+    """The log line after each chunk: clock, throughput and time left from the steady chunks (the
+    first, which compiles, is left out once there is another), the evaluation over rows, the critic
+    loss and the acting schedule weights."""
+    steady = chunk_times[1:] or chunk_times
+    seconds_per_chunk = float(np.median(steady))
     rate = config.eval_every * rows / seconds_per_chunk
     chunks_left = (config.total_steps - step) // config.eval_every
-    return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs) | "
-            f"ETA {format_duration(seconds_per_chunk * chunks_left)} | "
-            f"eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
+    eta = format_duration(seconds_per_chunk * chunks_left) if len(chunk_times) > 1 or not chunks_left else \
+        "after the next chunk (this one compiled)"
+    return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} run{'s' if rows != 1 else ''}) "
+            f"| ETA {eta} | eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | "
             + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
+
+
+@contextlib.contextmanager
+def progress_bar(total_steps: int, done_steps: int, quiet: bool, stream=None):
+    """A live bar of env steps on a terminal (rich, which flax already installs), advanced after each
+    chunk with its throughput; log lines print above it. Yields advance(steps_done, env_steps_per_s).
+    When the stream is not a terminal (a file, CI, a pipe) or the run is quiet, there is no bar:
+    the log lines alone, as they are."""
+    stream = stream or sys.stdout
+    if quiet or not stream.isatty():
+        yield lambda steps, rate: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("[bold]training"), BarColumn(), MofNCompleteColumn(), TextColumn("env steps"),
+                  TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=True) as bar:
+        task = bar.add_task("train", total=total_steps, completed=done_steps, rate="compiling")
+
+        def advance(steps: int, rate: float):
+            bar.update(task, completed=steps, rate=f"{rate:,.0f}/s")
+
+        yield advance
 
 
 def open_log(path: str, quiet: bool):

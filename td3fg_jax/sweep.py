@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import shlex
 import os
 import re
 import sys
@@ -166,8 +167,9 @@ def run(argv: list[str]) -> str:
     primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
     # One process of a job locks the folder; the others of the same job share it.
     lock = rundir.FolderLock(sweep_dir) if primary else contextlib.nullcontext()
-    resume_command = ("python -m td3fg_jax.sweep " + " ".join(a for a in argv if not a.startswith(("resume=", "sweep_dir=")))
-                      + f" sweep_dir={sweep_dir} resume=true")
+    resume_command = ("python -m td3fg_jax.sweep " + " ".join(shlex.quote(a) for a in argv
+                                                               if not a.startswith(("resume=", "sweep_dir=")))
+                      + f" {shlex.quote(f'sweep_dir={sweep_dir}')} resume=true")
     try:
         with lock:
             _run_groups(sweep_dir, plan_path, record, groups, fixed, options, primary)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shlex
 import sys
 import time
 import types
@@ -111,15 +112,19 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
             for board in boards:
                 board.write(history[0])
     try:
-        return _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta,
-                           generator_return, boards)
+        with rundir.progress_bar(config.total_steps, start_chunk * config.eval_every, config.quiet) as advance:
+            if start_chunk < config.total_steps // config.eval_every:
+                log(f"[run] compiling the training program and running its first chunk of {config.eval_every:,} env "
+                    "steps (a first start on this machine compiles for a minute or more; later starts use the cache)")
+            return _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta,
+                               generator_return, boards, advance)
     finally:
         for board in boards:
             board.close()
 
 
 def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta, generator_return,
-                boards):
+                boards, advance):
     config = trainer.config
     total_chunks = config.total_steps // config.eval_every
     chunks_per_checkpoint = config.checkpoint_every // config.eval_every
@@ -130,6 +135,8 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
         started = time.time()
         metrics = trainer.run_chunk(chunk_index)
         chunk_seconds = time.time() - started
+        if chunk_index == start_chunk:
+            log(f"[run] first chunk done in {chunk_seconds:.0f} s, compilation included")
         step = (chunk_index + 1) * config.eval_every
         diverged = errors.divergence(metrics, trainer.rows, step, config.eval_every, last_checkpoint_text(ckpt_dir))
         if diverged:
@@ -141,6 +148,7 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
         history.append(entry)
         chunk_times.append(chunk_seconds)
         log(rundir.progress_line(config, step, len(trainer.rows), chunk_times, returns, metrics))
+        advance(step, config.eval_every * len(trainer.rows) / float(np.median(chunk_times[1:] or chunk_times)))
         if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
             for folder in folders:
                 rundir.write_metrics(folder, history)
@@ -159,6 +167,8 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
     each folder's generator.json and repeated in every later row of the CSVs."""
     rows = len(trainer.rows)
     nan = np.full(rows, np.nan, np.float32)
+    log("[run] step-0 evaluation of the initial actor" + (" and the generator" if trainer.config.uses_generator else "")
+        + " (its first call compiles the evaluator)")
     actor = trainer.eval_returns(INITIAL_EVAL_INDEX)
     entry = {c: nan for c in METRIC_COLUMNS}
     weights = jax.device_get(schedules.weights_at(0, trainer.rows.stacked_hparams()))
@@ -210,7 +220,7 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
                                     ckpt_dir, log, stop_after_chunks)
     except KeyboardInterrupt:
         raise Interrupted(f"interrupted. {last_checkpoint_text(ckpt_dir)} Continue with: python -m td3fg_jax.run "
-                          f"run_dir={run_dir} resume=true") from None
+                          f"{shlex.quote(f'run_dir={run_dir}')} resume=true") from None
     except OSError as err:
         raise RunIOError(rundir.describe_os_error(err, last_checkpoint_text(ckpt_dir))) from None
 

@@ -14,7 +14,10 @@ from importlib import metadata
 from td3fg_jax.config import ConfigError
 
 # The set the test suite passed with (constraints.txt holds the full environment). Each pair is
-# (mujoco, mujoco-mjx); the first is the one the README's install command gives.
+# (mujoco, mujoco-mjx); the first is the one the README's install command gives. The lockstep
+# 4.1.0/4.1.0 pair was tried on 2026-12-17 and not taken: MJX envs work, but Brax 0.14.2's own
+# pipelines (backend=generalized, positional, spring; swimmer has only those) read
+# MjModel.geom_solmix, which MuJoCo 4.1 removed (tests/test_envs.py fails for swimmer).
 TESTED_PAIRS = (("4.0.1", "3.17.0"),)
 TESTED_BRAX = ("0.14.2",)
 REINSTALL = "pip install -c constraints.txt -e .  (from the repository; see the README's set-up)"
@@ -79,6 +82,9 @@ def check() -> None:
         untested.append(f"mujoco/mujoco-mjx {mujoco}/{mjx} (tested: {TESTED_PAIRS[0][0]}/{TESTED_PAIRS[0][1]})")
     if brax is not None and brax not in TESTED_BRAX:
         untested.append(f"brax {brax} (tested: {', '.join(TESTED_BRAX)})")
+    if brax is not None and _release(brax) <= (0, 14, 2) and _release(mujoco) >= (4, 1, 0):
+        untested.append(f"brax {brax} beside mujoco {mujoco}: only backend=mjx works there (Brax's generalized, "
+                        "positional and spring pipelines read MjModel.geom_solmix, which MuJoCo 4.1 removed)")
     if untested:
         warnings.warn("td3fg_jax was not tested with " + " and ".join(untested) + f"; if Brax envs fail, {REINSTALL}",
                       stacklevel=2)

@@ -1,0 +1,92 @@
+"""What a new user meets first: recipes, keys derived from the ones given (with a notice), a finished
+run that says so, and no MuJoCo noise on stderr or in the working folder."""
+import os
+
+import pytest
+
+from probes import small
+from td3fg_jax import config as C, envs, run, train
+
+
+def resolve(*args):
+    return C.resolve(C.parse_overrides(list(args)))
+
+
+def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
+    config, hparams = resolve("recipe=fast", "total_steps=50000")
+    assert (config.actor_hidden, config.critic_hidden, hparams.actor_lr, hparams.tau, hparams.weight_decay) == \
+        ((256, 256), (256, 256), 3e-4, 0.005, 0.0)
+    assert (hparams.T1, hparams.T2, hparams.T3) == (40_000, 20_000, 20_000)
+    _, given = resolve("recipe=fast", "T3=1e4", "actor_lr=1e-3")
+    assert (given.T3, given.actor_lr, given.T1) == (1e4, 1e-3, 80_000)  # explicit keys win
+    paper, paper_hparams = resolve("recipe=paper")
+    assert (paper.actor_hidden, paper_hparams.actor_lr, paper_hparams.T1) == ((256, 512, 256), 1e-4, 6e5)
+    rlpd, rlpd_hparams = resolve("recipe=fast", "method=rlpd_cpu")
+    assert rlpd.warmup_steps == 5000 and rlpd_hparams.tau == 0.005  # the method's own settings win over the recipe
+
+
+def test_a_small_run_derives_its_coupled_keys_with_one_notice(capsys):
+    config, _ = resolve("total_steps=12345", "bc_steps=2500")
+    notice = capsys.readouterr().out
+    assert config.total_steps % config.eval_every == 0 and config.eval_every == 4115
+    assert config.checkpoint_every % config.eval_every == 0
+    assert config.bc_steps % config.bc_chunk == 0 and config.bc_chunk == 500
+    assert notice.count("\n") == 1 and notice.startswith("[config] ")
+    assert "eval_every=4115" in notice and "was 5000" in notice and "bc_chunk=500" in notice
+    config, _ = resolve("total_steps=1000")
+    assert (config.eval_every, config.warmup_steps) == (1000, 100)
+    config, _ = resolve("total_steps=3000", "num_envs=4")
+    assert config.eval_every % 4 == 0 and 3000 % config.eval_every == 0
+
+
+def test_keys_given_explicitly_are_never_changed_and_the_refusal_names_the_value():
+    with pytest.raises(C.ConfigError, match="total_steps=1000 must be a multiple of eval_every=300"):
+        resolve("total_steps=1000", "eval_every=300")
+    with pytest.raises(C.ConfigError, match="warmup_steps=2000 is more than total_steps=1000"):
+        resolve("total_steps=1000", "eval_every=500", "warmup_steps=2000")
+    with pytest.raises(C.ConfigError, match="bc_steps=2500 must be a multiple of bc_chunk=1000"):
+        resolve("bc_steps=2500", "bc_chunk=1000")
+
+
+def test_quiet_runs_print_no_notice(capsys):
+    resolve("total_steps=1000", "quiet=true")
+    assert capsys.readouterr().out == ""
+
+
+def test_resuming_a_finished_run_says_it_is_complete_and_how_to_extend_it(tmp_path, capsys):
+    folder = tmp_path / "run"
+    config, hparams = small(f"run_dir={folder}", "total_steps=400", "checkpoint_every=200")
+    train.train(config, hparams)
+    capsys.readouterr()
+    code = run.main([f"run_dir={folder}", "resume=true"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "is complete: 400 of total_steps=400" in out and "total_steps=800" in out
+
+
+def test_halfcheetah_loads_without_mujoco_warnings_on_stderr_or_a_log_file(tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)
+    env = envs.make("halfcheetah")
+    assert env.observation_size == 17
+    assert "settotalmass" not in capfd.readouterr().err
+    assert not os.path.exists(tmp_path / "MUJOCO_LOG.TXT")
+
+
+def test_progress_is_plain_lines_off_a_terminal_and_the_first_eta_waits_for_a_steady_chunk():
+    import io
+
+    import numpy as np
+
+    from td3fg_jax import rundir
+
+    stream = io.StringIO()
+    with rundir.progress_bar(1000, 0, quiet=False, stream=stream) as advance:
+        advance(500, 123.0)
+    assert stream.getvalue() == ""  # no bar, no escape codes: the log lines alone
+    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
+    returns, metrics = np.zeros((1, 2)), {name: np.zeros(1) for name in ("critic_loss", "alpha", "beta", "gamma", "delta")}
+    first = rundir.progress_line(config, 5000, 1, [90.0], returns, metrics)
+    assert "ETA after the next chunk" in first and "(1 run)" in first
+    later = rundir.progress_line(config, 10000, 2, [90.0, 10.0], returns, metrics)
+    assert "ETA 0m20s" in later  # two chunks left at the steady 10 s, the compiling 90 s left out
+    assert "1,000 env-steps/s (2 runs)" in later

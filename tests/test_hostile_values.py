@@ -1,0 +1,71 @@
+"""Hostile values on the command line: every kind is refused with one line naming the key, before
+anything runs (non-finite numbers, integers past the program's int32, negative counts that would
+act as "all", control characters in folder names), and printed commands survive being pasted."""
+import shlex
+
+import pytest
+
+from td3fg_jax import config as C, program, envs
+
+FLOAT_KEYS = [name for name, spec in C.ALL_KEYS.items() if type(spec.default) is float]
+INT_KEYS = [name for name, spec in C.ALL_KEYS.items() if type(spec.default) is int]
+
+
+def resolve(*args):
+    return C.resolve(C.parse_overrides(list(args)))
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "1e400", "nan", "9" * 10_000])
+def test_every_float_key_refuses_non_finite_values(value):
+    for name in FLOAT_KEYS:
+        with pytest.raises(C.ConfigError, match=f"bad value for {name}="):
+            resolve(f"{name}={value}")
+
+
+@pytest.mark.parametrize("value", ["inf", "1e30", str(2**63), "3e9", "9" * 10_000])
+def test_every_integer_key_refuses_values_past_int32(value):
+    for name in INT_KEYS:
+        with pytest.raises(C.ConfigError, match=f"bad value for {name}=") as err:
+            resolve(f"{name}={value}")
+        assert len(str(err.value)) < 200  # a 10,000-digit value is not echoed whole
+
+
+@pytest.mark.parametrize("name", ["gen_trajectories", "gen_transitions", "replay_demo_trajectories",
+                                  "replay_demo_transitions", "warmup_steps", "seed", "reset_pool", "seed_group"])
+def test_negative_counts_are_refused_instead_of_meaning_all(name):
+    with pytest.raises(C.ConfigError, match=f"{name}=-1 must be >= 0"):
+        resolve(f"{name}=-1")
+
+
+def test_a_negative_theta_and_a_seed_range_past_int32_are_refused():
+    with pytest.raises(C.ConfigError, match="theta must be >= 0"):
+        resolve("theta=-1")
+    with pytest.raises(C.ConfigError, match="plus seeds=2 passes"):
+        resolve(f"seed={2**31 - 2}", "seeds=2")
+
+
+def test_a_control_character_in_run_dir_is_refused():
+    with pytest.raises(C.ConfigError, match="control character"):
+        C.resolve({"run_dir": "runs/a\nb"})
+
+
+def test_evaluation_and_bc_memory_are_estimated_before_allocating():
+    env = envs.make("pointmass")
+    for key, remedy in (("eval_episodes", "fewer eval_episodes"), ("bc_batch_size", "a smaller bc_batch_size")):
+        config, _ = resolve("env=pointmass", "method=td3fg", f"{key}=100000000", "quiet=true")
+        with pytest.raises(C.ConfigError, match=remedy):
+            program.check_memory(config, 1, env, limit_gb=1.0)
+
+
+def test_printed_resume_commands_are_shell_quoted(tmp_path):
+    from td3fg_jax import rundir
+    from probes import small
+    from td3fg_jax import train
+
+    folder = tmp_path / "a run"
+    config, hparams = small(f"run_dir={folder}", "total_steps=200", "checkpoint_every=200")
+    train.train(config, hparams)
+    config, _ = small(f"run_dir={folder}", "total_steps=200", "resume=true")
+    message = rundir.complete_message(config)
+    command = message[message.index("python -m"):]
+    assert shlex.split(command)[3] == f"run_dir={folder}"
