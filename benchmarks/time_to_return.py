@@ -85,7 +85,7 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
         keys.append(f"warmup_steps={WARMUP}")  # the same warm-up for every agent
     if quick:
         keys += ["actor_hidden=16,16", "critic_hidden=16,16", "generator_hidden=16,16", "bc_steps=1000",
-                 "batch_size=32", "warmup_steps=100", "episode_length=50", "eval_episodes=2"]
+                 "batch_size=32", "warmup_steps=100", "episode_length=50", "eval_episodes=2", "eval_every=500"]
     timings = {"bc_s": 0.0, "eval_s": 0.0}
 
     def timed(fn, name):

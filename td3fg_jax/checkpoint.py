@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from td3fg_jax.files import atomic_write
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used with this run."""
@@ -97,13 +99,23 @@ def read_meta(directory: str, step: int) -> dict:
 UPGRADABLE_PREFIX = ".hparams."
 
 
-def restore(directory: str, step: int, like, log=None):
+def restore(directory: str, step: int, like, log=None, expect: dict | None = None):
     """Restore into the structure, shapes and dtypes of `like` (a state built from the same config).
 
     Leaves are matched by path. A stored layout that lacks only hyperparameter leaves is
-    upgraded: those take their values from `like` and are reported through `log`.
+    upgraded: those take their values from `like` and are reported through `log`. `expect`
+    (config.program_settings of the run) must equal the settings the checkpoint recorded, where
+    it recorded them: a checkpoint copied from another run (another seed, env, method) is refused.
     """
     meta = read_meta(directory, step)
+    settings = meta["config"].get("config") if isinstance(meta.get("config"), dict) else None
+    if expect is not None and isinstance(settings, dict):
+        differ = [f"{k}: checkpoint {settings[k]!r}, run {v!r}" for k, v in expect.items()
+                  if k in settings and settings[k] != v]
+        if differ:
+            raise CheckpointError(f"checkpoint {directory}/{step} does not fit this configuration: it was written by "
+                                  f"another run ({'; '.join(differ[:3])}). Nothing was restored; move it out of this "
+                                  "run folder, or resume the run it came from.")
     expected = layout(like)
     stored_rows = meta.get("layout") or []
     missing = [row for row in expected if row not in stored_rows]
@@ -154,13 +166,13 @@ def set_aside(directory: str, steps: list[int]) -> list[str]:
     return moved
 
 
-def restore_newest_intact(directory: str, like, log=print):
+def restore_newest_intact(directory: str, like, log=print, expect: dict | None = None):
     """(state, step) from the newest checkpoint that restores and matches its digests; a damaged or
     unreadable one is reported and the one before it tried. CheckpointError when none is good."""
     failures = []
     for step in reversed(all_steps(directory)):
         try:
-            state, _ = restore(directory, step, like, log)
+            state, _ = restore(directory, step, like, log, expect)
         except DamagedCheckpoint as err:
             failures.append(str(err))
         except CheckpointError as err:
@@ -220,7 +232,7 @@ def save_generator(run_dir: str, params, info: dict) -> None:
     with ocp.StandardCheckpointer() as checkpointer:
         checkpointer.save(path, params, force=True)
     if jax.process_index() == 0:
-        with open(os.path.join(run_dir, "generator.json"), "w") as f:
+        with atomic_write(os.path.join(run_dir, "generator.json")) as f:
             json.dump(info, f, indent=2)
 
 

@@ -390,6 +390,18 @@ def derive_coupled(merged: dict, explicit: set) -> list[str]:
     return notices
 
 
+# Settings of the outer loop only, not of the compiled program or of what a run computes: the program
+# cache keys on everything else, and a checkpoint is restored only into a run whose other settings
+# equal those it recorded.
+RUN_OPTIONS = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
+
+
+def program_settings(config: Config) -> dict:
+    """The static settings that make a run what it is (everything but RUN_OPTIONS), JSON-shaped."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
+            if k not in RUN_OPTIONS}
+
+
 # A resume may also change any traced setting (Hparams): the run continues from the checkpoint
 # with the new values, and config.json's command list records the change.
 RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir")
@@ -472,6 +484,9 @@ def validate(config: Config, hparams: Hparams) -> None:
     if not 1 <= config.critic_target_subset <= config.critic_ensemble:
         problems.append(f"critic_target_subset={config.critic_target_subset} must be between 1 and "
                         f"critic_ensemble={config.critic_ensemble}")
+    if config.actor_init == "generator" and tuple(config.actor_hidden) != tuple(config.generator_hidden):
+        problems.append("actor_init=generator copies the generator's weights, so actor_hidden must equal generator_hidden "
+                        f"(got {','.join(map(str, config.actor_hidden))} and {','.join(map(str, config.generator_hidden))})")
     if config.demo_sampling == "exact" and not config.demos_in_replay:
         problems.append("demo_sampling=exact mixes demo-region rows into batches, so it needs demos_in_replay=true")
     if config.learner == "sac":
@@ -507,22 +522,42 @@ def to_json(config: Config, hparams: Hparams) -> dict:
 
 
 def from_json(blob: dict) -> tuple[Config, Hparams]:
-    config_dict = dict(blob["config"])
-    for name, spec in _CONFIG_FIELDS.items():
-        if isinstance(spec.default, tuple) and name in config_dict:
-            config_dict[name] = tuple(config_dict[name])
-    hparams = dict(blob["hparams"])
+    """A stored config back, checked as a command line is: every key present (a key added after the
+    run was written takes the value that reproduces what the run did), every value of its key's type
+    and range. A damaged or edited config.json is refused, never filled in with today's defaults."""
+    if not isinstance(blob, dict) or not isinstance(blob.get("config"), dict) or not isinstance(blob.get("hparams"), dict):
+        raise ConfigError("stored config has no 'config' and 'hparams' sections")
+    config_dict, hparams = dict(blob["config"]), dict(blob["hparams"])
     unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(hparams) - set(_HPARAM_FIELDS))
     if unknown:
         raise ConfigError(f"stored config has keys this version does not know: {sorted(unknown)}")
-    # Keys added later take the value that reproduces what the stored run did, not today's default.
     for name, value in BEHAVIOUR_OF_OLDER_RUNS.items():
-        hparams.setdefault(name, value)
-    return Config(**config_dict), Hparams(**hparams)
+        (config_dict if name in _CONFIG_FIELDS else hparams).setdefault(name, value)
+    missing = sorted((set(_CONFIG_FIELDS) - set(config_dict)) | (set(_HPARAM_FIELDS) - set(hparams)))
+    if missing:
+        raise ConfigError(f"stored config lacks {', '.join(missing)}: it was edited or damaged, and today's "
+                          "defaults would change the run; restore the key from the run's command list")
+
+    def text(name, value):
+        spec = ALL_KEYS[name]
+        kind = type(spec.default)
+        good = (isinstance(value, bool) if kind is bool else isinstance(value, str) if kind is str else
+                isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+                if kind is tuple else isinstance(value, (int, float)) and not isinstance(value, bool))
+        if not good or (kind is int and isinstance(value, float) and not value.is_integer()):
+            raise ConfigError(f"stored config has {name}={value!r}, not a {kind.__name__} (default is {spec.default!r})")
+        return ("true" if value else "false") if kind is bool else ",".join(map(str, value)) if kind is tuple \
+            else repr(value) if kind is float else str(value)
+
+    typed = parse_overrides([f"{name}={text(name, value)}" for name, value in {**config_dict, **hparams}.items()])
+    config = Config(**{k: v for k, v in typed.items() if k in _CONFIG_FIELDS})
+    return config, Hparams(**{k: v for k, v in typed.items() if k in _HPARAM_FIELDS})
 
 
-# A run written before ou_dt existed stepped its OU process with dt = 1.
-BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0}
+# Keys added after runs were stored without them, with the value that reproduces those runs: a run
+# written before ou_dt existed stepped its OU process with dt = 1; before recipe and normalize_obs,
+# every run was the paper recipe with raw observations.
+BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False}
 
 
 def help_text() -> str:

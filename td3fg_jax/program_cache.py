@@ -38,6 +38,8 @@ from importlib import metadata
 import jax
 import numpy as np
 
+from td3fg_jax import config as C
+
 FORMAT = 2  # bump when the file layout below changes
 MAGIC = b"td3fg_jax program\n"
 KEEP = 64  # stored programs kept; the least recently used beyond these are deleted
@@ -219,17 +221,13 @@ def program_key(name: str, identity: dict, leaves: list, trees: list) -> str:
     return hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode()).hexdigest()[:40]
 
 
-# Config fields that only the Python outer loop reads; the traced programs do not depend on them.
-OUTER_LOOP_ONLY = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
-
-
 def stored_programs(config, chunk, evaluate, chunk_options: dict, log=print):
     """(chunk, evaluate) run through stored programs, keyed by the config's traced-program fields;
     None when the cache is off or cannot be used here."""
     folder = cache_dir()
     if folder is None or not usable():
         return None
-    identity = {k: v for k, v in dataclasses.asdict(config).items() if k not in OUTER_LOOP_ONLY}
+    identity = {k: v for k, v in dataclasses.asdict(config).items() if k not in C.RUN_OPTIONS}
     return (ExportedProgram("chunk", chunk, folder, identity, donate_argnums=(0,), log=log,
                             compiler_options=chunk_options),
             ExportedProgram("evaluate", evaluate, folder, identity, log=log))

@@ -26,6 +26,7 @@ import numpy as np
 
 from td3fg_jax import checkpoint, config as C, losses
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
+from td3fg_jax.files import atomic_write, open_no_follow
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 # One CSV column per metric (the temperature's own loss is not logged); older runs' files have
 # exactly these, in this order, which a resume checks.
@@ -56,7 +57,13 @@ class FolderLock:
 
     def __enter__(self) -> "FolderLock":
         os.makedirs(self.folder, exist_ok=True)
-        handle = open(self.path, "a+")
+        try:
+            handle = open_no_follow(self.path, os.O_RDWR | os.O_CREAT, "r+")
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise RunFolderError(f"{self.path} is a symbolic link; a run folder's lock is a plain file. Remove the "
+                                     "link (nothing was written through it)") from None
+            raise
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
@@ -97,6 +104,13 @@ def folder_state(run_dir: str) -> str:
     entries = [name for name in os.listdir(run_dir) if name != LOCK_NAME]
     if not entries:
         return "new"
+    links = [name for name in entries if os.path.islink(os.path.join(run_dir, name))]
+    metrics = os.path.join(run_dir, "metrics")
+    if os.path.isdir(metrics) and not os.path.islink(metrics):
+        links += [os.path.join("metrics", n) for n in os.listdir(metrics) if os.path.islink(os.path.join(metrics, n))]
+    if links:
+        raise RunFolderError(f"{run_dir} holds symbolic links where a run keeps plain files ({', '.join(sorted(links)[:4])})"
+                             ": a write there would land elsewhere. Remove them; nothing was changed.")
     if not os.path.exists(os.path.join(run_dir, "config.json")):
         raise RunFolderError(f"{run_dir} is not empty ({', '.join(sorted(entries)[:4])}) but holds no config.json, so "
                              "it is not a run this version can resume; nothing was changed. Choose another run_dir, "
@@ -133,8 +147,10 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
             stored = from_json(json.load(f))
     except FileNotFoundError:
         raise nothing_to_resume(run_dir) from None
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+    except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path} is unreadable ({err}); cannot resume") from None
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}; cannot resume") from None
     return C.resolve(overrides, stored)
 
 
@@ -170,10 +186,8 @@ def write_config(path: str, config: Config, hparams: Hparams, commands: list | N
     commands = [*(commands or []), {"argv": " ".join(sys.argv), "time": time.strftime("%Y-%m-%d %H:%M:%S")}]
     blob = {**to_json(dataclasses.replace(config, resume=False), hparams), "command": commands[0]["argv"],
             "commands": commands, "jax": jax.__version__}
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
+    with atomic_write(path) as f:
         json.dump(blob, f, indent=2)
-    os.replace(tmp, path)
 
 
 def stored_commands(run_dir: str) -> list:
@@ -202,11 +216,10 @@ def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
     os.makedirs(os.path.join(folder.path, "metrics"), exist_ok=True)
     for row_index, seed in zip(folder.rows, folder.seeds):
         path = folder.csv(seed)
-        with open(path + ".tmp", "w") as f:
+        with atomic_write(path) as f:
             f.write(",".join(METRIC_COLUMNS) + "\n")
             for entry in history:
                 f.write(",".join(f"{_cell(entry, c, row_index):.9g}" for c in METRIC_COLUMNS) + "\n")
-        os.replace(path + ".tmp", path)
 
 
 def _cell(entry: dict, column: str, row_index: int) -> float:
@@ -281,10 +294,9 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     ax.set_title(f"{folder.config.env} / {folder.config.method}")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    tmp = os.path.join(folder.path, "curve.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_write(os.path.join(folder.path, "curve.png"), "wb") as f:
+        fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
-    os.replace(tmp, os.path.join(folder.path, "curve.png"))
 
 
 
@@ -298,9 +310,8 @@ def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     info["generator_return_per_seed"] = {str(seed): mean for seed, (mean, _) in returns.items()}
     info["generator_return_std_per_seed"] = {str(seed): std for seed, (_, std) in returns.items()}
     info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))
-    with open(path + ".tmp", "w") as f:
+    with atomic_write(path) as f:
         json.dump(info, f, indent=2)
-    os.replace(path + ".tmp", path)
 
 
 
@@ -356,7 +367,7 @@ def progress_bar(total_steps: int, done_steps: int, quiet: bool, stream=None):
 
 
 def open_log(path: str, quiet: bool):
-    log_file = open(path, "a")
+    log_file = open_no_follow(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, "a")
 
     def log(message: str):
         log_file.write(message + "\n")

@@ -24,8 +24,8 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import shlex
 import os
+import shlex
 import re
 import sys
 import time
@@ -35,6 +35,7 @@ from jax.experimental import multihost_utils
 
 from td3fg_jax import checkpoint, cli, config as C, envs, generator, program, rundir, train
 from td3fg_jax.config import ConfigError, setting as _field
+from td3fg_jax.files import atomic_write
 from td3fg_jax.rows import Rows
 
 SWEEP_FIELDS = {
@@ -198,9 +199,8 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
         raise ConfigError(f"resume=true but {plan_path} does not exist")
     elif primary:
         os.makedirs(sweep_dir, exist_ok=True)
-        with open(plan_path + ".tmp", "w") as f:
+        with atomic_write(plan_path) as f:
             json.dump(record, f, indent=2)
-        os.replace(plan_path + ".tmp", plan_path)
 
     _barrier("sweep-plan-written")
     log_name = "log.txt" if primary else f"log.process_{jax.process_index()}.txt"

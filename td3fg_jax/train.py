@@ -20,7 +20,7 @@ import numpy as np
 
 from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, errors, program_cache, render, rundir,
                        schedules)
-from td3fg_jax.config import Config, ConfigError, Hparams
+from td3fg_jax.config import Config, Hparams
 from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged  # noqa: F401 (callers name train.TrainingDiverged)
 from td3fg_jax.generator import generator_like, pretrain_generators
 from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory, chunk_compiler_options,
@@ -48,9 +48,6 @@ class Trainer:
         """`rows` (default: config.seeds seeds of `hparams`) sets the vmapped axis."""
         rows = rows or Rows.for_run(config, hparams)
         env = env if env is not None else envs.make(config.env, config.backend)
-        if config.actor_init == "generator" and tuple(config.actor_hidden) != tuple(config.generator_hidden):
-            raise ConfigError("actor_init=generator copies the generator's weights, so actor_hidden must equal "
-                              f"generator_hidden (got {config.actor_hidden} and {config.generator_hidden})")
         nets = agent.Networks.from_config(config, env.action_size)
         bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(rows.keys())
         info, regions, region_counts = {}, None, None
@@ -255,7 +252,8 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         return [], 0
-    restored, step = checkpoint.restore_newest_intact(ckpt_dir, trainer.state, log)
+    restored, step = checkpoint.restore_newest_intact(ckpt_dir, trainer.state, log,
+                                                      expect=C.program_settings(trainer.config))
     # traced settings given on this command (trainer.state's) replace the checkpoint's
     trainer.state = restored.replace(hparams=checkpoint.resumed_hparams(restored.hparams, trainer.state.hparams, log))
     log(f"[run] restored checkpoint at env step {step:,}")

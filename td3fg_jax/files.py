@@ -1,0 +1,31 @@
+"""Writing into run folders that someone else may also be able to write to: every file is written
+to a fresh temporary name opened with O_EXCL | O_NOFOLLOW and then renamed over the target, so a
+planted symbolic link (at the target, or at a guessable temp name) is never followed, and a reader
+sees the old file or the whole new one."""
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+
+NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
+@contextlib.contextmanager
+def atomic_write(path: str, mode: str = "w"):
+    """Yield a file open for writing; on success it replaces `path` (a link there is replaced, not followed)."""
+    tmp = f"{path}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW, 0o644)
+    try:
+        with os.fdopen(fd, mode) as handle:
+            yield handle
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def open_no_follow(path: str, flags: int, mode: str):
+    """open(path) for an existing-or-new plain file, refusing (OSError ELOOP) a symbolic link there."""
+    return os.fdopen(os.open(path, flags | NOFOLLOW, 0o644), mode)

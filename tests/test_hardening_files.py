@@ -1,0 +1,83 @@
+"""Files in a run folder are untrusted: a checkpoint from another run, a config.json with a key
+deleted or a value of the wrong type, planted symbolic links, and a start that fails after its
+checks leave nothing behind."""
+import json
+import os
+import shutil
+
+import pytest
+
+from probes import small
+from td3fg_jax import checkpoint, config as C, rundir, train
+
+
+def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for folder, seed in ((a, 0), (b, 1)):
+        config, hparams = small(f"run_dir={folder}", f"seed={seed}", "total_steps=400", "checkpoint_every=200")
+        train.train(config, hparams)
+    shutil.rmtree(b / "checkpoints")
+    shutil.copytree(a / "checkpoints", b / "checkpoints")
+    config, hparams = small(f"run_dir={b}", "resume=true", "total_steps=600")
+    with pytest.raises(checkpoint.CheckpointError, match="written by another run .seed: checkpoint 0, run 1"):
+        train.train(config, hparams)
+
+
+@pytest.fixture
+def finished_run(tmp_path):
+    folder = tmp_path / "run"
+    config, hparams = small(f"run_dir={folder}", "total_steps=200", "checkpoint_every=200", "batch_size=32")
+    train.train(config, hparams)
+    return folder
+
+
+def edit_config(folder, edit):
+    blob = json.loads((folder / "config.json").read_text())
+    edit(blob)
+    (folder / "config.json").write_text(json.dumps(blob))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda b: b["config"].pop("batch_size"), "lacks batch_size"),
+    (lambda b: b["hparams"].__setitem__("actor_lr", float("nan")), "actor_lr='nan': expected a finite number"),
+    (lambda b: b["config"].__setitem__("batch_size", "32"), "batch_size='32', not a int"),
+    (lambda b: b["config"].__setitem__("actor_hidden", [16, None]), "actor_hidden=.16, None., not a tuple"),
+    (lambda b: b["config"].__setitem__("seeds", True), "seeds=True, not a int"),
+    (lambda b: b.__setitem__("config", [1, 2]), "no 'config' and 'hparams' sections"),
+])
+def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key(finished_run, edit, message):
+    edit_config(finished_run, edit)
+    before = (finished_run / "config.json").read_text()
+    with pytest.raises(C.ConfigError, match=message) as err:
+        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
+    assert "config.json" in str(err.value)
+    assert (finished_run / "config.json").read_text() == before  # nothing rewritten
+
+
+def test_symbolic_links_in_a_run_folder_are_refused_and_never_written_through(finished_run, tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me")
+    os.remove(finished_run / "log.txt")
+    os.symlink(target, finished_run / "log.txt")
+    config, hparams = small(f"run_dir={finished_run}", "resume=true", "total_steps=400")
+    with pytest.raises(rundir.RunFolderError, match="symbolic links where a run keeps plain files .log.txt"):
+        train.train(config, hparams)
+    assert target.read_text() == "keep me"
+
+
+def test_a_planted_lock_link_is_not_followed(tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    os.symlink(target, folder / rundir.LOCK_NAME)
+    with pytest.raises(rundir.RunFolderError, match="symbolic link"):
+        with rundir.FolderLock(str(folder)):
+            pass
+    assert target.read_text() == "keep me"
+
+
+def test_bc_finetune_with_mismatched_sizes_is_refused_before_any_folder_exists(tmp_path):
+    with pytest.raises(C.ConfigError, match="actor_hidden must equal generator_hidden"):
+        small(f"run_dir={tmp_path / 'run'}", "method=bc_finetune", "actor_hidden=16,16", "generator_hidden=32,32")
+    assert not (tmp_path / "run").exists()
