@@ -51,8 +51,9 @@ HIDDEN, LR, TAU, BATCH, WARMUP, REPLAY = (256, 256), 3e-4, 0.005, 256, 5000, 200
 AGENTS = {
     "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo)",
     "ours_fast_td3": "ours, recipe=fast method=td3",
-    "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001; "
-                        "schedules T1/T2/T3 at 0.8/0.4/0.4 of the budget)",
+    "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001, "
+                        "generator on the paper's 640 transitions of 10 trajectories; schedules T1/T2/T3 at "
+                        "0.8/0.4/0.4 of the budget; warm-up 5,000 steps as every agent here)",
     "ours_paper_td3": "ours, recipe=paper method=td3",
     "brax_sac": f"Brax 0.14.2's SAC (brax.training.agents.sac): normalize_observations=True, 16 envs, "
                 f"grad_updates_per_step=16 (one update per env step), batch {BATCH}, lr {LR}, tau {TAU}, "

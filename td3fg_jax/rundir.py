@@ -416,6 +416,13 @@ def check_run_dir(config: Config, hparams: Hparams) -> str:
     command may not use it. Writes nothing."""
     run_dir = config.run_dir
     state = folder_state(run_dir)
+    home, _ = checkpoint_home(run_dir, config.seeds)
+    if state != "new" and home != run_dir:  # its checkpoints live with its sweep group: only the sweep may go on
+        sweep_dir = os.path.dirname(os.path.abspath(run_dir))
+        raise RunFolderError(f"{run_dir} is a combination of the sweep in {sweep_dir}, whose checkpoints live in "
+                             f"{home}; a run here would start over and overwrite its CSVs. Continue the whole sweep: "
+                             f"python -m td3fg_jax.sweep {shlex.quote(f'sweep_dir={sweep_dir}')} resume=true "
+                             "(with the sweep's own keys; its sweep.json lists them)")
     if state == "new" and config.resume:
         raise nothing_to_resume(run_dir)
     if state == "resumable" and not config.resume:

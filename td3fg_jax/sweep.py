@@ -186,6 +186,7 @@ def run(argv: list[str]) -> str:
 def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
                 primary: bool) -> None:
     existed = os.path.exists(plan_path)
+    foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != rundir.LOCK_NAME]
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
     if existed:
         if not options["resume"]:
@@ -197,6 +198,10 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                               f"({' '.join(stored['argv'])})")
     elif options["resume"]:
         raise ConfigError(f"resume=true but {plan_path} does not exist")
+    elif foreign:
+        what = "a run folder" if os.path.exists(os.path.join(sweep_dir, "config.json")) else "not empty"
+        raise ConfigError(f"sweep_dir={sweep_dir} is {what} and holds no sweep.json: a sweep there would write over "
+                          "what it holds. Choose a new sweep_dir; nothing was changed.")
     elif primary:
         os.makedirs(sweep_dir, exist_ok=True)
         with atomic_write(plan_path) as f:

@@ -81,3 +81,30 @@ def test_bc_finetune_with_mismatched_sizes_is_refused_before_any_folder_exists(t
     with pytest.raises(C.ConfigError, match="actor_hidden must equal generator_hidden"):
         small(f"run_dir={tmp_path / 'run'}", "method=bc_finetune", "actor_hidden=16,16", "generator_hidden=32,32")
     assert not (tmp_path / "run").exists()
+
+
+SWEEP = ["env=pointmass", "actor_hidden=16,16", "critic_hidden=16,16", "batch_size=32", "episode_length=50",
+         "eval_every=200", "total_steps=200", "checkpoint_every=200", "warmup_steps=100", "eval_episodes=2",
+         "buffer_size=1000", "quiet=true", "method=td3"]
+
+
+def test_a_sweep_refuses_a_folder_that_holds_a_run(finished_run):
+    from td3fg_jax import sweep
+
+    before = (finished_run / "config.json").read_text()
+    with pytest.raises(C.ConfigError, match="is a run folder and holds no sweep.json"):
+        sweep.run([*SWEEP, "T1=300,900", f"sweep_dir={finished_run}"])
+    assert (finished_run / "config.json").read_text() == before
+
+
+def test_run_resume_on_a_sweep_combination_says_to_resume_the_sweep(tmp_path):
+    from td3fg_jax import sweep
+
+    folder = tmp_path / "sweep"
+    sweep.run([*SWEEP, "T1=300,900", f"sweep_dir={folder}"])
+    combination = next(p for p in folder.iterdir() if p.name.startswith("T1"))
+    csv = (combination / "metrics" / "seed_0.csv").read_text()
+    config, hparams = rundir.resolve(C.parse_overrides([f"run_dir={combination}", "resume=true", "total_steps=400"]))
+    with pytest.raises(rundir.RunFolderError, match="is a combination of the sweep.*td3fg_jax.sweep"):
+        train.train(config, hparams)
+    assert (combination / "metrics" / "seed_0.csv").read_text() == csv
