@@ -16,7 +16,9 @@ integrated from its velocity; other envs cannot render demos.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
+import math
 import os
 import sys
 
@@ -51,6 +53,8 @@ class RenderConfig:
     max_steps: int = C.setting(0, "draw only the first this many steps (0 = all); long episodes leave the floor")
     width: int = C.setting(320, "frame width in pixels")
     height: int = C.setting(240, "frame height in pixels")
+    stride: int = C.setting(0, ".gif/.mp4: keep every stride-th frame (0 = .gif at most 150 frames, about 1-3 MB at "
+                               "320x240; .mp4 every frame)")
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(RenderConfig)}
@@ -119,18 +123,36 @@ def write_html(env, states, out: str) -> None:
     os.replace(tmp, out)
 
 
-def frames_of(env, states, width: int, height: int) -> list:
+def make_renderer(model, width: int, height: int):
+    """MuJoCo's offscreen renderer, or one RenderError line naming the missing OpenGL backend."""
     import mujoco
 
-    brax_env = env._env
-    model = brax_env.sys.mj_model
-    data = mujoco.MjData(model)
     try:
-        renderer = mujoco.Renderer(model, height, width)
+        return mujoco.Renderer(model, height, width)
     except Exception as err:
         raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}: "
                           f"{type(err).__name__}: {err}). Use MUJOCO_GL=egl on a GPU machine, or MUJOCO_GL=osmesa "
                           "after `apt-get install libosmesa6`; out=*.html needs no OpenGL.") from None
+
+
+def check_frames_backend() -> None:
+    """Make (and close) a renderer of an empty scene, so that a missing backend is reported before
+    any rollout."""
+    import mujoco
+
+    make_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
+
+
+def frames_of(env, states, width: int, height: int) -> list:
+    import mujoco
+
+    brax_env = env._env
+    model = copy.copy(brax_env.sys.mj_model)
+    for geom in range(model.ngeom):  # finite floor planes drawn without end: a fast policy runs off Brax's floor
+        if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_PLANE:
+            model.geom_size[geom, :2] = 0.0  # MuJoCo draws a plane of size 0 as infinite
+    data = mujoco.MjData(model)
+    renderer = make_renderer(model, width, height)
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
     camera.trackbodyid = 1
@@ -171,11 +193,27 @@ def write_frames(images: list, out: str, fps: float, strip: int) -> None:
     os.replace(tmp, out)
 
 
+def check_output(out: str) -> None:
+    """The output's folder exists and can be written, checked before any rollout."""
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise RenderError(f"out={out}: the folder {folder} does not exist; create it or choose another out=")
+    if not os.access(folder, os.W_OK):
+        raise RenderError(f"out={out}: the folder {folder} is not writable; choose another out=")
+    if os.path.isdir(out):
+        raise RenderError(f"out={out} is a folder; give a file name")
+
+
 def render(settings: RenderConfig) -> str:
     if not settings.out.endswith((".html", ".gif", ".mp4", ".png")):
         raise RenderError(f"out={settings.out!r}: give a file ending in .html, .gif, .mp4 or .png")
     if bool(settings.run_dir) == bool(settings.demos):
         raise RenderError("give either run_dir= (a policy) or demos= (a dataset's trajectory)")
+    if min(settings.width, settings.height, settings.frames, settings.episodes) <= 0 or settings.stride < 0:
+        raise RenderError("width, height, frames and episodes must be positive and stride >= 0")
+    check_output(settings.out)
+    if not settings.out.endswith(".html"):
+        check_frames_backend()
     if settings.demos:
         env, states = states_from_demos(settings.demos, settings.env, settings.episode)
     else:
@@ -189,11 +227,14 @@ def render(settings: RenderConfig) -> str:
                          settings.episodes)
     if settings.max_steps > 0:
         states = states[:settings.max_steps]
+    stride = settings.stride or (math.ceil(len(states) / 150) if settings.out.endswith(".gif") else 1)
+    fps = 1.0 / env._env.dt
+    if settings.out.endswith((".gif", ".mp4")) and stride > 1:
+        states, fps = states[::stride], fps / stride
     if settings.out.endswith(".html"):
         write_html(env, states, settings.out)
     else:
-        write_frames(frames_of(env, states, settings.width, settings.height), settings.out, 1.0 / env._env.dt,
-                     settings.frames)
+        write_frames(frames_of(env, states, settings.width, settings.height), settings.out, fps, settings.frames)
     return settings.out
 
 

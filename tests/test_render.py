@@ -62,3 +62,21 @@ def test_what_cannot_be_rendered_is_one_clear_line(pendulum_run, tmp_path):
     assert lines[0].startswith("error: out='x.avi'")
     shown = subprocess.run([sys.executable, "-m", "td3fg_jax.render", "help"], capture_output=True, text=True, env=ENV)
     assert shown.returncode == 0 and "policy=generator" in shown.stdout
+
+
+def test_a_missing_backend_and_a_missing_folder_are_reported_before_any_rollout(pendulum_run, tmp_path, monkeypatch):
+    import mujoco
+
+    def no_rollout(*args, **kwargs):
+        raise AssertionError("rolled out before checking what it needs")
+
+    monkeypatch.setattr(render, "rollout", no_rollout)
+    with pytest.raises(render.RenderError, match="does not exist"):
+        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(tmp_path / "missing" / "e.gif")))
+
+    def no_gl(*args, **kwargs):
+        raise RuntimeError("no OpenGL context")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    with pytest.raises(render.RenderError, match="MUJOCO_GL=osmesa"):
+        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(tmp_path / "e.gif")))
