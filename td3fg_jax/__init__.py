@@ -4,7 +4,7 @@ From Python (the same keys as the command line):
 
     import td3fg_jax
     trainer, history = td3fg_jax.train(env="halfcheetah", method="td3fg", seeds=5, total_steps=50_000)
-    policy, env = td3fg_jax.load_policy(trainer.config.run_dir)   # jitted obs -> action
+    policy, env = td3fg_jax.load_policy(trainer.config.run_dir)   # policy(obs) -> action, jitted
 
 `td3fg_jax.train` is also the module of the training loop (`td3fg_jax.train.Trainer`, ...); calling
 it runs `python -m td3fg_jax.run` with keyword settings. Both are imported on first use, so that
@@ -14,13 +14,14 @@ __version__ = "0.1.0"
 
 
 def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
-    """(jitted obs -> action, env) of a run's latest actor, or of its frozen generator
-    (`policy="generator"`), for seed `seed` (-1: the run's first). Works on run folders and on a
-    sweep's combination folders."""
+    """(Policy, env) of a run's latest actor, or of its frozen generator (`policy="generator"`), for
+    seed `seed` (-1: the run's first). The Policy is callable (`policy(obs)`, batched or not) and
+    has `act(obs)` and `episode_returns(key, episodes)`; see td3fg_jax.policy.Policy. Works on run
+    folders and on a sweep's combination folders."""
     from td3fg_jax import policy as policies
 
-    env, act, _ = policies.policy_of_run(run_dir, seed, policy)
-    return act, env
+    loaded = policies.load(run_dir, seed, policy)
+    return loaded, loaded.env
 
 
 def __getattr__(name):

@@ -1,12 +1,17 @@
 """A trained policy back from disk: one seed's actor (from the run's latest checkpoint) or its
-frozen generator, as a jitted obs -> action function, for a plain run folder or a sweep's
-combination folder (whose checkpoints live with its group)."""
+frozen generator, as a `Policy` (a jitted obs -> action, batched or not, and its env with the
+run's time limit), for a plain run folder or a sweep's combination folder (whose checkpoints live
+with its group)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from td3fg_jax import agent, checkpoint, config as C, envs, networks, rundir
 from td3fg_jax.generator import generator_like
@@ -70,3 +75,52 @@ def policy_of_run(run_dir: str, seed: int, which: str):
     else:
         params, apply = load_actor(run_dir, index)
     return env, jax.jit(lambda obs: apply(params, obs)), config
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A trained deterministic policy and the env it was trained on.
+
+    `policy.act(obs)` (or `policy(obs)`) maps an observation [obs_size], or a batch [..., obs_size],
+    to actions in [-1, 1]; it is jitted. `policy.env` is the raw env: `env.reset(key) -> (physics,
+    obs)` and `env.step(physics, action) -> (physics, obs, reward, terminated)`, with no time limit and
+    no auto-reset (those are the trainer's: `td3fg_jax.envs.reset/step` add both, keeping
+    termination and truncation apart). `policy.episode_returns(key, episodes)` plays whole
+    episodes as the trainer's evaluation does: at most config.episode_length steps, stopping at
+    termination."""
+
+    env: Any
+    config: C.Config
+    seed: int
+    which: str  # "actor" or "generator"
+    apply: Callable
+
+    def act(self, obs, deterministic: bool = True):
+        if not deterministic:
+            raise ValueError("this policy is deterministic: TD3's exploration noise is a training-time schedule, not "
+                             "part of the policy (add your own noise to act(obs) to explore)")
+        return self.apply(jnp.asarray(obs, jnp.float32))
+
+    def __call__(self, obs):
+        return self.act(obs)
+
+    def episode_returns(self, key, episodes: int = 1) -> np.ndarray:
+        length, env, apply = self.config.episode_length, self.env, self.apply
+
+        def episode(key):
+            physics, obs = env.reset(key)
+
+            def step(carry, _):
+                physics, obs, alive, total = carry
+                physics, obs, reward, terminated = env.step(physics, apply(obs))
+                return (physics, obs, alive & (terminated == 0), total + jnp.where(alive, reward, 0.0)), None
+
+            return jax.lax.scan(step, (physics, obs, jnp.array(True), jnp.zeros(())), None, length=length)[0][3]
+
+        return np.asarray(jax.jit(jax.vmap(episode))(jax.random.split(key, episodes)))
+
+
+def load(run_dir: str, seed: int = -1, which: str = "actor") -> Policy:
+    """The Policy of a run's seed (-1: its first): its latest actor, or its frozen generator."""
+    env, act, config = policy_of_run(run_dir, seed, which)
+    return Policy(env=env, config=config, seed=config.seed if seed < 0 else seed, which=which, apply=act)

@@ -222,6 +222,31 @@ def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
                 f.write(",".join(f"{_cell(entry, c, row_index):.9g}" for c in METRIC_COLUMNS) + "\n")
 
 
+class History(list):
+    """What train() returns as its history: one dict per evaluation, the step-0 row first, each
+    metric an array over the run's rows (seeds). `table()` gives the same numbers tidy, one row per
+    seed and evaluation: `pandas.DataFrame(history.table())`."""
+
+    def __init__(self, entries, seeds):
+        super().__init__(entries)
+        self.seeds = tuple(seeds)
+
+    def table(self) -> dict[str, np.ndarray]:
+        """Columns seed, evaluation (0 = step 0), env_steps (integers), then every CSV column in the
+        CSVs' order (nan where a method has no such metric)."""
+        columns = {"seed": [], "evaluation": []}
+        columns.update({name: [] for name in METRIC_COLUMNS})
+        for index, entry in enumerate(self):
+            for row, seed in enumerate(self.seeds):
+                columns["seed"].append(seed)
+                columns["evaluation"].append(index)
+                for name in METRIC_COLUMNS:
+                    columns[name].append(_cell(entry, name, row))
+        table = {name: np.asarray(values) for name, values in columns.items()}
+        table["env_steps"] = table["env_steps"].astype(np.int64)
+        return table
+
+
 def _cell(entry: dict, column: str, row_index: int) -> float:
     """One row's value; nan for a column the method does not produce (SAC's temperature under TD3)."""
     return float(np.asarray(entry[column])[row_index]) if column in entry else float("nan")
@@ -392,6 +417,10 @@ class TensorBoardLog:
         self.writers = {row: SummaryWriter(os.path.join(folder.path, "tensorboard", f"seed_{seed}"),
                                            purge_step=purge_step, flush_secs=30)
                         for row, seed in zip(folder.rows, folder.seeds)}
+        self.train_seconds = dict.fromkeys(self.writers, 0.0)  # since this process started (wall_s is per chunk)
+        settings = json.dumps(dataclasses.asdict(folder.config), indent=1, default=str)
+        for writer in self.writers.values():  # the config as text, as CleanRL and SB3 show it
+            writer.add_text("config", "```\n" + settings + "\n```", global_step=purge_step or 0)
 
     def write(self, entry: dict) -> None:
         for row, writer in self.writers.items():
@@ -402,6 +431,11 @@ class TensorBoardLog:
                 value = float(np.asarray(entry[column])[row])
                 if np.isfinite(value):
                     writer.add_scalar(f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}", value, step)
+            seconds = float(np.asarray(entry["wall_s"])[row]) if "wall_s" in entry else 0.0
+            if seconds > 0:  # the step-0 row trains nothing
+                self.train_seconds[row] += seconds
+                writer.add_scalar("time/env_steps_per_s", self.folder.config.eval_every / seconds, step)
+                writer.add_scalar("time/training_seconds", self.train_seconds[row], step)
             writer.flush()
 
     def close(self) -> None:

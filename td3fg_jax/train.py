@@ -238,6 +238,7 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
         rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
     history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
                          {"config": C.to_json(config, hparams)})
+    history = rundir.History(history, rows.seeds)
     finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
     if config.render_final and finished and hasattr(env, "_env"):
         out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))

@@ -395,7 +395,10 @@ def test_tensorboard_events_hold_every_metric_per_seed_and_match_the_csv(tmp_pat
         assert sorted(returns) == [0, 200, 400]
         np.testing.assert_allclose([returns[s] for s in (0, 200, 400)], table["eval_return"], rtol=1e-6)
         tags = {tag for tag, _, _ in events}
-        assert {"metrics/critic_loss", "weights/alpha", "metrics/train_return"} <= tags
+        assert {"metrics/critic_loss", "weights/alpha", "metrics/train_return", "time/env_steps_per_s",
+                "time/training_seconds", "config/text_summary"} <= tags
+        rates = {step: value for tag, step, value in events if tag == "time/env_steps_per_s"}
+        np.testing.assert_allclose([rates[s] for s in (200, 400)], 200 / table["wall_s"][1:], rtol=1e-4)
 
 
 def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
@@ -410,5 +413,15 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
     obs = jnp.linspace(-1, 1, env.observation_size)
     expected = trainer.nets.actor(seed_slice(trainer.state.actor, 0), obs)
     np.testing.assert_allclose(np.asarray(policy(obs)), np.asarray(expected), rtol=1e-6)
+    batch = jnp.stack([obs, -obs])  # batched or not, the same actor
+    np.testing.assert_allclose(np.asarray(policy.act(batch))[0], np.asarray(expected), rtol=1e-6)
+    with pytest.raises(ValueError, match="deterministic"):
+        policy.act(obs, deterministic=False)
+    returns = policy.episode_returns(jax.random.PRNGKey(0), episodes=2)
+    assert returns.shape == (2,) and np.all(np.isfinite(returns))
+    table = history.table()  # tidy: one row per seed and evaluation, env steps as integers
+    assert list(table)[:4] == ["seed", "evaluation", "env_steps", "updates"]
+    assert table["env_steps"].tolist() == [0, 200, 400] and table["env_steps"].dtype == np.int64
+    np.testing.assert_array_equal(table["eval_return"], [float(row["eval_return"][0]) for row in history])
     with pytest.raises(ConfigError, match="Did you mean: seeds"):
         td3fg_jax.train(sedes=2)
