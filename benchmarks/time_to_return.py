@@ -389,25 +389,34 @@ def main(argv) -> int:
         return 2
     command = "python benchmarks/time_to_return.py " + " ".join(a for a in argv if not a.startswith("report="))
     if options.get("report", "false") != "true":
-        for env in envs:
-            for seed in range(seeds):  # seeds outermost: every agent has a first seed before any has a second
-                for agent in agents:
-                    folder = cell_dir(runs, env, agent, seed)
-                    if os.path.exists(os.path.join(folder, "cell.json")):
-                        continue
-                    shutil.rmtree(folder, ignore_errors=True)  # a cut-off cell starts again
-                    os.makedirs(folder)
-                    print(f"[ttr] {env} {agent} seed {seed}", flush=True)
-                    child = [sys.executable, os.path.abspath(__file__), "cell", f"env={env}", f"agent={agent}",
-                             f"seed={seed}", f"runs={runs}", f"quick={str(quick).lower()}"]
-                    with open(os.path.join(folder, "log.txt"), "w") as log:
-                        code = subprocess.run(child, stdout=log, stderr=subprocess.STDOUT).returncode
-                    if code:
-                        print(f"[ttr] failed with exit status {code}: see {folder}/log.txt", flush=True)
-                    else:
-                        report(runs, out, command)
+        from td3fg_jax.rundir import FolderLock
+
+        with FolderLock(runs):  # one driver at a time: a second would restart the first's running cell
+            run_cells(runs, envs, agents, seeds, quick, out, command)
     report(runs, out, command)
     return 0
+
+
+def run_cells(runs: str, envs, agents, seeds: int, quick: bool, out: str, command: str) -> None:
+    """Every cell without a cell.json, seeds outermost (every env and agent has a first seed before
+    any has a second), each in a fresh process; the report is rewritten after each."""
+    for seed in range(seeds):
+        for env in envs:
+            for agent in agents:
+                folder = cell_dir(runs, env, agent, seed)
+                if os.path.exists(os.path.join(folder, "cell.json")):
+                    continue
+                shutil.rmtree(folder, ignore_errors=True)  # a cut-off cell starts again
+                os.makedirs(folder)
+                print(f"[ttr] {env} {agent} seed {seed}", flush=True)
+                child = [sys.executable, os.path.abspath(__file__), "cell", f"env={env}", f"agent={agent}",
+                         f"seed={seed}", f"runs={runs}", f"quick={str(quick).lower()}"]
+                with open(os.path.join(folder, "log.txt"), "w") as log:
+                    code = subprocess.run(child, stdout=log, stderr=subprocess.STDOUT).returncode
+                if code:
+                    print(f"[ttr] failed with exit status {code}: see {folder}/log.txt", flush=True)
+                else:
+                    report(runs, out, command)
 
 
 if __name__ == "__main__":

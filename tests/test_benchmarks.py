@@ -66,3 +66,30 @@ def test_gpu_seeds_script_runs_at_tiny_sizes(tmp_path):
     gpu_seeds.main(["quick=true", f"out={out}"])
     rows = [line for line in open(out).read().splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")]
     assert len(rows) == 2 and rows[0].endswith("| 1.00 [1.00-1.00] |")
+
+
+def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(tmp_path):
+    """The time-to-return report on two planted cells: minutes to a threshold come from the first
+    evaluation at or above it, on the training clock; a seed that never reaches it is counted apart."""
+    import json
+
+    from benchmarks import time_to_return as ttr
+
+    curves = {0: [(0, 0.0, -300.0), (5000, 60.0, 1000.0), (10000, 120.0, 3100.0)],
+              1: [(0, 0.0, -200.0), (5000, 90.0, 2000.0), (10000, 180.0, 2500.0)]}
+    for seed, curve in curves.items():
+        folder = tmp_path / "halfcheetah" / "ours_fast_td3fg" / f"seed_{seed}"
+        folder.mkdir(parents=True)
+        (folder / "cell.json").write_text(json.dumps({
+            "curve": curve, "eval_s": 30.0, "bc_s": 10.0, "first_chunk_s": 60.0, "generator_return": 2000.0,
+            "env_steps": 10000, "load_start": [0.1, 0, 0], "load_end": [0.2, 0, 0], "commit": "abc1234",
+            "machine": "test machine"}))
+    assert ttr.time_to(curves[0], 3000.0) == (120.0, 10000) and ttr.time_to(curves[1], 3000.0) is None
+    out = tmp_path / "TTR.md"
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    text = out.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| ours_fast_td3fg"))
+    assert "| 2 | 2800 [2500, 3100] |" in row  # final returns 3100 and 2500, bootstrap interval of the mean
+    assert "2.0 (1/2)" in row  # 3,000: seed 0 at 120 s, seed 1 never
+    assert "1.8 [1.5, 2.0] (2/2)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
+    assert (tmp_path / "time_to_return_halfcheetah.png").exists()
