@@ -44,9 +44,10 @@ class Config:
     backend: str = _field("mjx", "Brax physics backend", BACKENDS)
     episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
     recipe: str = _field("paper", "training recipe: paper (the paper's Adam 1e-4, L2 1e-4, tau 0.001, 256-512-256, "
-                                  "750k steps) or fast (256-256, Adam 3e-4, tau 0.005, no L2, 100k steps, schedules "
-                                  "scaled to total_steps, generator from every demo); see RECIPES. Explicit keys win",
-                         ("paper", "fast"))
+                                  "750k steps), fast (256-256, Adam 3e-4, tau 0.005, no L2, 100k steps, schedules "
+                                  "scaled to total_steps, generator from every demo) or quick (fast cut to 30k steps: "
+                                  "a first look in minutes); see RECIPES. Explicit keys win",
+                         ("paper", "fast", "quick"))
     method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
                                  "when demos are available (demos= or shipped for env), else td3")
     # Component switches (method presets set these)
@@ -205,7 +206,11 @@ RECIPES: dict[str, dict[str, Any]] = {
                  critic_lr=3e-4, weight_decay=0.0, tau=0.005, total_steps=100_000, buffer_size=200_000,
                  warmup_steps=5000, bc_steps=20_000, gen_trajectories=0, gen_transitions=0),
 }
-RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
+# `quick`: the fast recipe cut to a run that shows learning in minutes on a laptop CPU (a first look,
+# not a result): 30k env steps, a shorter BC pretraining, fewer evaluation episodes.
+RECIPES["quick"] = {**RECIPES["fast"], "total_steps": 30_000, "eval_every": 3000, "eval_episodes": 5,
+                    "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000}
+RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}

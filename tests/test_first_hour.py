@@ -21,6 +21,8 @@ def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
     assert (given.T3, given.actor_lr, given.T1) == (1e4, 1e-3, 80_000)  # explicit keys win
     paper, paper_hparams = resolve("recipe=paper")
     assert (paper.actor_hidden, paper_hparams.actor_lr, paper_hparams.T1) == ((256, 512, 256), 1e-4, 6e5)
+    quick, quick_hparams = resolve("recipe=quick")
+    assert (quick.total_steps, quick.eval_every, quick.actor_hidden, quick_hparams.T3) == (30_000, 3000, (256, 256), 12_000)
     rlpd, rlpd_hparams = resolve("recipe=fast", "method=rlpd_cpu")
     assert rlpd.warmup_steps == 5000 and rlpd_hparams.tau == 0.005  # the method's own settings win over the recipe
 
