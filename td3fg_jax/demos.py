@@ -22,14 +22,13 @@ Also read: D4RL-style HDF5 (`observations`, `actions`, `rewards`, `terminals`, `
 holding `episode_<i>` groups with `observations` [T+1], `actions`, `rewards`, `terminations`,
 `truncations`). `load` picks the reader from the path. `save_d4rl` writes the D4RL layout.
 
-`python -m td3fg_jax.demos env=ant ...` makes datasets: the package td3fg_jax/make_demos.
+`python -m td3fg_jax.make_demos env=ant ...` makes datasets: the package td3fg_jax/make_demos.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
-import sys
 import zipfile
 
 import jax
@@ -102,7 +101,7 @@ def _expand_compact(arrays: dict) -> None:
 def load(path: str, obs_size: int | None = None, action_size: int | None = None) -> Demos:
     """Read (ours, D4RL or Minari, by the path) and validate; every problem names the file."""
     if not path or not os.path.exists(path):
-        raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.demos env=ENV out=FILE` "
+        raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.make_demos env=ENV out=FILE` "
                         f"and pass demos=FILE.")
     if os.path.isdir(path) or path.endswith((".hdf5", ".h5")):
         demos = _load_hdf5(path)
@@ -115,7 +114,7 @@ def load(path: str, obs_size: int | None = None, action_size: int | None = None)
         else:
             raise DemoError(f"{path}: not a readable demo file: not an .npz, HDF5 or Minari file (its first bytes are neither a zip archive nor "
                             "an HDF5 signature). The formats are described in td3fg_jax/demos.py; make a dataset with "
-                            "`python -m td3fg_jax.demos env=ENV out=FILE`.")
+                            "`python -m td3fg_jax.make_demos env=ENV out=FILE`.")
     validate(demos, path, obs_size, action_size)
     return demos
 
@@ -398,13 +397,6 @@ def find(config: Config) -> str:
         return shipped
     raise DemoError(
         f"method={config.method} needs demonstrations, and no dataset for env={config.env} ships with this version. "
-        f"Make one with `python -m td3fg_jax.demos env={config.env} out=demos_{config.env}.npz` and pass "
+        f"Make one with `python -m td3fg_jax.make_demos env={config.env} out=demos_{config.env}.npz` and pass "
         f"demos=demos_{config.env}.npz, or use method=td3.")
 
-
-if __name__ == "__main__":
-    # `python -m td3fg_jax.demos` stays the demo-making command: it hands over to td3fg_jax.make_demos
-    # (as this file runs as __main__, the library module td3fg_jax.demos is imported apart from it).
-    from td3fg_jax.make_demos import pipeline
-
-    raise SystemExit(pipeline.main(sys.argv[1:]))

@@ -21,7 +21,7 @@ def test_pipeline_regenerates_a_dataset_and_resumes(tmp_path):
     assert data.num_episodes == 10
     assert set(meta["snapshot_returns"]) == {"0", "200", "400", "600"}
     assert [t["tier"] for t in meta["trajectories"]] == ["good"] * 4 + ["mediocre"] * 3 + ["poor"] * 3
-    assert meta["env"] == "pointmass" and meta["versions"]["jax"] and "python -m td3fg_jax.demos" in meta["command"]
+    assert meta["env"] == "pointmass" and meta["versions"]["jax"] and "python -m td3fg_jax.make_demos" in meta["command"]
     np.testing.assert_allclose(meta["trajectory_returns"], data.episode_returns, rtol=1e-6)
     best = max(meta["snapshot_returns"], key=lambda s: meta["snapshot_returns"][s])
     assert meta["tiers"]["good"] == [int(best)]

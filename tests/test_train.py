@@ -233,7 +233,7 @@ def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
 
 def test_missing_demos_gives_actionable_error(tmp_path):
     config, hparams = small("method=td3fg", f"demos={tmp_path / 'nope.npz'}")
-    with pytest.raises(demo_io.DemoError, match="python -m td3fg_jax.demos"):
+    with pytest.raises(demo_io.DemoError, match="python -m td3fg_jax.make_demos"):
         train.Trainer.build(config, hparams)
 
 

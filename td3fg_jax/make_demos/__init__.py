@@ -1,5 +1,5 @@
 """Making demonstration datasets: train an expert (this project's TD3/SAC or Brax's PPO), keep
 snapshots, roll out a mix of qualities, and write the dataset (the format is td3fg_jax.demos).
 
-`python -m td3fg_jax.make_demos env=ant ...` (or `python -m td3fg_jax.demos ...`) runs the pipeline.
+`python -m td3fg_jax.make_demos env=ant ...` runs the pipeline.
 """

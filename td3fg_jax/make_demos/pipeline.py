@@ -1,6 +1,6 @@
 """Make sub-optimal demonstration datasets: train an expert, keep snapshots, roll out a mix.
 
-`python -m td3fg_jax.demos env=ant` (the CLI conventions of `run`; `help` lists the keys):
+`python -m td3fg_jax.make_demos env=ant` (the CLI conventions of `run`; `help` lists the keys):
   1. trains an expert, saving a snapshot every `snapshot_every` env steps: TD3 or SAC with this
      project's trainer, in segments (resumable: finished segments are skipped and the trainer
      resumes from its checkpoint), or Brax's PPO (td3fg_jax/make_demos/ppo_expert.py; resumes from the
@@ -187,7 +187,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
     counts[0] += config.episodes - sum(counts)
     provenance: dict = {"env": config.env, "backend": config.backend, "episode_length": config.episode_length,
                         "source": config.source, "seed": config.seed, "command": " ".join(
-                            ["python -m td3fg_jax.demos", *argv]), "versions": package_versions()}
+                            ["python -m td3fg_jax.make_demos", *argv]), "versions": package_versions()}
     labels = []
     if config.source == "random":
         arrays = rollouts.rollout(env, rollouts.random_policy(env.action_size), key, config.episodes,
@@ -245,7 +245,7 @@ def package_versions() -> dict:
 
 def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
-        print("Usage: python -m td3fg_jax.demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
+        print("Usage: python -m td3fg_jax.make_demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
         return 0
     try:
         config = parse(argv)
