@@ -105,6 +105,9 @@ class Config:
     buffer_size: int = _field(50_000, "online replay capacity (transitions per seed)")
     eval_every: int = _field(5000, "env steps per chunk; evaluation runs after each chunk")
     eval_episodes: int = _field(10, "deterministic evaluation episodes per seed")
+    generator_eval_episodes: int = _field(30, "episodes of the step-0 evaluation of the generator and the initial actor "
+                                              "(rounded up to a multiple of eval_episodes): the generator's line and "
+                                              "the report's threshold need more than a chunk's evaluation")
     checkpoint_every: int = _field(50_000, "env steps between checkpoints (a multiple of eval_every)")
     # Output
     run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
@@ -398,7 +401,8 @@ def derive_coupled(merged: dict, explicit: set) -> list[str]:
 # Settings of the outer loop only, not of the compiled program or of what a run computes: the program
 # cache keys on everything else, and a checkpoint is restored only into a run whose other settings
 # equal those it recorded.
-RUN_OPTIONS = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final")
+RUN_OPTIONS = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final",
+               "generator_eval_episodes")
 
 
 def program_settings(config: Config) -> dict:
@@ -441,7 +445,8 @@ MAX_ROWS = 100_000  # far past any memory; the memory estimate refuses much less
 def validate(config: Config, hparams: Hparams) -> None:
     problems = []
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
-                "batch_size", "buffer_size", "eval_every", "eval_episodes", "checkpoint_every", "bc_batch_size",
+                "batch_size", "buffer_size", "eval_every", "eval_episodes", "generator_eval_episodes",
+                "checkpoint_every", "bc_batch_size",
                 "bc_chunk", "critic_ensemble")
     for name in NON_NEGATIVE_CONFIG:
         if getattr(config, name) < 0:
@@ -562,7 +567,7 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
 # Keys added after runs were stored without them, with the value that reproduces those runs: a run
 # written before ou_dt existed stepped its OU process with dt = 1; before recipe and normalize_obs,
 # every run was the paper recipe with raw observations.
-BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False}
+BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False, "generator_eval_episodes": 30}
 
 
 def help_text() -> str:

@@ -32,7 +32,8 @@ def enable_compilation_cache(path: str | None = None) -> None:
 
 
 # RNG streams of the evaluation episodes: chunk k's evaluation uses fold_in(fold_in(seed key,
-# EVAL_STREAM), k); the step-0 evaluation (initial actor and generator) uses INITIAL_EVAL_INDEX.
+# EVAL_STREAM), k); the step-0 evaluation (initial actor and generator) uses INITIAL_EVAL_INDEX, and
+# INITIAL_EVAL_INDEX - 1, - 2, ... for its further calls (Trainer.step0_returns).
 EVAL_STREAM = 0xE7A1
 # fold_in stream of the reset pool's initial states, apart from the envs' own resets.
 RESET_POOL_STREAM = 1

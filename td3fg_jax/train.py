@@ -92,6 +92,14 @@ class Trainer:
                                                self.state.obs_stats, keys,
                                                jnp.asarray(of_generator))))
 
+    def step0_returns(self, of_generator: bool = False) -> np.ndarray:
+        """[rows, episodes] of the step-0 evaluation: at least config.generator_eval_episodes
+        episodes (whole calls of the evaluator, so nothing recompiles), the same for the actor and
+        the generator."""
+        calls = -(-self.config.generator_eval_episodes // self.config.eval_episodes)
+        return np.concatenate([self.eval_returns(INITIAL_EVAL_INDEX - call, of_generator) for call in range(calls)],
+                              axis=1)
+
 def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
                history: list[dict] | None = None, stop_after_chunks: int | None = None, meta: dict | None = None):
     """The impure outer loop: chunk, NaN check, evaluate, log, write outputs, checkpoint."""
@@ -166,7 +174,7 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
     nan = np.full(rows, np.nan, np.float32)
     log("[run] step-0 evaluation of the initial actor" + (" and the generator" if trainer.config.uses_generator else "")
         + " (its first call compiles the evaluator)")
-    actor = trainer.eval_returns(INITIAL_EVAL_INDEX)
+    actor = trainer.step0_returns()
     entry = {c: nan for c in METRIC_COLUMNS}
     weights = jax.device_get(schedules.weights_at(0, trainer.rows.stacked_hparams()))
     entry.update(env_steps=np.zeros(rows, np.float32), updates=np.zeros(rows, np.float32),
@@ -176,7 +184,7 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
                  wall_s=np.zeros(rows, np.float32))
     message = f"step 0 | initial actor eval {actor.mean():.1f} ± {actor.mean(axis=1).std():.1f}"
     if trainer.config.uses_generator:
-        generator = trainer.eval_returns(INITIAL_EVAL_INDEX, of_generator=True)
+        generator = trainer.step0_returns(of_generator=True)
         entry["generator_return"] = generator.mean(axis=1).astype(np.float32)
         message += f" | generator eval {generator.mean():.1f} ± {generator.mean(axis=1).std():.1f}"
         if jax.process_index() == 0:
