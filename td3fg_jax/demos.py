@@ -133,8 +133,34 @@ def _sniff(path: str) -> str:
     return "unknown"
 
 
+# The most a demo file may inflate to. The shipped datasets are under 10 MB; a header that declares
+# more than this (or than an uncompressed member's own size) is refused before anything is read.
+MAX_DEMO_BYTES = 4 * 2**30
+
+
+def _check_npz_sizes(path: str) -> None:
+    """Each member's declared shape and dtype, from its .npy header, against the file and the limit."""
+    total = 0
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                               else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read_header(member)
+            declared = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            if info.compress_type == zipfile.ZIP_STORED and declared > info.file_size:
+                raise DemoError(f"{path}: member {info.filename} declares {shape} {dtype} ({declared:,} bytes) but "
+                                f"holds {info.file_size:,} bytes (file truncated or forged)")
+            total += declared
+            if total > MAX_DEMO_BYTES:
+                raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {MAX_DEMO_BYTES:,}-byte "
+                                f"limit for a demo dataset (member {info.filename}: {shape} {dtype})")
+
+
 def _load_npz(path: str) -> Demos:
     try:
+        _check_npz_sizes(path)
         with np.load(path, allow_pickle=False) as blob:
             names = set(blob.files)
             if "next_observations" not in names and "final_observations" in names:
@@ -144,13 +170,17 @@ def _load_npz(path: str) -> Demos:
                 raise DemoError(f"{path}: missing arrays {missing}; the format is described in td3fg_jax/demos.py")
             arrays = {k: blob[k] for k in blob.files if k != "metadata"}
             metadata = json.loads(str(blob["metadata"])) if "metadata" in blob.files else {}
+            if not isinstance(metadata, dict):
+                raise DemoError(f"{path}: metadata is a {type(metadata).__name__}, expected a JSON object")
         if "next_observations" not in arrays:
             _expand_compact(arrays)
         arrays.pop("final_observations", None)
     except DemoError:
         raise
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, IndexError) as err:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, IndexError, TypeError) as err:
         raise DemoError(f"{path}: not a readable demo .npz file ({type(err).__name__}: {err})") from None
+    except MemoryError:
+        raise DemoError(f"{path}: its arrays do not fit in memory") from None
     return Demos(metadata=metadata, **{k: arrays[k] for k in REQUIRED})
 
 
@@ -282,13 +312,21 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
             fail(f"{name} has shape {array.shape}, expected ({n}, size)")
         if not np.issubdtype(array.dtype, np.floating):
             fail(f"{name} has dtype {array.dtype}, expected a float type")
-        if not np.all(np.isfinite(array)):
-            fail(f"{name} contains NaN or inf")
+        with np.errstate(over="ignore"):  # training reads float32: a float64 past its range is inf there
+            if not np.all(np.isfinite(array.astype(np.float32))):
+                fail(f"{name} contains NaN or inf, or values past float32's range (the trainer's precision)")
     for name in ("rewards", "terminals", "timeouts"):
-        if getattr(demos, name).shape != (n,):
-            fail(f"{name} has shape {getattr(demos, name).shape}, expected ({n},)")
-    if not np.all(np.isfinite(demos.rewards)):
-        fail("rewards contain NaN or inf")
+        array = getattr(demos, name)
+        if array.shape != (n,):
+            fail(f"{name} has shape {array.shape}, expected ({n},)")
+        if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+            fail(f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)")
+    with np.errstate(over="ignore"):
+        if not np.all(np.isfinite(demos.rewards.astype(np.float32))):
+            fail("rewards contain NaN or inf, or values past float32's range (the trainer's precision)")
+    for name in ("episode_starts", "episode_lengths", "episode_returns"):
+        if not np.issubdtype(getattr(demos, name).dtype, np.number):
+            fail(f"{name} has dtype {getattr(demos, name).dtype}, expected numbers")
     if obs_size is not None and demos.observations.shape[1] != obs_size:
         fail(f"observations have {demos.observations.shape[1]} dims but the env has {obs_size}: "
              f"this dataset was made for another environment (metadata env={demos.metadata.get('env')!r})")

@@ -27,6 +27,11 @@ def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=N
         if done == config.bc_steps or done % max(config.bc_steps // 10, config.bc_chunk) == 0:
             log(f"[bc] step {done:,}/{config.bc_steps:,}  mse {np.mean(np.asarray(loss)):.4f}  "
                 f"({time.time() - start:.0f}s)")
+    finite = np.asarray(jax.tree.reduce(jnp.logical_and, jax.tree.map(lambda x: jnp.all(jnp.isfinite(x)), states.params)))
+    if not finite:  # never saved: a resume would reload it and fail the same way
+        raise demo_io.DemoError(f"BC pretraining on {config.demos or 'the shipped demos'} gave non-finite generator weights (BC MSE "
+                                f"{np.mean(np.asarray(loss)):g}); check the demos' values and bc_lr="
+                                f"{float(np.asarray(hp.bc_lr).max()):g}")
     final_mse = np.asarray(bc.evaluate_mse(states.params, config.generator_hidden, env.action_size, obs, actions,
                                            counts))
     return states.params, {"bc_mse_per_seed": final_mse.tolist(), "bc_transitions_per_seed": counts.tolist()}

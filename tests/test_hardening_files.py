@@ -108,3 +108,55 @@ def test_run_resume_on_a_sweep_combination_says_to_resume_the_sweep(tmp_path):
     with pytest.raises(rundir.RunFolderError, match="is a combination of the sweep.*td3fg_jax.sweep"):
         train.train(config, hparams)
     assert (combination / "metrics" / "seed_0.csv").read_text() == csv
+
+
+def demo_file(tmp_path, name="d.npz", metadata=None, **changes):
+    """A valid small dataset (two episodes of 10) written as .npz, with some arrays replaced."""
+    import numpy as np
+
+    obs = np.random.default_rng(0).normal(size=(20, 4))
+    arrays = dict(observations=obs, actions=np.zeros((20, 2)), rewards=np.ones(20), next_observations=obs,
+                  terminals=np.zeros(20, bool), timeouts=np.zeros(20, bool), episode_starts=np.array([0, 10]),
+                  episode_lengths=np.array([10, 10]), episode_returns=np.array([10.0, 10.0]))
+    arrays.update(changes)
+    path = tmp_path / name
+    np.savez(path, **arrays, metadata=metadata if metadata is not None else json.dumps({"env": "pointmass"}))
+    return str(path)
+
+
+def test_demo_values_are_validated_at_the_trainers_precision_and_type(tmp_path):
+    import numpy as np
+
+    from td3fg_jax import demos as demo_io
+
+    demo_io.load(demo_file(tmp_path))  # the planted file is valid as written
+    big = np.full((20, 4), 1e39)  # finite in float64, inf in float32
+    cases = [(dict(observations=big, next_observations=big), "past float32's range"),
+             (dict(rewards=np.array(["1.0"] * 20)), "rewards has dtype"),
+             (dict(terminals=np.array(["no"] * 20)), "terminals has dtype"),
+             (dict(metadata=json.dumps([1, 2])), "metadata is a list")]
+    for index, (changes, message) in enumerate(cases):
+        with pytest.raises(demo_io.DemoError, match=message):
+            demo_io.load(demo_file(tmp_path, f"bad{index}.npz", **changes))
+
+
+def test_a_demo_header_that_declares_more_than_the_file_or_the_limit_is_refused_unread(tmp_path):
+    import io
+    import zipfile
+
+    import numpy as np
+
+    from td3fg_jax import demos as demo_io
+
+    def forged(name, shape, compress):
+        header = io.BytesIO()
+        np.lib.format.write_array_header_2_0(header, {"descr": "<f4", "fortran_order": False, "shape": shape})
+        path = tmp_path / name
+        with zipfile.ZipFile(path, "w", compression=compress) as archive:
+            archive.writestr("observations.npy", b"\x93NUMPY\x02\x00" + header.getvalue()[8:] + b"\0" * 64)
+        return str(path)
+
+    with pytest.raises(demo_io.DemoError, match="declares .* but holds"):
+        demo_io.load(forged("stored.npz", (10**6, 17), zipfile.ZIP_STORED))
+    with pytest.raises(demo_io.DemoError, match="past the .*-byte limit"):
+        demo_io.load(forged("deflated.npz", (10**12, 17), zipfile.ZIP_DEFLATED))
