@@ -18,6 +18,8 @@ import warnings
 
 import numpy as np
 
+from td3fg_jax.files import atomic_write
+
 
 def find_runs(root: str) -> list[str]:
     found = []
@@ -238,9 +240,8 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
     pngs = plot_curves(os.path.dirname(os.path.abspath(out)), os.path.splitext(os.path.basename(out))[0], rows)
     lines += ["", "Learning curves (mean over seeds, shaded: min to max): " + ", ".join(
         f"[{os.path.basename(p)}]({os.path.basename(p)})" for p in pngs), ""]
-    with open(out + ".tmp", "w") as f:
+    with atomic_write(out) as f:
         f.write("\n".join(lines))
-    os.replace(out + ".tmp", out)
     return out
 
 
@@ -300,6 +301,14 @@ def main(argv: list[str]) -> int:
         reps = int(options.get("reps", 2000))
     except ValueError:
         print(f"error: reps={options['reps']!r} is not a whole number", file=sys.stderr)
+        return 2
+    if not 1 <= reps <= 1_000_000:
+        print(f"error: reps={reps} must be between 1 and 1,000,000 bootstrap resamples", file=sys.stderr)
+        return 2
+    out_folder = os.path.dirname(os.path.abspath(options.get("out", "") or os.path.join(paths[0], "report.md")))
+    if not os.path.isdir(out_folder) or not os.access(out_folder, os.W_OK):
+        print(f"error: out={options.get('out', '')}: the folder {out_folder} does not exist or is not writable",
+              file=sys.stderr)
         return 2
     out = write_report(paths[0], reps, options.get("out", ""), parse_thresholds(options.get("threshold", "generator")))
     print(open(out).read())

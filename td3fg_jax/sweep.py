@@ -88,7 +88,13 @@ def label(combo: dict) -> str:
     if not combo:
         return "base"
     text = "_".join(f"{k}={'-'.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in combo.items())
-    return re.sub(r"[^A-Za-z0-9_.=+-]", "", text)
+    text = re.sub(r"[^A-Za-z0-9_.=+-]", "", text)
+    if len(text) > MAX_LABEL:  # a folder name past the file system's 255 bytes: a readable head and a hash
+        text = text[:MAX_LABEL - 9] + "_" + hashlib.sha256(text.encode()).hexdigest()[:8]
+    return text
+
+
+MAX_LABEL = 120  # characters of a combination's folder name (file systems allow 255 bytes)
 
 
 @dataclasses.dataclass

@@ -69,3 +69,37 @@ def test_printed_resume_commands_are_shell_quoted(tmp_path):
     message = rundir.complete_message(config)
     command = message[message.index("python -m"):]
     assert shlex.split(command)[3] == f"run_dir={folder}"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["episodes=0"], "episodes=0 must be positive"), (["episodes=-1"], "episodes=-1 must be positive"),
+    (["episode_length=0"], "episode_length=0 must be positive"),
+    (["expert_steps=1000", "snapshot_every=300"], "multiple of snapshot_every=300 .try expert_steps=1200"),
+    (["out=/no/such/folder/d.npz"], "does not exist"), (["episodes=1000000000"], "GB for its rollouts"),
+])
+def test_make_demos_refuses_bad_values_before_any_work(args, message, capsys):
+    from td3fg_jax.make_demos import pipeline
+
+    assert pipeline.main(["env=pointmass", "source=random", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert __import__("re").search(message, err), err
+
+
+def test_report_refuses_bad_reps_and_a_missing_out_folder(tmp_path, capsys):
+    from td3fg_jax import report
+
+    for args, message in ((["reps=0"], "reps=0 must be between"), (["reps=-5"], "reps=-5 must be between"),
+                          ([f"out={tmp_path}/missing/r.md"], "does not exist")):
+        assert report.main([str(tmp_path), *args]) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_a_sweep_label_past_a_folder_names_limit_is_shortened_with_a_hash():
+    from td3fg_jax import sweep
+
+    long_a = {"actor_hidden": tuple([64] * 60), "T1": 300.0}
+    long_b = {"actor_hidden": tuple([64] * 61), "T1": 300.0}
+    a, b = sweep.label(long_a), sweep.label(long_b)
+    assert len(a) <= sweep.MAX_LABEL and len(b) <= sweep.MAX_LABEL and a != b
+    assert sweep.label({"T1": 300.0}) == "T1=300.0"

@@ -28,7 +28,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import checkpoint, envs, networks, policy, program_cache, rundir, train
+from td3fg_jax import checkpoint, envs, networks, policy, program, program_cache, rundir, train
 from td3fg_jax.make_demos import ppo_expert, rollouts
 from td3fg_jax.config import ConfigError, setting as _field
 
@@ -74,11 +74,30 @@ def parse(argv: list[str]) -> DemoConfig:
         raise ConfigError(f"mix={config.mix} must be three percentages summing to 100")
     if len(noise_levels(config)) != 3:
         raise ConfigError(f"noise={config.noise!r} must be three numbers")
+    for name in ("episodes", "episode_length", "expert_steps", "snapshot_every", "expert_eval_episodes"):
+        if getattr(config, name) <= 0:
+            raise ConfigError(f"{name}={getattr(config, name)} must be positive")
     if config.expert_steps % config.snapshot_every:
-        raise ConfigError(f"expert_steps={config.expert_steps} must be a multiple of snapshot_every")
+        raise ConfigError(f"expert_steps={config.expert_steps} must be a multiple of snapshot_every="
+                          f"{config.snapshot_every} (try expert_steps="
+                          f"{-(-config.expert_steps // config.snapshot_every) * config.snapshot_every})")
+    out = config.out or f"demos_{config.env}.npz"
+    folder = os.path.dirname(os.path.abspath(out))
+    if os.path.isdir(out) or not os.path.isdir(folder):
+        raise ConfigError(f"out={out}: " + ("is a folder; give a file name" if os.path.isdir(out) else
+                                            f"the folder {folder} does not exist"))
+    # what the rollouts hold at once: float32 observations, next observations and actions of every step
+    estimate = 4 * config.episodes * config.episode_length * 64
+    if estimate > program_memory_limit():
+        raise ConfigError(f"episodes={config.episodes} x episode_length={config.episode_length} needs about "
+                          f"{estimate / 1e9:.0f} GB for its rollouts, more than the memory available; make fewer")
     if config.expert_learner == "ppo" and config.source == "expert":
         ppo_expert.parse(expert_args(config), config.snapshot_every)
     return config
+
+
+def program_memory_limit() -> float:
+    return 0.9 * program.available_memory_bytes()
 
 
 def noise_levels(config: DemoConfig) -> list[float]:
