@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from td3fg_jax.errors import RunIOError
 from td3fg_jax.files import atomic_write
 
 
@@ -69,13 +70,35 @@ def save(directory: str, step: int, state, meta: dict) -> None:
     skips a step it already holds, with only a warning)."""
     stored = _stored_leaves(state)
     meta = {**meta, "layout": layout(state), "digests": {key: digest(leaf) for key, leaf in stored.items()}}
-    with _manager(directory) as manager:
-        saved = manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(stored),
-                                                           meta=ocp.args.JsonSave(meta)))
-        manager.wait_until_finished()
+    try:
+        with _manager(directory) as manager:
+            saved = manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(stored),
+                                                               meta=ocp.args.JsonSave(meta)))
+            manager.wait_until_finished()
+    except Exception as err:  # orbax wraps a full disk or an unwritable folder in ValueError and others
+        reason = os_reason(err)
+        if reason is None:
+            raise
+        raise RunIOError(f"could not write checkpoint {directory}/{step}: {reason}. The checkpoints before it are "
+                         "intact; free space or fix the folder's permissions, then resume") from None
     if not saved:
         raise CheckpointError(f"checkpoint {directory}/{step} was not written (orbax skipped it: that step "
                               "already exists there). Nothing was overwritten; use a new run_dir.")
+
+
+def os_reason(err: BaseException) -> str | None:
+    """The OS error behind an exception (its own, its causes', or one its message names), in a few
+    words; None when there is none."""
+    seen = err
+    while seen is not None:
+        if isinstance(seen, OSError):
+            return seen.strerror or str(seen)
+        seen = seen.__cause__ or seen.__context__
+    text = str(err)
+    for known in ("No space left on device", "Permission denied", "Read-only file system", "Disk quota exceeded"):
+        if known in text:
+            return known
+    return None
 
 
 def latest_step(directory: str) -> int | None:

@@ -30,5 +30,8 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
         print(f"error: {err}", file=sys.stderr)
         return 2, None
     except Interrupted as err:
+        # a second Ctrl-C now would only interrupt the interpreter's exit handlers (JAX's among them)
+        # and print their traceback: the stop is already under way
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         print(f"\n{err}", file=sys.stderr)
         return 130, None

@@ -103,3 +103,38 @@ def test_a_sweep_label_past_a_folder_names_limit_is_shortened_with_a_hash():
     a, b = sweep.label(long_a), sweep.label(long_b)
     assert len(a) <= sweep.MAX_LABEL and len(b) <= sweep.MAX_LABEL and a != b
     assert sweep.label({"T1": 300.0}) == "T1=300.0"
+
+
+def test_a_full_disk_inside_orbax_is_one_line_naming_the_checkpoint(tmp_path, monkeypatch):
+    import jax.numpy as jnp
+    import orbax.checkpoint as ocp
+
+    from td3fg_jax import checkpoint, errors
+
+    def full(self, *args, **kwargs):
+        try:
+            raise OSError(28, "No space left on device")
+        except OSError as err:
+            raise ValueError("tensorstore write failed: a long TensorStore spec ...") from err
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", full)
+    with pytest.raises(errors.RunIOError, match=r"could not write checkpoint .*/7: No space left on device"):
+        checkpoint.save(str(tmp_path / "ckpt"), 7, {"w": jnp.ones(3)}, {})
+    assert checkpoint.os_reason(ValueError("x: Permission denied")) == "Permission denied"
+    assert checkpoint.os_reason(ValueError("a plain bug")) is None
+
+
+def test_after_an_interrupt_a_second_ctrl_c_is_ignored_while_the_process_exits():
+    import signal
+
+    from td3fg_jax import cli, errors
+
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        def job():
+            raise errors.Interrupted("interrupted. Continue with: ...")
+
+        assert cli.run_job(job)[0] == 130
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
