@@ -212,7 +212,7 @@ RECIPES: dict[str, dict[str, Any]] = {
 # `quick`: the fast recipe cut to a run that shows learning in minutes on a laptop CPU (a first look,
 # not a result): 30k env steps, a shorter BC pretraining, fewer evaluation episodes.
 RECIPES["quick"] = {**RECIPES["fast"], "total_steps": 30_000, "eval_every": 3000, "eval_episodes": 5,
-                    "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000}
+                    "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000, "generator_eval_episodes": 10}
 RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
 
 _CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}

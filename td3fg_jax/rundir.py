@@ -353,10 +353,19 @@ def active_weights(config: Config) -> tuple[str, ...]:
             *(("gamma", "delta") if config.bc_loss != "none" else ()))
 
 
-def progress_line(config: Config, step: int, rows: int, chunk_times: list, returns, metrics: dict) -> str:
+def progress_line(config: Config, step: int, rows: int, chunk_times: list, returns, metrics: dict,
+                  folders: list | None = None) -> str:
     """The log line after each chunk: clock, throughput and time left from the steady chunks (the
     first, which compiles, is left out once there is another), the evaluation over rows, the critic
-    loss and the acting schedule weights."""
+    loss and the acting schedule weights. With several output folders (a sweep's combinations,
+    whose settings differ) nothing is averaged across them: the best and the worst combination's
+    mean return are named instead."""
+    if folders is not None and len(folders) > 1:
+        means = sorted((float(returns[list(f.rows)].mean()), os.path.basename(f.path.rstrip(os.sep))) for f in folders)
+        steady = chunk_times[1:] or chunk_times
+        rate = config.eval_every * rows / float(np.median(steady))
+        return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs, {len(folders)} "
+                f"combinations) | eval best {means[-1][1]} {means[-1][0]:.1f}, worst {means[0][1]} {means[0][0]:.1f}")
     steady = chunk_times[1:] or chunk_times
     seconds_per_chunk = float(np.median(steady))
     rate = config.eval_every * rows / seconds_per_chunk

@@ -152,7 +152,7 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
                      generator_return=generator_return, wall_s=np.full(len(trainer.rows), chunk_seconds))
         history.append(entry)
         chunk_times.append(chunk_seconds)
-        log(rundir.progress_line(config, step, len(trainer.rows), chunk_times, returns, metrics))
+        log(rundir.progress_line(config, step, len(trainer.rows), chunk_times, returns, metrics, folders))
         advance(step, config.eval_every * len(trainer.rows) / float(np.median(chunk_times[1:] or chunk_times)))
         if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
             for folder in folders:

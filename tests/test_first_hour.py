@@ -111,3 +111,15 @@ def test_the_step0_evaluation_plays_generator_eval_episodes_for_the_actor_and_th
     generator, actor = trainer.step0_returns(of_generator=True), trainer.step0_returns()
     assert generator.shape == actor.shape == (1, 8)  # 4 calls of 2 episodes
     assert len(set(generator[0].tolist())) > 2  # different episodes, not one repeated
+
+
+def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_averaging():
+    import numpy as np
+
+    from td3fg_jax import rundir
+
+    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
+    folders = [rundir.OutputFolder(f"/sweep/T1={t}", config, rows, rows) for t, rows in (("300", (0, 1)), ("900", (2, 3)))]
+    returns = np.array([[10.0, 10.0], [20.0, 20.0], [300.0, 300.0], [500.0, 500.0]])
+    line = rundir.progress_line(config, 10000, 4, [90.0, 10.0], returns, {}, folders)
+    assert "best T1=900 400.0, worst T1=300 15.0" in line and "2 combinations" in line
