@@ -94,18 +94,8 @@ def test_progress_is_plain_lines_off_a_terminal_and_the_first_eta_waits_for_a_st
     assert "1,000 env-steps/s (2 runs)" in later
 
 
-def test_the_step0_evaluation_plays_generator_eval_episodes_for_the_actor_and_the_generator(tmp_path):
-    from td3fg_jax import envs as env_lib
-    from td3fg_jax import demos as demo_io
-    from td3fg_jax.make_demos import rollouts
-    import jax
-    import jax.numpy as jnp
-
-    env = env_lib.make("pointmass")
-    arrays = rollouts.rollout(env, lambda p, obs, k: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1), jax.random.PRNGKey(0),
-                              12, 50, action_noise=0.3)
-    path = str(tmp_path / "demos.npz")
-    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+def test_the_step0_evaluation_plays_generator_eval_episodes_for_the_actor_and_the_generator(pointmass_demos):
+    path = pointmass_demos
     config, hparams = small("method=td3fg", f"demos={path}", "generator_eval_episodes=7")  # eval_episodes=2
     trainer = train.Trainer.build(config, hparams)
     generator, actor = trainer.step0_returns(of_generator=True), trainer.step0_returns()

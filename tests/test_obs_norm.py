@@ -3,23 +3,10 @@ in evaluation and in a loaded policy, kept raw for the generator, resumed bitwis
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import td3fg_jax
 from probes import same, small
-from td3fg_jax import agent, envs, train
-from td3fg_jax.make_demos import rollouts
-from td3fg_jax import demos as demo_io
-
-
-@pytest.fixture(scope="module")
-def pointmass_demos(tmp_path_factory):
-    env = envs.make("pointmass")
-    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
-    path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
-    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
-    return path
+from td3fg_jax import agent, train
 
 
 def test_statistics_are_the_moments_of_every_observation_stored():

@@ -10,24 +10,12 @@ import numpy as np
 import pytest
 
 from probes import leaves, same, small
-from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, program, rundir, train
-from td3fg_jax.make_demos import rollouts
+from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, train
 from td3fg_jax.config import ConfigError
 
 
 def seed_slice(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
-
-
-@pytest.fixture(scope="module")
-def pointmass_demos(tmp_path_factory):
-    env = envs.make("pointmass")
-    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)  # a decent hand-made controller
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
-    data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass"})
-    path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
-    demo_io.save(path, data)
-    return path
 
 
 def run_chunks(config, hparams, chunks, **kw):
