@@ -1,7 +1,7 @@
 """The TrainState (the one scan carry), its initialisation, acting, and the update: TD3/TD3fG, or
 SAC (RLPD's base learner) when config.learner == 'sac'.
 
-Everything here works on one seed; train.py vmaps it over seeds.
+Everything here works on one seed; program.py vmaps it over seeds (and the envs of a seed).
 """
 from __future__ import annotations
 
