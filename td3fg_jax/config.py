@@ -552,7 +552,7 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
         spec = ALL_KEYS[name]
         kind = type(spec.default)
         good = (isinstance(value, bool) if kind is bool else isinstance(value, str) if kind is str else
-                isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+                isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
                 if kind is tuple else isinstance(value, (int, float)) and not isinstance(value, bool))
         if not good or (kind is int and isinstance(value, float) and not value.is_integer()):
             raise ConfigError(f"stored config has {name}={value!r}, not a {kind.__name__} (default is {spec.default!r})")

@@ -42,8 +42,9 @@ def test_presets_set_switches_and_explicit_switches_win():
 
 
 def test_invalid_combinations_are_explained():
-    with pytest.raises(C.ConfigError, match="multiple of eval_every"):
-        C.resolve(C.parse_overrides(["total_steps=1234"]))
+    # both keys given: nothing is derived (tests/test_first_hour.py covers a derived eval_every)
+    with pytest.raises(C.ConfigError, match="multiple of eval_every=1000"):
+        C.resolve(C.parse_overrides(["total_steps=1234", "eval_every=1000"]))
 
 
 def test_help_lists_every_key():
@@ -79,7 +80,7 @@ def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
     (["actor_lr=-1e-4"], "actor_lr must be >= 0"),
     (["critic_lr=-1"], "critic_lr must be >= 0"),
     (["ou_dt=0"], "ou_dt must be positive"),
-    (["seeds=1e30"], "more than 100,000 runs"),
+    (["seeds=1e30"], "at most 2,147,483,647"), (["seeds=200000"], "more than 100,000 runs"),
     (["seeds=2", "seeds=3"], "seeds is given twice"),
     (["seeds="], "seeds= needs a value"),
 ])
