@@ -308,7 +308,7 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     for s in range(returns.shape[1]):
         ax.plot(steps, returns[:, s], lw=0.7, alpha=0.35, color="C0")
     mean, std = returns.mean(axis=1), returns.std(axis=1)
-    ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seeds)")
+    ax.plot(steps, mean, color="C0", lw=2, label=f"{folder.config.method} (mean of {returns.shape[1]} seed{'s' if returns.shape[1] != 1 else ''})")
     ax.fill_between(steps, mean - std, mean + std, color="C0", alpha=0.2)
     generator = np.asarray(history[0].get("generator_return", [np.nan] * (max(rows) + 1)))[rows]
     if np.all(np.isfinite(generator)):
