@@ -1,13 +1,12 @@
 #!/usr/bin/env bash
-# Issue #4's GPU check, as one prepared call of the device tool, for a session whose task is lent
-# a GPU (15 minutes of device time in all, the machine's start included):
-#   1. here:  bash benchmarks/gpu_wheels.sh
-#   2. device tool: run(command="bash benchmarks/gpu_check.sh", carry=[".whl"], timeout_s=540)
-#   3. commit the returned GPU_SEEDS.md as benchmarks/GPU_SEEDS.md, naming the card (gpu.txt).
-# It installs the carried wheels, prints the card and JAX's devices, and runs
-# benchmarks/gpu_seeds.py, which rewrites its table after every round, so a cut-off run still
-# returns what it measured. The image's jax is newer (0.11) than pyproject.toml allows (<0.11);
-# the log says so if the package breaks there.
+# The GPU check: how seeds vmapped in one program scale on one GPU (benchmarks/gpu_seeds.py), in
+# about 8 minutes. On a GPU machine with a CUDA build of jax:
+#   bash benchmarks/gpu_check.sh              # writes $OUT/GPU_SEEDS.md (default /tmp/gpu_check) and gpu.txt
+# then keep GPU_SEEDS.md as benchmarks/GPU_SEEDS.md, naming the card from gpu.txt. A GPU machine that
+# reaches no package registry gets Brax and MuJoCo from wheels fetched elsewhere with
+# benchmarks/gpu_wheels.sh and copied along in .whl/ (gpu_setup.sh installs them). gpu_seeds.py
+# rewrites its table after every round, so a run cut off by its time limit keeps what it measured.
+# jax newer than pyproject.toml allows (<0.11) may break the package; the log then says so.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-/tmp/gpu_check}"

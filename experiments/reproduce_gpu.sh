@@ -1,13 +1,11 @@
 #!/usr/bin/env bash
-# The study at the paper's scale (750k steps, 256-512-256, the paper's schedules), for a session
-# whose task is lent a GPU. One device call runs for at most TIME_LIMIT seconds, then stops the
-# running cell cleanly (its checkpoint is kept), so the budget splits into calls:
-#   1. here:  bash benchmarks/gpu_wheels.sh       (the Brax/MuJoCo wheels the GPU image lacks)
-#   2. device tool: run(command="bash experiments/reproduce_gpu.sh", carry=[".whl", "runs/reproduction_paper"],
-#                       timeout_s=600)
-#      and copy $OUT/reproduction_paper (returned) back to runs/reproduction_paper before the next call;
-#   3. commit experiments/results/reproduction_paper.md, which names the card (gpu.txt beside it).
-# CELLS picks the cells (default: halfcheetah td3 and td3fg, the pair the issue asks to see first).
+# The study at the paper's scale (750k steps, 256-512-256, the paper's schedules) on a GPU machine
+# with a CUDA build of jax: bash experiments/reproduce_gpu.sh. Each call runs for at most TIME_LIMIT
+# seconds (default 500), then stops the running cell cleanly (its checkpoint is kept), so a short
+# job slot can be used again and again; keep runs/reproduction_paper between calls, and the results
+# in experiments/results/reproduction_paper.md (the card is named in gpu.txt beside them).
+# CELLS picks the cells (default: halfcheetah td3 and td3fg). A machine with no registry uses the
+# wheels of benchmarks/gpu_wheels.sh (see benchmarks/gpu_setup.sh).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-/tmp/reproduce_gpu}"
