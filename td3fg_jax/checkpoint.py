@@ -248,27 +248,78 @@ def field_of_seed(directory: str, step: int, like, seed_index: int, field: str =
 GENERATOR = "generator"  # the folder, beside the checkpoints, that holds the frozen generators
 
 
+def _leaf_digests(tree) -> dict:
+    return {jax.tree_util.keystr(p): digest(x) for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
 def save_generator(run_dir: str, params, info: dict) -> None:
-    """The generators (all rows) with orbax, and their BC record as generator.json. Made once, before
-    training; a resumed run reads them back instead of pretraining again."""
+    """The generators (all rows) with orbax, and their BC record and per-array digests as
+    generator.json. Made once, before training; a resumed run reads them back instead of
+    pretraining again (and every checkpoint holds a copy, in its TrainState)."""
     path = os.path.abspath(os.path.join(run_dir, GENERATOR))
     with ocp.StandardCheckpointer() as checkpointer:
         checkpointer.save(path, params, force=True)
     if jax.process_index() == 0:
         with atomic_write(os.path.join(run_dir, "generator.json")) as f:
-            json.dump(info, f, indent=2)
+            json.dump({**info, "digests": _leaf_digests(params)}, f, indent=2)
 
 
-def load_generator(run_dir: str, like):
-    """The saved generators shaped like `like`, or None when the folder has none."""
+def load_generator(run_dir: str, like, ckpt_dir: str | None = None, log=print):
+    """The saved generators shaped like `like`, or None when the folder has none. A damaged saved
+    generator (unreadable, or arrays that differ from generator.json's digests) is set aside
+    (GENERATOR.damaged-TIME) and replaced by the copy in the newest intact checkpoint of
+    `ckpt_dir`; CheckpointError when there is none."""
     path = os.path.abspath(os.path.join(run_dir, GENERATOR))
     if not os.path.isdir(path):
         return None
+    try:
+        with open(os.path.join(run_dir, "generator.json")) as f:
+            recorded = json.load(f).get("digests") or {}
+    except (OSError, ValueError, AttributeError):
+        recorded = {}
+    problem = None
     with ocp.StandardCheckpointer() as checkpointer:
         try:
-            return checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+            params = checkpointer.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
         except Exception as err:
-            raise CheckpointError(f"{path}: saved generator does not fit this config: {err}") from None
+            problem = f"unreadable: {str(err).splitlines()[0][:160]}"
+    if problem is None:
+        differ = [k for k, v in _leaf_digests(params).items() if recorded.get(k, v) != v]
+        if not differ:
+            return params
+        problem = f"{len(differ)} array(s) differ from what was written ({differ[0]})"
+    copy, step = generator_from_checkpoint(ckpt_dir, like) if ckpt_dir else (None, None)
+    if copy is None:
+        raise CheckpointError(f"{path}: the saved generator is damaged or does not fit this config ({problem}), and no "
+                              "intact checkpoint holds a copy. Start a new run_dir.")
+    moved = f"{path}.damaged-{time.strftime('%Y%m%d-%H%M%S')}"
+    os.replace(path, moved)
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(path, copy, force=True)
+    log(f"[checkpoint] {path} is damaged ({problem}): set aside as {moved}; the generator was restored from the "
+        f"checkpoint at env step {step:,}")
+    return copy
+
+
+def generator_from_checkpoint(ckpt_dir: str, like):
+    """(the generators of the newest checkpoint whose generator arrays match their digests, its
+    step), or (None, None)."""
+    for step in reversed(all_steps(ckpt_dir)):
+        try:
+            meta = read_meta(ckpt_dir, step)
+            keys = {f"leaf_{i:05d}": row.split(" ")[0] for i, row in enumerate(meta["layout"])
+                    if row.startswith(".generator")}
+            with _manager(ckpt_dir) as manager:
+                stored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+        except Exception:  # an unreadable checkpoint: try the one before
+            continue
+        if any(key not in stored or digest(stored[key]) != meta["digests"].get(key) for key in keys):
+            continue
+        by_path = {path: stored[key] for key, path in keys.items()}
+        paths = [".generator" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+        if all(p in by_path for p in paths):
+            return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(by_path[p]) for p in paths]), step
+    return None, None
 
 
 def save_actor_file(path: str, params) -> None:

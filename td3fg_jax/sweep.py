@@ -241,7 +241,8 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                 folders.append(rundir.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
             generator_params = None
             if config.uses_generator:
-                generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows))
+                generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows),
+                                                             os.path.join(group_dir, "checkpoints"), log)
             trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator_params,
                                           log=log, rows=rows)
             trainer.use_program_cache(log)  # env came from envs.make(config.env, ...)

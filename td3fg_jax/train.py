@@ -216,7 +216,9 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     check_memory(config, len(rows), env)
     generator = None
     if state != "new" and config.uses_generator:
-        generator = checkpoint.load_generator(run_dir, generator_like(config, env, rows))
+        generator = checkpoint.load_generator(run_dir, generator_like(config, env, rows),
+                                              os.path.join(run_dir, rundir.CHECKPOINTS),
+                                              (lambda m: None) if config.quiet else print)
     if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
         demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size)
     try:

@@ -160,3 +160,22 @@ def test_a_demo_header_that_declares_more_than_the_file_or_the_limit_is_refused_
         demo_io.load(forged("stored.npz", (10**6, 17), zipfile.ZIP_STORED))
     with pytest.raises(demo_io.DemoError, match="past the .*-byte limit"):
         demo_io.load(forged("deflated.npz", (10**12, 17), zipfile.ZIP_DEFLATED))
+
+
+def test_a_damaged_saved_generator_is_set_aside_and_taken_from_the_checkpoint(tmp_path, pointmass_demos):
+    import numpy as np
+
+    folder = tmp_path / "run"
+    common = ["method=td3fg", f"demos={pointmass_demos}", "checkpoint_every=200"]
+    config, hparams = small(f"run_dir={folder}", "total_steps=200", *common)
+    trainer, _ = train.train(config, hparams)
+    original = [np.asarray(x) for x in __import__("jax").tree.leaves(trainer.state.generator)]
+    for data in (p for p in (folder / "generator").rglob("*") if p.is_file() and p.parent.name == "d"):
+        blob = bytearray(data.read_bytes())
+        blob[len(blob) // 2:len(blob) // 2 + 32] = bytes(32)  # zero a run of bytes in every array file
+        data.write_bytes(bytes(blob))
+    config, hparams = small(f"run_dir={folder}", "resume=true", "total_steps=400", *common)
+    resumed, _ = train.train(config, hparams)
+    restored = [np.asarray(x) for x in __import__("jax").tree.leaves(resumed.state.generator)]
+    assert all(np.array_equal(a, b) for a, b in zip(original, restored))
+    assert any(p.name.startswith("generator.damaged-") for p in folder.iterdir())
