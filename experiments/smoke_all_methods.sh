@@ -44,7 +44,7 @@ for env in $envs; do
     demos=$(python -c "from td3fg_jax.config import shipped_demos_path; print(shipped_demos_path('$env'))")
   else
     demos="$out/demos_$env.npz"
-    [ -f "$demos" ] || python -m td3fg_jax.demos env=$env source=random episodes=20 out="$demos" || exit 1
+    [ -f "$demos" ] || python -m td3fg_jax.make_demos env=$env source=random episodes=20 out="$demos" || exit 1
   fi
   for method in $methods; do
     run="$out/${env}_${method}"
