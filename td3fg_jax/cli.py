@@ -10,20 +10,20 @@ from typing import Callable
 from td3fg_jax.checkpoint import CheckpointError
 from td3fg_jax.config import ConfigError
 from td3fg_jax.demos import DemoError
+from td3fg_jax import errors  # noqa: I100
 from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged
 
 FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError)
 
 
-def stop_on_sigterm(number, frame):
-    """SIGTERM stops a run the way Ctrl-C does: the checkpoint being written is finished first, and one
-    line says what was saved and how to resume."""
-    raise KeyboardInterrupt
-
-
 def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int, object]:
-    """Run `job()` as a command's body; returns (exit status, what the job returned or None)."""
-    signal.signal(signal.SIGTERM, stop_on_sigterm)
+    """Run `job()` as a command's body; returns (exit status, what the job returned or None).
+    SIGTERM stops a job the way Ctrl-C does: the checkpoint being written is finished first, and
+    one line says what was saved and how to resume; both go through errors.request_stop, so that an
+    interrupt lost inside a finalizer still stops the run at the next chunk."""
+    errors.clear_stop()
+    signal.signal(signal.SIGTERM, errors.request_stop)
+    signal.signal(signal.SIGINT, errors.request_stop)
     try:
         return 0, job()
     except failures as err:
@@ -33,5 +33,6 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
         # a second Ctrl-C now would only interrupt the interpreter's exit handlers (JAX's among them)
         # and print their traceback: the stop is already under way
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        errors.clear_stop()
         print(f"\n{err}", file=sys.stderr)
         return 130, None

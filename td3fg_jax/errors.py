@@ -15,6 +15,26 @@ class Interrupted(RuntimeError):
     """Ctrl-C or SIGTERM stopped the run; the message says what was saved and how to resume."""
 
 
+_stop = {"requested": False}
+
+
+def request_stop(number=None, frame=None):
+    """The command lines' Ctrl-C and SIGTERM handler: raise KeyboardInterrupt, and remember the
+    request. A KeyboardInterrupt raised while a finalizer runs (a matplotlib object's weakref
+    callback, say) is printed as "Exception ignored" and lost; the chunk loop then sees
+    stop_requested() and stops at the next chunk instead of training on."""
+    _stop["requested"] = True
+    raise KeyboardInterrupt
+
+
+def stop_requested() -> bool:
+    return _stop["requested"]
+
+
+def clear_stop() -> None:
+    _stop["requested"] = False
+
+
 class RunIOError(RuntimeError):
     """An OS error (unwritable folder, full disk, ...); the message names the path and the last checkpoint."""
 

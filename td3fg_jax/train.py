@@ -137,6 +137,8 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
     for chunk_index in range(start_chunk, total_chunks):
         if stop_after_chunks is not None and chunk_index - start_chunk >= stop_after_chunks:
             break
+        if errors.stop_requested():  # an interrupt that a finalizer swallowed: stop here all the same
+            raise KeyboardInterrupt
         started = time.time()
         metrics = trainer.run_chunk(chunk_index)
         chunk_seconds = time.time() - started

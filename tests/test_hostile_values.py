@@ -138,3 +138,31 @@ def test_after_an_interrupt_a_second_ctrl_c_is_ignored_while_the_process_exits()
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_an_interrupt_lost_in_a_finalizer_still_stops_the_run_at_the_next_chunk(tmp_path):
+    """A KeyboardInterrupt raised while a weakref callback runs is printed as 'Exception ignored'
+    and lost (seen with matplotlib's TransformNode under SIGTERM); the request it leaves behind
+    stops the chunk loop."""
+    from probes import small
+    from td3fg_jax import errors, train
+
+    config, hparams = small(f"run_dir={tmp_path / 'run'}", "total_steps=2000", "checkpoint_every=200")
+    original = train.Trainer.run_chunk
+
+    def chunk_then_lost_interrupt(self, index):
+        result = original(self, index)
+        if index == 1:
+            try:
+                errors.request_stop()
+            except KeyboardInterrupt:
+                pass  # what a finalizer does with it
+        return result
+
+    try:
+        train.Trainer.run_chunk = chunk_then_lost_interrupt
+        with pytest.raises(errors.Interrupted, match="The last checkpoint is env step 400"):
+            train.train(config, hparams)
+    finally:
+        train.Trainer.run_chunk = original
+        errors.clear_stop()
