@@ -82,3 +82,18 @@ def leaves(tree):
 def same(a, b):
     """Bitwise equality of every leaf."""
     return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+
+
+def straight_and_resumed(tmp_path, *common: str):
+    """Train `common` straight to its end in tmp_path/straight, and again in tmp_path/interrupted,
+    stopped after 3 chunks and resumed; returns (straight trainer, its history, resumed trainer,
+    its history)."""
+    from td3fg_jax import train
+
+    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
+    straight, rows = train.train(config, hparams)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
+    train.train(config, hparams, stop_after_chunks=3)
+    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
+    resumed, resumed_rows = train.train(config, hparams)
+    return straight, rows, resumed, resumed_rows

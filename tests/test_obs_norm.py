@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import td3fg_jax
-from probes import same, small
+from probes import same, small, straight_and_resumed
 from td3fg_jax import agent, train
 
 
@@ -52,12 +52,7 @@ def test_evaluation_leaves_the_statistics_frozen():
 def test_resume_is_bitwise_and_the_loaded_policy_normalises(tmp_path, pointmass_demos):
     common = ["method=td3fg", f"demos={pointmass_demos}", "normalize_obs=true", "total_steps=800",
               "checkpoint_every=400"]
-    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
-    straight, _ = train.train(config, hparams)
-    config, hparams = small(*common, f"run_dir={tmp_path / 'cut'}")
-    train.train(config, hparams, stop_after_chunks=3)
-    config, hparams = small(*common, f"run_dir={tmp_path / 'cut'}", "resume=true")
-    resumed, _ = train.train(config, hparams)
+    straight, _, resumed, _ = straight_and_resumed(tmp_path, *common)
     assert same(straight.state, resumed.state)
     policy, _ = td3fg_jax.load_policy(str(tmp_path / "straight"))
     stats = jax.tree.map(lambda x: x[0], straight.state.obs_stats)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from probes import same, small
+from probes import same, small, straight_and_resumed
 from td3fg_jax import program, program_cache, train
 
 
@@ -142,12 +142,7 @@ def test_resume_through_the_cache_equals_an_uninterrupted_run(program_dir, tmp_p
     """A restored state has the same signature as a fresh one (so it finds the stored program),
     and resuming through stored programs reproduces the straight run bitwise."""
     common = ["seeds=2", "total_steps=800", "checkpoint_every=400"]
-    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
-    straight, rows = train.train(config, hparams)
-    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
-    train.train(config, hparams, stop_after_chunks=3)
-    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
-    resumed, resumed_rows = train.train(config, hparams)
+    straight, rows, resumed, resumed_rows = straight_and_resumed(tmp_path, *common)
     assert resumed.chunk.last_source == "disk" and resumed.chunk.last_key == straight.chunk.last_key
     assert same(straight.state, resumed.state)
     np.testing.assert_array_equal([r["eval_return"] for r in rows], [r["eval_return"] for r in resumed_rows])

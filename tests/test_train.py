@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from probes import leaves, same, small
+from probes import leaves, same, small, straight_and_resumed
 from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, train
 from td3fg_jax.config import ConfigError
 
@@ -142,12 +142,8 @@ def test_ddpgfd_fills_permanent_demo_region(pointmass_demos):
 
 def test_resume_equals_uninterrupted_run(tmp_path, pointmass_demos):
     common = ["seeds=2", "method=td3fg", f"demos={pointmass_demos}", "total_steps=800", "checkpoint_every=400"]
-    config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
-    straight, rows = train.train(config, hparams)
-    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}")
-    train.train(config, hparams, stop_after_chunks=3)  # stops after chunk 3; the checkpoint is at chunk 2
-    config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
-    resumed, resumed_rows = train.train(config, hparams)
+    # the interrupted run stops after chunk 3; its checkpoint is at chunk 2
+    straight, rows, resumed, resumed_rows = straight_and_resumed(tmp_path, *common)
     assert same(straight.state, resumed.state)
     assert len(resumed_rows) == len(rows) == 5  # the step-0 row and 4 chunks
     for name in ("eval_return", "critic_loss", "generator_return"):
