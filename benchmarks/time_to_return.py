@@ -111,7 +111,6 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
 
 
 def brax_sac_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
-    import jax
     from brax import envs as brax_envs
     from brax.training.agents.sac import networks as sac_networks, train as sac
 
@@ -136,7 +135,6 @@ def brax_sac_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
                   min_replay_size=100 if quick else WARMUP, max_replay_size=REPLAY, grad_updates_per_step=16,
                   deterministic_eval=True, progress_fn=progress,
                   network_factory=lambda *a, **k: sac_networks.make_sac_networks(*a, hidden_layer_sizes=hidden, **k))
-    del jax
     first = curve[1][1] if len(curve) > 1 else float("nan")
     return {"curve": curve, "eval_s": marks["eval_s"], "bc_s": 0.0, "first_chunk_s": first, "generator_return": None,
             "settings": AGENTS["brax_sac"]}

@@ -214,14 +214,25 @@ def restore_newest_intact(directory: str, like, log=print, expect: dict | None =
                           "(the damaged files are left as they are).")
 
 
-def restore_leaf(directory: str, step: int, path_prefix: str):
-    """Read the arrays under one top-level field (e.g. '.actor') without building a full state."""
+def restore_leaf(directory: str, step: int, path_prefix: str, verify: bool = False):
+    """Read the arrays under one top-level field (e.g. '.actor') without building a full state;
+    with `verify`, DamagedCheckpoint when one differs from its recorded digest."""
     meta = read_meta(directory, step)
     wanted = {f"leaf_{i:05d}": row.split(" ")[0] for i, row in enumerate(meta["layout"])
               if row.startswith(path_prefix)}
     with _manager(directory) as manager:
         restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+    if verify and any(key not in restored or digest(restored[key]) != meta.get("digests", {}).get(key)
+                      for key in wanted):
+        raise DamagedCheckpoint(f"checkpoint {directory}/{step}: arrays under {path_prefix} differ from their digests")
     return {path: restored[key] for key, path in wanted.items() if key in restored}
+
+
+def tree_like(stored: dict, prefix: str, like, row: int | None = None):
+    """The arrays of `restore_leaf` (by path) arranged as `like` (optionally one row of each)."""
+    paths = [prefix + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
+    return jax.tree.unflatten(jax.tree.structure(like),
+                              [jnp.asarray(stored[p] if row is None else stored[p][row]) for p in paths])
 
 
 def resumed_hparams(stored, wanted, log=print):
@@ -241,8 +252,7 @@ def field_of_seed(directory: str, step: int, like, seed_index: int, field: str =
     vmapped state, shaped like `like` (that field for one seed)."""
     prefix = "." + field
     stored = restore_leaf(directory, step, prefix + "[" if field == "actor" else prefix + ".")
-    paths = [prefix + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-    return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(stored[p][seed_index]) for p in paths])
+    return tree_like(stored, prefix, like, seed_index)
 
 
 GENERATOR = "generator"  # the folder, beside the checkpoints, that holds the frozen generators
@@ -306,19 +316,9 @@ def generator_from_checkpoint(ckpt_dir: str, like):
     step), or (None, None)."""
     for step in reversed(all_steps(ckpt_dir)):
         try:
-            meta = read_meta(ckpt_dir, step)
-            keys = {f"leaf_{i:05d}": row.split(" ")[0] for i, row in enumerate(meta["layout"])
-                    if row.startswith(".generator")}
-            with _manager(ckpt_dir) as manager:
-                stored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
-        except Exception:  # an unreadable checkpoint: try the one before
+            return tree_like(restore_leaf(ckpt_dir, step, ".generator", verify=True), ".generator", like), step
+        except Exception:  # unreadable, damaged, or without this generator: try the one before
             continue
-        if any(key not in stored or digest(stored[key]) != meta["digests"].get(key) for key in keys):
-            continue
-        by_path = {path: stored[key] for key, path in keys.items()}
-        paths = [".generator" + jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-        if all(p in by_path for p in paths):
-            return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(by_path[p]) for p in paths]), step
     return None, None
 
 
