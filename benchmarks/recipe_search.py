@@ -1,0 +1,243 @@
+"""The recipe search's report and its quiet timing (benchmarks/RECIPE_SEARCH.md).
+
+    bash benchmarks/recipe_search.sh                 # the learning runs (long, resumable)
+    python benchmarks/recipe_search.py time          # each variant's single-seed cost, on a quiet machine
+    python benchmarks/recipe_search.py               # the report, from what is stored
+
+Learning is read from benchmarks/recipe_search/<variant>/metrics (2 vmapped seeds per variant, per
+env step: bitwise the same however loaded the machine was). Minutes are estimated for a user who
+runs one seed: the generator's BC pretraining, the first chunk (warm-up steps and compilation, the
+XLA cache cold), then the steady seconds per env step of that variant's training program, each
+timed by `time` in a fresh process with nothing else running. Minutes to a threshold = BC + first
+chunk + (steps to the threshold - one chunk) x seconds per step: a model built from measured parts,
+stated as such in the report, not a stopwatch reading of the learning run.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, HERE)
+STORE = os.path.join(HERE, "recipe_search")
+TIMING = os.path.join(STORE, "timing.json")
+THRESHOLDS = (1908.0, 3000.0)  # halfcheetah: the first study's generator, and the project's target
+TIMED_CHUNK = 2500  # env steps per timed chunk
+
+
+def variant_keys() -> dict[str, str]:
+    """Each variant's keys, as recipe_search.sh defines them (the script is the single source)."""
+    text = open(os.path.join(HERE, "recipe_search.sh")).read()
+    keys, order = {}, []
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("[") and "]=" in line:
+            name, value = line[1:].split("]=", 1)
+            keys[name] = value.strip('"')
+        if line.startswith("order=("):
+            order = line[len("order=("):-1].split()
+        if line.startswith("common="):
+            keys["_common"] = line.split("=", 1)[1].strip('"')
+    return {"_common": keys.pop("_common"), **{name: keys[name] for name in order}}
+
+
+def read_curves(folder: str) -> list[np.ndarray]:
+    """[(env_steps, eval_return)] per seed, from a variant (or sweep combination) folder."""
+    curves = []
+    metrics = os.path.join(folder, "metrics")
+    for name in sorted(os.listdir(metrics)):
+        with open(os.path.join(metrics, name)) as f:
+            rows = list(csv.DictReader(f))
+        curves.append(np.array([(float(r["env_steps"]), float(r["eval_return"])) for r in rows]))
+    return curves
+
+
+def steps_to(curve: np.ndarray, threshold: float):
+    hits = curve[curve[:, 1] >= threshold]
+    return float(hits[0, 0]) if len(hits) else None
+
+
+# ---- quiet timing
+
+
+def time_variant(name: str, keys: str, common: str, bc_steps: int) -> dict:
+    """One seed of the variant in a fresh process: the BC pretraining at bc_steps (methods with a
+    generator), the warm-up chunk (compile included), then two steady chunks."""
+    command = [sys.executable, os.path.abspath(__file__), "child", name, str(bc_steps)]
+    result = subprocess.run(command, check=True, cwd=ROOT, capture_output=True, text=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def child(name: str, bc_steps: int) -> None:
+    from td3fg_jax import config as C, generator, rundir, train
+
+    keys = variant_keys()
+    overrides = dict(kv.split("=", 1) for kv in keys["_common"].split())
+    overrides.update(dict(kv.split("=", 1) for kv in keys[name].replace("SWEEP ", "").split() if "," not in kv))
+    warmup = 5000
+    folder = tempfile.mkdtemp(prefix=f"time_{name}_")
+    overrides.update(seeds="1", total_steps=str(warmup + 2 * TIMED_CHUNK), eval_every=str(TIMED_CHUNK),
+                     eval_episodes="1", checkpoint_every=str(warmup + 2 * TIMED_CHUNK), warmup_steps=str(warmup),
+                     bc_steps=str(bc_steps), generator_eval_episodes="1", quiet="true",
+                     run_dir=os.path.join(folder, "run"))
+    bc = {"s": 0.0}
+
+    def timed_pretrain(*args, **kwargs):
+        begin = time.perf_counter()
+        result = generator.pretrain_generators(*args, **kwargs)
+        bc["s"] += time.perf_counter() - begin
+        return result
+
+    train.pretrain_generators = timed_pretrain
+    load = os.getloadavg()[0]
+    config, hparams = rundir.resolve(C.parse_overrides([f"{k}={v}" for k, v in overrides.items()]))
+    _, history = train.train(config, hparams)
+    shutil.rmtree(folder)
+    walls = [float(row["wall_s"][0]) for row in history[1:]]  # history[0] is the step-0 evaluation
+    print(json.dumps({"bc_s": bc["s"], "bc_steps": bc_steps, "first_chunk_s": walls[0],
+                      "s_per_step": float(np.mean(walls[1:])) / TIMED_CHUNK, "load_start": load,
+                      "load_end": os.getloadavg()[0]}))
+
+
+def time_all(names=None) -> None:
+    from machine import description
+
+    keys = variant_keys()
+    keys.pop("_common")
+    timing = json.load(open(TIMING)) if os.path.exists(TIMING) else {}
+    # The generator's BC pretraining is the same for every TD3fG variant: timed once at the recipe's
+    # 20k steps (the baseline); the others pretrain 1,000 steps, only so that their chunks can run.
+    for name in names or keys:
+        print(f"[time] {name}", flush=True)
+        timing[name] = time_variant(name, keys[name], "", bc_steps=20_000 if name == "base" else 1000)
+        timing[name].update(machine=description(), date=time.strftime("%Y-%m-%d", time.gmtime()))
+        tmp = TIMING + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(timing, f, indent=1)
+        os.replace(tmp, TIMING)
+    print(json.dumps(timing, indent=1))
+
+
+# ---- report
+
+
+def report(out: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = variant_keys()
+    common = keys.pop("_common")
+    timing = json.load(open(TIMING)) if os.path.exists(TIMING) else {}
+    rows, curves_of = [], {}
+    for name, variant in keys.items():
+        base = os.path.join(STORE, name)
+        if not os.path.exists(os.path.join(base, "done")):
+            continue
+        subs = [base] if os.path.isdir(os.path.join(base, "metrics")) else \
+            [os.path.join(base, d) for d in sorted(os.listdir(base)) if os.path.isdir(os.path.join(base, d))]
+        for sub in subs:
+            label = name if sub == base else f"{name}: {os.path.basename(sub)}"
+            curves = read_curves(sub)
+            curves_of[label] = curves
+            rows.append((label, name, variant, curves))
+    lines = ["# Recipe search: one lever at a time, halfcheetah", "",
+             "Commands: `bash benchmarks/recipe_search.sh` (the learning runs), "
+             "`python benchmarks/recipe_search.py time` (each variant's cost, one seed, quiet machine), "
+             "`python benchmarks/recipe_search.py` (this file). "
+             f"Written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+             f"Every variant: `{common}` plus its own keys (which win). "
+             "The baseline is `recipe=fast` TD3fG: 256-256 networks, Adam 3e-4, tau 0.005, no L2, "
+             "generator on every shipped demo, T1/T2/T3 at 0.8/0.4/0.4 of the run. "
+             "Two seeds per variant (0 and 1, the same for all), vmapped in one program; return is the "
+             "deterministic evaluation (5 episodes) after each 5,000-step chunk.", "",
+             "Minutes are a model from measured parts, for a user who runs one seed: BC pretraining + first "
+             "chunk (compile, warm-up) + (steps to the threshold - 5,000) x the variant's steady seconds per "
+             "env step, each part timed by `time` in a fresh process on a quiet machine. Mean of the two seeds; "
+             "a threshold counts as reached for the variant only if both seeds reach it (the minutes are "
+             "then the slower seed's).", "",
+             "| variant | keys | return at 25k | return at 50k | final | best | steps to 1,908 | steps to 3,000 | "
+             "s per 1k steps | est. minutes to 1,908 | est. minutes to 3,000 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    bc_s = timing.get("base", {}).get("bc_s")
+    for label, name, variant, curves in rows:
+        at = lambda s: np.mean([c[c[:, 0] == s][0, 1] for c in curves if (c[:, 0] == s).any()]) \
+            if all((c[:, 0] == s).any() for c in curves) else float("nan")
+        finals = np.mean([c[-1, 1] for c in curves])
+        bests = np.mean([c[:, 1].max() for c in curves])
+        reach = []
+        for t in THRESHOLDS:
+            hits = [steps_to(c, t) for c in curves]
+            reach.append(max(hits) if all(h is not None for h in hits) else None)
+        t_info = timing.get(name)
+        uses_bc = "method=td3 " not in f"{variant} "
+        per_k = f"{t_info['s_per_step'] * 1000:.2f}" if t_info else "-"
+
+        def minutes(steps):
+            if steps is None or not t_info or (uses_bc and bc_s is None):
+                return "-"
+            total = (bc_s if uses_bc else 0.0) + t_info["first_chunk_s"] + \
+                max(steps - 5000, 0) * t_info["s_per_step"]
+            return f"{total / 60:.1f}"
+
+        fmt = lambda s: f"{s / 1000:.0f}k" if s is not None else "not reached"
+        lines.append(f"| {label} | `{variant.replace('SWEEP ', '') or '(baseline)'}` | {at(25000):.0f} | "
+                     f"{at(50000):.0f} | {finals:.0f} | {bests:.0f} | {fmt(reach[0])} | {fmt(reach[1])} | {per_k} | "
+                     f"{minutes(reach[0])} | {minutes(reach[1])} |")
+    if bc_s is not None:
+        lines += ["", f"BC pretraining of the generator (20k steps, 1 seed, timed alone): {bc_s:.0f} s."]
+    machines = sorted({t["machine"] for n, t in timing.items() if not n.startswith("_")})
+    if machines:
+        lines += ["", f"Timing machine: {'; '.join(machines)}."]
+    lines += ["", "![curves](recipe_search_halfcheetah.png)", ""]
+    figure, axis = plt.subplots(figsize=(8, 4.5))
+    for i, (label, curves) in enumerate(curves_of.items()):
+        steps = curves[0][:, 0]
+        mean = np.mean([c[:, 1] for c in curves], axis=0)
+        axis.plot(steps / 1000, mean, color=f"C{i % 10}", linestyle="-" if i < 10 else "--", label=label)
+    for t in THRESHOLDS:
+        axis.axhline(t, color="grey", linestyle=":", linewidth=0.8)
+    axis.set(xlabel="env steps (thousands)", ylabel="deterministic return (mean of 2 seeds)",
+             title="halfcheetah: recipe=fast TD3fG, one lever at a time")
+    axis.legend(fontsize=7, ncol=2)
+    figure.tight_layout()
+    figure.savefig(os.path.join(HERE, "recipe_search_halfcheetah.png"), dpi=90)
+    plt.close(figure)
+    context = ""
+    if os.path.exists(out):
+        text = open(out).read()
+        if "\n## Reading" in text:
+            context = text[text.index("\n## Reading"):]
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("\n".join(lines) + "\n" + context)
+    os.replace(tmp, out)
+    print("\n".join(lines))
+
+
+def main(argv) -> int:
+    from td3fg_jax import program
+
+    program.enable_compilation_cache()
+    if argv and argv[0] == "child":
+        child(argv[1], int(argv[2]))
+        return 0
+    if argv and argv[0] == "time":
+        time_all(argv[1:] or None)
+        return 0
+    report(os.path.join(HERE, "RECIPE_SEARCH.md"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# The recipe search of benchmarks/RECIPE_SEARCH.md: one lever at a time against recipe=fast TD3fG on
+# halfcheetah, 2 vmapped seeds per variant (the same seeds everywhere), 50k env steps unless the
+# variant says otherwise. Learning is measured per env step here (bitwise the same on any load);
+# minutes come from benchmarks/recipe_search.py's quiet timing of each variant's training program,
+# so a loaded machine during the search does not bias the comparison.
+# Resumable: rerun the same command and each variant continues from its last checkpoint; finished
+# variants are skipped. Each finished variant's config and metrics are copied into
+# benchmarks/recipe_search/<variant>/, which is what the report reads (committed, so the results
+# survive a new machine).
+# Usage: bash benchmarks/recipe_search.sh [VARIANT...]   (default: every variant, in the order below)
+set -u
+cd "$(dirname "$0")/.."
+py=${PYTHON:-.venv/bin/python}
+runs=runs/recipe_search
+store=benchmarks/recipe_search
+common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 quiet=true"
+
+declare -A variant=(
+  [base]=""
+  [norm]="normalize_obs=true"
+  [lr1e-3]="actor_lr=1e-3 critic_lr=1e-3"
+  [envs10]="num_envs=10"
+  [td3]="method=td3"
+  [handover]="SWEEP T3=1e4,4e4"
+  [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [batch128]="batch_size=128"
+  [norm_lr1e-3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3"
+)
+order=(base norm lr1e-3 envs10 td3 handover envs20_utd0.25 batch128 norm_lr1e-3)
+[ $# -gt 0 ] && order=("$@")
+
+for name in "${order[@]}"; do
+  keys=${variant[$name]-}
+  if [ -z "${variant[$name]+set}" ]; then echo "unknown variant $name; known: ${order[*]}" >&2; exit 2; fi
+  if [ -f "$store/$name/done" ]; then echo "[search] $name: done"; continue; fi
+  dir="$runs/$name"
+  base_keys=""
+  for kv in $common; do  # a variant's own value of a common key replaces it
+    case " ${keys#SWEEP } " in *" ${kv%%=*}="*) ;; *) base_keys="$base_keys $kv" ;; esac
+  done
+  start=$(date +%s)
+  echo "[search] $name: $keys ($(date -u +%H:%M))"
+  if [[ $keys == SWEEP* ]]; then
+    if [ -d "$dir" ]; then resume="resume=true"; else resume=""; fi
+    $py -m td3fg_jax.sweep $base_keys ${keys#SWEEP } sweep_dir="$dir" $resume || exit $?
+    folders=$(find "$dir" -mindepth 1 -maxdepth 1 -type d ! -name '_*')
+  else
+    if [ -f "$dir/config.json" ]; then resume="resume=true"; else resume=""; fi
+    $py -m td3fg_jax.run $base_keys $keys run_dir="$dir" $resume || exit $?
+    folders=$dir
+  fi
+  for folder in $folders; do
+    sub=$store/$name/$([ "$folder" = "$dir" ] || basename "$folder")
+    mkdir -p "$sub/metrics"
+    cp "$folder/config.json" "$sub/"
+    cp "$folder"/metrics/*.csv "$sub/metrics/"
+  done
+  echo "$keys" > "$store/$name/keys"
+  echo "$(( $(date +%s) - start )) s wall on $(date -u +%Y-%m-%d), load $(cut -d' ' -f1-3 /proc/loadavg)" > "$store/$name/done"
+  echo "[search] $name: $(cat "$store/$name/done")"
+done
