@@ -7,8 +7,9 @@ walker2d and ant, one seed per process, cells run back to back.
     python benchmarks/time_to_return.py report=true           # rewrite the results from the cells done
     python benchmarks/time_to_return.py quick=true out=/tmp/ttr  # tiny sizes: checks that the code runs
 
-Each cell (env, agent, seed) runs in a fresh process and writes RUNS/<env>/<agent>/seed_<s>/cell.json
-with its curve: (env steps, training seconds, evaluation return). Training seconds are what a user
+Each cell (env, agent, seed) runs in a fresh process in RUNS/<env>/<agent>/seed_<s>/ (scratch) and
+its result is kept in benchmarks/time_to_return_cells/<env>/<agent>/seed_<s>.json (committed: a new
+machine resumes from there), with its curve: (env steps, training seconds, evaluation return). Training seconds are what a user
 waits for: the compile of the first chunk, the generator's BC pretraining for methods that have
 one, and every training chunk; evaluation time is measured apart and excluded. The XLA compilation
 cache stays on, as it is for a user's later runs; each cell records its first-chunk seconds. A cell
@@ -246,10 +247,21 @@ def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool) -> None:
                   load_start=load_start, load_end=os.getloadavg(), finished=time.strftime("%Y-%m-%d %H:%M UTC",
                                                                                            time.gmtime()),
                   commit=git_commit(), machine=description(), jax=jax.__version__)
-    tmp = os.path.join(folder, "cell.json.tmp")
+    write_json(result, os.path.join(folder, "cell.json"))
+
+
+def write_json(value, path: str) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(result, f, indent=1)
-    os.replace(tmp, os.path.join(folder, "cell.json"))
+        json.dump(value, f, indent=1)
+    os.replace(tmp, path)
+
+
+def stored_cell(store: str, env: str, agent: str, seed: int) -> str:
+    """Where a finished cell's result is kept: in the repository (committed), so that the benchmark
+    survives a new machine; the cell's run folder under runs/ is scratch."""
+    return os.path.join(store, env, agent, f"seed_{seed}.json")
 
 
 def git_commit() -> str:
@@ -263,14 +275,14 @@ def git_commit() -> str:
 # ---- the driver and the report
 
 
-def read_cells(runs: str, envs=ENVS, agents=ORDER) -> dict:
+def read_cells(store: str, envs=ENVS, agents=ORDER) -> dict:
     cells = {}
     for env in envs:
         for agent in agents:
-            base = os.path.join(runs, env, agent)
+            base = os.path.join(store, env, agent)
             for name in sorted(os.listdir(base)) if os.path.isdir(base) else []:
-                path = os.path.join(base, name, "cell.json")
-                if os.path.exists(path):
+                path = os.path.join(base, name)
+                if name.startswith("seed_") and name.endswith(".json"):
                     with open(path) as f:
                         cells.setdefault((env, agent), []).append(json.load(f))
     return cells
@@ -301,13 +313,13 @@ def fmt_interval(values, scale=1.0, digits=0) -> str:
     return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def report(runs: str, out: str, command: str) -> None:
+def report(store: str, out: str, command: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cells = read_cells(runs)
+    cells = read_cells(store)
     lines = ["# Time to a return on a CPU", "",
              f"Command: `{command}` (cells run one after another, one seed per process). Thresholds and budgets "
              "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
@@ -373,6 +385,8 @@ def main(argv) -> int:
     quick = options.get("quick", "false") == "true"
     runs = options.get("runs", os.path.join(ROOT, "runs", "time_to_return" + ("_quick" if quick else "")))
     out = options.get("out", os.path.join(HERE, "TIME_TO_RETURN.md"))
+    store = options.get("store", os.path.join(runs, "cells") if "runs" in options or quick else
+                        os.path.join(HERE, "time_to_return_cells"))
     if argv and argv[0] == "cell":
         folder = cell_dir(runs, options["env"], options["agent"], int(options["seed"]))
         run_cell(options["env"], options["agent"], int(options["seed"]), folder, quick)
@@ -390,19 +404,19 @@ def main(argv) -> int:
         from td3fg_jax.rundir import FolderLock
 
         with FolderLock(runs):  # one driver at a time: a second would restart the first's running cell
-            run_cells(runs, envs, agents, seeds, quick, out, command)
-    report(runs, out, command)
+            run_cells(runs, store, envs, agents, seeds, quick, out, command)
+    report(store, out, command)
     return 0
 
 
-def run_cells(runs: str, envs, agents, seeds: int, quick: bool, out: str, command: str) -> None:
-    """Every cell without a cell.json, seeds outermost (every env and agent has a first seed before
+def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out: str, command: str) -> None:
+    """Every cell not yet in the store, seeds outermost (every env and agent has a first seed before
     any has a second), each in a fresh process; the report is rewritten after each."""
     for seed in range(seeds):
         for env in envs:
             for agent in agents:
                 folder = cell_dir(runs, env, agent, seed)
-                if os.path.exists(os.path.join(folder, "cell.json")):
+                if os.path.exists(stored_cell(store, env, agent, seed)):
                     continue
                 shutil.rmtree(folder, ignore_errors=True)  # a cut-off cell starts again
                 os.makedirs(folder)
@@ -414,7 +428,9 @@ def run_cells(runs: str, envs, agents, seeds: int, quick: bool, out: str, comman
                 if code:
                     print(f"[ttr] failed with exit status {code}: see {folder}/log.txt", flush=True)
                 else:
-                    report(runs, out, command)
+                    with open(os.path.join(folder, "cell.json")) as f:
+                        write_json(json.load(f), stored_cell(store, env, agent, seed))
+                    report(store, out, command)
 
 
 if __name__ == "__main__":

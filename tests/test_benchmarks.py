@@ -78,9 +78,9 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     curves = {0: [(0, 0.0, -300.0), (5000, 60.0, 1000.0), (10000, 120.0, 3100.0)],
               1: [(0, 0.0, -200.0), (5000, 90.0, 2000.0), (10000, 180.0, 2500.0)]}
     for seed, curve in curves.items():
-        folder = tmp_path / "halfcheetah" / "ours_fast_td3fg" / f"seed_{seed}"
-        folder.mkdir(parents=True)
-        (folder / "cell.json").write_text(json.dumps({
+        folder = tmp_path / "halfcheetah" / "ours_fast_td3fg"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"seed_{seed}.json").write_text(json.dumps({
             "curve": curve, "eval_s": 30.0, "bc_s": 10.0, "first_chunk_s": 60.0, "generator_return": 2000.0,
             "env_steps": 10000, "load_start": [0.1, 0, 0], "load_end": [0.2, 0, 0], "commit": "abc1234",
             "machine": "test machine"}))
@@ -93,3 +93,29 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     assert "2.0 (1/2)" in row  # 3,000: seed 0 at 120 s, seed 1 never
     assert "1.8 [1.5, 2.0] (2/2)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
     assert (tmp_path / "time_to_return_halfcheetah.png").exists()
+
+
+def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypatch):
+    """A stored (committed) cell is never run again, on any machine: the driver starts a process only
+    for the cells missing from the store, and copies each finished cell's result into it."""
+    import json
+    import subprocess
+
+    from benchmarks import time_to_return as ttr
+
+    store, runs = tmp_path / "store", tmp_path / "runs"
+    ttr.write_json({"curve": [(0, 0.0, 1.0)]}, ttr.stored_cell(str(store), "halfcheetah", "brax_sac", 0))
+    started = []
+
+    def fake_run(child, stdout, stderr):
+        started.append(child)
+        folder = ttr.cell_dir(str(runs), "halfcheetah", "rejax_td3", 0)
+        ttr.write_json({"curve": [(0, 0.0, 2.0)]}, f"{folder}/cell.json")
+        return subprocess.CompletedProcess(child, 0)
+
+    monkeypatch.setattr(ttr.subprocess, "run", fake_run)
+    monkeypatch.setattr(ttr, "report", lambda *args: None)
+    ttr.run_cells(str(runs), str(store), ["halfcheetah"], ["brax_sac", "rejax_td3"], 1, False, "", "")
+    assert len(started) == 1 and "agent=rejax_td3" in started[0]
+    stored = json.load(open(ttr.stored_cell(str(store), "halfcheetah", "rejax_td3", 0)))
+    assert stored["curve"] == [[0, 0.0, 2.0]]
