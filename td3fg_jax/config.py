@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.util
 import json
 import math
 from typing import Any
@@ -117,6 +118,11 @@ class Config:
                                 "seed's final actor in Brax's viewer (no OpenGL needed)")
     tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
                                "tensorboardX: pip install -e '.[tensorboard]')")
+    wandb: bool = _field(False, "also log to Weights & Biases, one W&B run per seed grouped by run folder, files in "
+                         "RUN/wandb (needs wandb: pip install -e '.[wandb]')")
+    wandb_mode: str = _field("offline", "offline: no network, `wandb sync RUN/wandb/offline-run-*` uploads later; "
+                             "online: stream to the W&B server (needs a login)", ("offline", "online"))
+    wandb_project: str = _field("td3fg_jax", "W&B project name")
 
     @property
     def uses_generator(self) -> bool:
@@ -402,7 +408,7 @@ def derive_coupled(merged: dict, explicit: set) -> list[str]:
 # cache keys on everything else, and a checkpoint is restored only into a run whose other settings
 # equal those it recorded.
 RUN_OPTIONS = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final",
-               "generator_eval_episodes")
+               "generator_eval_episodes", "wandb", "wandb_mode", "wandb_project")
 
 
 def program_settings(config: Config) -> dict:
@@ -413,7 +419,7 @@ def program_settings(config: Config) -> dict:
 
 # A resume may also change any traced setting (Hparams): the run continues from the checkpoint
 # with the new values, and config.json's command list records the change.
-RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir")
+RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir", "tensorboard", "wandb", "wandb_mode", "wandb_project")
 
 
 def resolve_resume(overrides: dict[str, Any], stored: tuple[Config, Hparams]) -> tuple[Config, Hparams]:
@@ -453,6 +459,11 @@ def validate(config: Config, hparams: Hparams) -> None:
             problems.append(f"{name}={getattr(config, name)} must be >= 0 (0 means all, or off)")
     if config.seed < 0:
         problems.append(f"seed={config.seed} must be >= 0 (PRNG keys are made from unsigned seeds)")
+    for switch, module, extra in (("tensorboard", "tensorboardX", "tensorboard"), ("wandb", "wandb", "wandb")):
+        if getattr(config, switch) and importlib.util.find_spec(module) is None:  # before any folder is made
+            problems.append(f"{switch}=true needs {module}: pip install -e '.[{extra}]'")
+    if not config.wandb_project.strip() or any(c in config.wandb_project for c in "/\\#?%:"):
+        problems.append(f"wandb_project={config.wandb_project!r}: give a name without / \\ # ? % :")
     if config.seed + config.seeds > MAX_INT:
         problems.append(f"seed={config.seed} plus seeds={config.seeds} passes {MAX_INT:,}, the largest seed the "
                         "program's PRNG keys take")
@@ -567,7 +578,8 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
 # Keys added after runs were stored without them, with the value that reproduces those runs: a run
 # written before ou_dt existed stepped its OU process with dt = 1; before recipe and normalize_obs,
 # every run was the paper recipe with raw observations.
-BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False, "generator_eval_episodes": 30}
+BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False, "generator_eval_episodes": 30,
+                           "wandb": False, "wandb_mode": "offline", "wandb_project": "td3fg_jax"}
 
 
 def help_text() -> str:

@@ -4,7 +4,7 @@ A deterministic episode of a run's actor (or its frozen generator, `policy=gener
 trajectory of a demo dataset (`demos=FILE episode=K`), drawn either as
 - HTML: Brax's own viewer (`brax.io.html`), which needs no OpenGL (the page loads Brax's viewer
   script from its CDN when it is opened), or as
-- frames from MuJoCo's renderer: `.gif`, `.mp4` (needs ffmpeg through mediapy), or `.png`, a strip
+- frames from MuJoCo's renderer: `.gif`, `.mp4` (H.264 through imageio's ffmpeg: the `video` extra), or `.png`, a strip
   of `frames` frames across the episode. These need an OpenGL backend: MUJOCO_GL=egl on a GPU
   machine, or MUJOCO_GL=osmesa with `apt-get install libosmesa6` on a CPU (the command line's
   default when no display is set and OSMesa is installed).
@@ -181,16 +181,30 @@ def write_frames(images: list, out: str, fps: float, strip: int) -> None:
         pictures = [Image.fromarray(x) for x in images]
         pictures[0].save(tmp, save_all=True, append_images=pictures[1:], duration=int(1000 / fps), loop=0)
     else:
-        try:
-            import mediapy
-        except ImportError:
-            raise RenderError("out=*.mp4 needs mediapy and ffmpeg (pip install mediapy; apt-get install ffmpeg); "
-                              "out=*.gif needs neither") from None
-        try:
-            mediapy.write_video(tmp, images, fps=fps)
+        import imageio.v2 as imageio
+
+        try:  # H.264 in an MP4, which browsers, GitHub and slides play; sizes padded to 16 by the writer
+            with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=7,
+                                    macro_block_size=16) as writer:
+                for image in images:
+                    writer.append_data(image)
         except Exception as err:
-            raise RenderError(f"writing {out} failed ({err}); is ffmpeg installed? out=*.gif needs no ffmpeg") from None
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise RenderError(f"writing {out} failed ({err}); out=*.gif needs no ffmpeg") from None
     os.replace(tmp, out)
+
+
+def check_video_writer() -> None:
+    """out=*.mp4 writes through imageio's ffmpeg plugin (the `video` extra ships its own ffmpeg):
+    checked before any rollout."""
+    try:
+        import imageio  # noqa: F401
+        import imageio_ffmpeg
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as err:
+        raise RenderError(f"out=*.mp4 needs imageio and its ffmpeg ({err}): pip install -e '.[video]'; out=*.gif "
+                          "needs neither") from None
 
 
 def check_output(out: str) -> None:
@@ -214,6 +228,8 @@ def render(settings: RenderConfig) -> str:
     check_output(settings.out)
     if not settings.out.endswith(".html"):
         check_frames_backend()
+    if settings.out.endswith(".mp4"):
+        check_video_writer()
     if settings.demos:
         env, states = states_from_demos(settings.demos, settings.env, settings.episode)
     else:

@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import errno
 import fcntl
+import hashlib
 import json
 import os
 import shlex
@@ -452,6 +453,58 @@ class TensorBoardLog:
             writer.close()
 
 
+
+
+class WandbLog:
+    """Weights & Biases beside the CSVs: one W&B run per seed, grouped by the run folder, with the
+    config and traced settings as its config and the same columns as TensorBoard. Offline by default
+    (files in FOLDER/wandb, no network; `wandb sync` uploads them later). Each run's id is derived
+    from the folder and seed, so a resume continues the same W&B run (online: W&B resumes it; offline:
+    each process writes its own offline-run-* folder with that id, which `wandb sync --append` adds
+    to the run). env_steps is the x axis (a logged metric, not W&B's own step), so the chunks a
+    resume repeats after its checkpoint show as repeated points rather than being refused."""
+
+    def __init__(self, folder: OutputFolder, hparams_of_rows: tuple[Hparams, ...]):
+        try:
+            import wandb
+        except ImportError:
+            raise ConfigError("wandb=true needs wandb: pip install -e '.[wandb]'") from None
+        self.folder = folder
+        config = folder.config
+        directory = folder.path  # wandb writes its files into DIR/wandb
+        name = os.path.basename(os.path.abspath(folder.path))
+        self.runs = {}
+        for row, seed in zip(folder.rows, folder.seeds):
+            ident = hashlib.sha256(f"{os.path.abspath(folder.path)}:{seed}".encode()).hexdigest()[:16]
+            run = wandb.init(project=config.wandb_project, group=name, name=f"{name}_seed{seed}", id=ident,
+                             resume="allow" if config.wandb_mode == "online" else None, dir=directory, mode=config.wandb_mode, reinit="create_new",
+                             settings=wandb.Settings(silent=config.quiet, quiet=True),
+                             config={**dataclasses.asdict(config), **dataclasses.asdict(hparams_of_rows[row]),
+                                     "seed": seed})
+            run.define_metric("env_steps")
+            run.define_metric("*", step_metric="env_steps")
+            self.runs[row] = run
+        self.train_seconds = dict.fromkeys(self.runs, 0.0)
+
+    def write(self, entry: dict) -> None:
+        for row, run in self.runs.items():
+            values = {"env_steps": int(np.asarray(entry["env_steps"])[row])}
+            for column in METRIC_COLUMNS:
+                if column == "env_steps" or column not in entry:
+                    continue
+                value = float(np.asarray(entry[column])[row])
+                if np.isfinite(value):
+                    values[f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}"] = value
+            seconds = float(np.asarray(entry["wall_s"])[row]) if "wall_s" in entry else 0.0
+            if seconds > 0:
+                self.train_seconds[row] += seconds
+                values["time/env_steps_per_s"] = self.folder.config.eval_every / seconds
+                values["time/training_seconds"] = self.train_seconds[row]
+            run.log(values)
+
+    def close(self) -> None:
+        for run in self.runs.values():
+            run.finish()
 
 
 def check_run_dir(config: Config, hparams: Hparams) -> str:

@@ -113,9 +113,11 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         # on resume, events past the checkpoint (written before the stop) are purged from view
         boards = [rundir.TensorBoardLog(folder, purge_step=start_chunk * config.eval_every + 1 if start_chunk else None)
                   for folder in folders]
-        if start_chunk == 0:
-            for board in boards:
-                board.write(history[0])
+    if config.wandb and jax.process_index() == 0:
+        boards += [rundir.WandbLog(folder, trainer.rows.hparams) for folder in folders]
+    if start_chunk == 0:
+        for board in boards:
+            board.write(history[0])
     try:
         with rundir.progress_bar(config.total_steps, start_chunk * config.eval_every, config.quiet) as advance:
             if start_chunk < config.total_steps // config.eval_every:

@@ -80,3 +80,22 @@ def test_a_missing_backend_and_a_missing_folder_are_reported_before_any_rollout(
     monkeypatch.setattr(mujoco, "Renderer", no_gl)
     with pytest.raises(render.RenderError, match="MUJOCO_GL=osmesa"):
         render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(tmp_path / "e.gif")))
+
+
+def test_mp4_needs_the_video_extra_and_says_so_before_any_rollout(pendulum_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(render, "rollout", lambda *a, **k: (_ for _ in ()).throw(AssertionError("rolled out")))
+    monkeypatch.setattr(render, "check_frames_backend", lambda: None)
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if the extra were not installed
+    with pytest.raises(render.RenderError, match=r"pip install -e '.\[video\]'"):
+        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(tmp_path / "e.mp4")))
+
+
+def test_mp4_frames_are_written_as_h264_with_every_frame(tmp_path):
+    imageio = pytest.importorskip("imageio.v2")
+    pytest.importorskip("imageio_ffmpeg")
+    images = [np.full((72, 96, 3), 3 * i, np.uint8) for i in range(40)]
+    out = tmp_path / "clip.mp4"
+    render.write_frames(images, str(out), fps=20.0, strip=4)
+    reader = imageio.get_reader(str(out))
+    assert reader.count_frames() == 40 and reader.get_meta_data()["codec"] == "h264"
+    assert reader.get_meta_data()["fps"] == 20.0 and not list(tmp_path.glob("*.tmp*"))

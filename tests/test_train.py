@@ -1,8 +1,10 @@
 """The training loop: determinism, seeds under vmap, no re-compilation, resume, NaN, the CLI."""
+import importlib.util
 import json
 import os
 import subprocess
 import sys
+import types
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +14,8 @@ import pytest
 from probes import leaves, same, small, straight_and_resumed
 from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, train
 from td3fg_jax.config import ConfigError
+
+find_spec = importlib.util.find_spec
 
 
 def seed_slice(tree, i):
@@ -383,6 +387,53 @@ def test_tensorboard_events_hold_every_metric_per_seed_and_match_the_csv(tmp_pat
                 "time/training_seconds", "config/text_summary"} <= tags
         rates = {step: value for tag, step, value in events if tag == "time/env_steps_per_s"}
         np.testing.assert_allclose([rates[s] for s in (200, 400)], 200 / table["wall_s"][1:], rtol=1e-4)
+
+
+class FakeWandb:
+    """Stands in for the wandb module: records what the trainer asks of it (the real package is an
+    optional extra; the README's check with it installed is in the wandb section)."""
+
+    def __init__(self):
+        self.runs = []
+        self.Settings = dict
+
+    def init(self, **kwargs):
+        trainer_run = types.SimpleNamespace(kwargs=kwargs, logged=[], finished=False, metrics=[])
+        trainer_run.log = trainer_run.logged.append
+        trainer_run.define_metric = lambda name, **kw: trainer_run.metrics.append((name, kw))
+        trainer_run.finish = lambda: setattr(trainer_run, "finished", True)
+        self.runs.append(trainer_run)
+        return trainer_run
+
+
+def test_wandb_logs_one_run_per_seed_matching_the_csv_and_a_resume_continues_the_same_run(tmp_path, monkeypatch):
+    fake = FakeWandb()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "wandb" else find_spec(name))
+    keys = ("seeds=2", "checkpoint_every=200", "wandb=true", "seed=3", f"run_dir={tmp_path}")
+    config, hparams = small("total_steps=200", *keys)
+    train.train(config, hparams)
+    config, hparams = small("total_steps=400", *keys, "resume=true")
+    train.train(config, hparams)
+    first, resumed = fake.runs[:2], fake.runs[2:]
+    assert [r.kwargs["id"] for r in first] == [r.kwargs["id"] for r in resumed]  # the same W&B run goes on
+    assert len({r.kwargs["id"] for r in first}) == 2 and all(r.finished for r in fake.runs)
+    assert [r.kwargs["config"]["seed"] for r in first] == [3, 4]
+    assert first[0].kwargs["mode"] == "offline" and first[0].kwargs["dir"] == str(tmp_path)
+    assert first[0].kwargs["config"]["actor_lr"] == hparams.actor_lr and first[0].kwargs["group"] == tmp_path.name
+    for seed, runs in zip((3, 4), zip(first, resumed)):
+        table = np.genfromtxt(tmp_path / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)
+        logged = [row for r in runs for row in r.logged]
+        assert [row["env_steps"] for row in logged] == [0, 200, 400]
+        np.testing.assert_allclose([row["metrics/eval_return"] for row in logged], table["eval_return"], rtol=1e-6)
+        assert "time/env_steps_per_s" in logged[1] and "weights/alpha" in logged[0]
+
+
+def test_logging_extras_are_checked_before_a_folder_exists(tmp_path, monkeypatch):
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else find_spec(name))
+    with pytest.raises(ConfigError, match=r"wandb=true needs wandb: pip install -e '.\[wandb\]'"):
+        small("wandb=true", f"run_dir={tmp_path / 'new'}")
+    assert not (tmp_path / "new").exists()
 
 
 def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
