@@ -28,14 +28,18 @@ def _strong(tree):
 
 
 class _BraxLikeEnv:
-    """reset/step over a wrapped env whose states carry obs, reward and done (Brax's and Playground's)."""
+    """reset/step over a wrapped env whose states carry obs, reward and done (Brax's and Playground's).
+    `physics_env` is the wrapped env itself, public for what needs the body (render, Brax's PPO,
+    the benchmarks); training goes through reset/step only."""
+
+    physics_env: object
 
     def reset(self, key):
-        state = _strong(self._env.reset(key))
+        state = _strong(self.physics_env.reset(key))
         return state, state.obs
 
     def step(self, physics, action):
-        state = _strong(self._env.step(physics, action))
+        state = _strong(self.physics_env.step(physics, action))
         return state, state.obs, state.reward, state.done
 
 
@@ -72,7 +76,7 @@ class BraxEnv(_BraxLikeEnv):
 
             try:
                 with quiet_mujoco_warnings() as mujoco_warnings:
-                    self._env = brax_envs.get_environment(name, backend=backend)
+                    self.physics_env = brax_envs.get_environment(name, backend=backend)
             except ValueError as err:  # e.g. swimmer has no MJX version
                 others = [b for b in BACKENDS if b != backend]
                 raise ConfigError(f"Brax's {name} refuses backend={backend} ({err}); try backend={others[0]}") from None
@@ -82,9 +86,9 @@ class BraxEnv(_BraxLikeEnv):
         self.name = name
         # Brax's observation_size property runs reset eagerly, op by op: about 1,000 tiny
         # compilations of the MJX forward pass, 20-50 s on a CPU at every start. Its shape is all we need.
-        abstract_reset = jax.eval_shape(self._env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
+        abstract_reset = jax.eval_shape(self.physics_env.reset, jax.ShapeDtypeStruct((2,), jnp.uint32))
         self.observation_size = int(abstract_reset.obs.shape[-1])
-        self.action_size = int(self._env.action_size)
+        self.action_size = int(self.physics_env.action_size)
 
 
 
@@ -132,13 +136,13 @@ class PlaygroundEnv(_BraxLikeEnv):
             # fixed-size contact buffers that refuse the row slicing and vmapping a sweep does.
             overrides = {"impl": "jax"} if "impl" in registry.get_default_config(task) else {}
             load = lambda name: registry.load(name, config_overrides=overrides)
-        self._env = load(task)
+        self.physics_env = load(task)
         self.name = PLAYGROUND_PREFIX + task
-        size = self._env.observation_size
+        size = self.physics_env.observation_size
         if not isinstance(size, int):
             raise ConfigError(f"{self.name} has dict observations {size}; only tasks with array observations fit "
                               "this trainer")
-        self.observation_size, self.action_size = int(size), int(self._env.action_size)
+        self.observation_size, self.action_size = int(size), int(self.physics_env.action_size)
 
 
 

@@ -92,7 +92,7 @@ def states_from_demos(path: str, env_name: str, episode: int):
     if not 0 <= episode < len(data.episode_starts):
         raise RenderError(f"episode={episode}: the dataset has episodes 0..{len(data.episode_starts) - 1}")
     env = envs.make(env_name, data.metadata.get("backend", "mjx"))
-    brax_env = env._env if hasattr(env, "_env") else None
+    brax_env = env.physics_env if hasattr(env, "physics_env") else None
     sys_ = brax_env.sys
     nq, nv, skip = sys_.nq, sys_.nv, EXCLUDED_ROOT[env_name]
     start, length = int(data.episode_starts[episode]), int(data.episode_lengths[episode])
@@ -114,7 +114,7 @@ def states_from_demos(path: str, env_name: str, episode: int):
 def write_html(env, states, out: str) -> None:
     from brax.io import html
 
-    brax_env = env._env
+    brax_env = env.physics_env
     text = html.render(brax_env.sys.tree_replace({"opt.timestep": brax_env.dt}), [s.pipeline_state if hasattr(
         s, "pipeline_state") else s for s in states])
     tmp = f"{out}.tmp{os.getpid()}"
@@ -146,7 +146,7 @@ def check_frames_backend() -> None:
 def frames_of(env, states, width: int, height: int) -> list:
     import mujoco
 
-    brax_env = env._env
+    brax_env = env.physics_env
     model = copy.copy(brax_env.sys.mj_model)
     for geom in range(model.ngeom):  # finite floor planes drawn without end: a fast policy runs off Brax's floor
         if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_PLANE:
@@ -237,14 +237,14 @@ def render(settings: RenderConfig) -> str:
             env, policy, config = policy_of_run(settings.run_dir, settings.seed, settings.policy)
         except PolicyError as err:
             raise RenderError(str(err)) from None
-        if not hasattr(env, "_env"):
+        if not hasattr(env, "physics_env"):
             raise RenderError(f"env={config.env} has no body to draw")
         states = rollout(env, policy, jax.random.PRNGKey(max(settings.seed, 0)), config.episode_length,
                          settings.episodes)
     if settings.max_steps > 0:
         states = states[:settings.max_steps]
     stride = settings.stride or (math.ceil(len(states) / 150) if settings.out.endswith(".gif") else 1)
-    fps = 1.0 / env._env.dt
+    fps = 1.0 / env.physics_env.dt
     if settings.out.endswith((".gif", ".mp4")) and stride > 1:
         states, fps = states[::stride], fps / stride
     if settings.out.endswith(".html"):

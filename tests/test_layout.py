@@ -87,6 +87,16 @@ def test_no_module_uses_another_modules_private_names():
                 assert not private, f"{name} uses private {node.value.id}.{node.attr}"
 
 
+def test_no_module_reaches_into_another_objects_private_attributes():
+    """`env._env` and the like: an object's private attributes are read by its own methods only
+    (self/cls); what others need gets a public name (envs' physics_env)."""
+    for name, tree in modules().items():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                owner = node.value.id if isinstance(node.value, ast.Name) else None
+                assert owner in ("self", "cls"), f"{name}:{node.lineno} reads {ast.unparse(node)}"
+
+
 @pytest.mark.parametrize("module", ["td3fg_jax.train", "td3fg_jax.demos", "td3fg_jax.config"])
 def test_the_hub_modules_stay_small_and_config_reads_no_files(module):
     tree = modules()[module]

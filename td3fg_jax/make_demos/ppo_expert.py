@@ -138,8 +138,8 @@ def single_device_replication():
 def as_brax_env(env):
     """The raw Brax env behind a BraxEnv (Brax's PPO adds its own episode and auto-reset wrappers);
     a pure-JAX env such as PointMass gets a minimal Brax Env facade, so the cheap tests reach PPO too."""
-    if hasattr(env, "_env"):
-        return env._env
+    if hasattr(env, "physics_env"):
+        return env.physics_env
     from brax.envs.base import Env, State
 
     class Facade(Env):
