@@ -101,14 +101,14 @@ def native_env_steps(name: str, steps: int, repeats: int):
     """mujoco.mj_step on the same model and solver settings, n_frames physics steps per env step."""
     import mujoco
 
-    brax_env = envs.make(name, "mjx")._env
+    brax_env = envs.make(name, "mjx").physics_env
     model = brax_env.sys.mj_model
     for field in ("solver", "iterations", "ls_iterations", "timestep"):
         setattr(model.opt, field, getattr(brax_env.sys.opt, field))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     controls = rng.uniform(-1, 1, (steps, model.nu))
-    frames = brax_env._n_frames
+    frames = round(brax_env.dt / brax_env.sys.opt.timestep)  # Brax keeps n_frames private
 
     def run():
         mujoco.mj_resetData(model, data)
