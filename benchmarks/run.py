@@ -108,7 +108,7 @@ def native_env_steps(name: str, steps: int, repeats: int):
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     controls = rng.uniform(-1, 1, (steps, model.nu))
-    frames = round(brax_env.dt / brax_env.sys.opt.timestep)  # Brax keeps n_frames private
+    frames = int(round(float(brax_env.dt) / float(brax_env.sys.opt.timestep)))  # Brax keeps n_frames private
 
     def run():
         mujoco.mj_resetData(model, data)
