@@ -113,3 +113,36 @@ def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_avera
     returns = np.array([[10.0, 10.0], [20.0, 20.0], [300.0, 300.0], [500.0, 500.0]])
     line = rundir.progress_line(config, 10000, 4, [90.0, 10.0], returns, {}, folders)
     assert "best T1=900 400.0, worst T1=300 15.0" in line and "2 combinations" in line
+
+
+def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, pointmass_demos):
+    """experiments/quickstart.ipynb, every code cell in order, with its settings cell swapped for a
+    tiny run (a body to draw: the inverted pendulum) and IPython's display stubbed: the API it
+    shows (train, history.table, load_policy, episode_returns, render) keeps working."""
+    import json
+    import sys
+    import types
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401  (before the stub below: pyplot looks for a real IPython on import)
+
+    notebook = json.load(open(os.path.join(os.path.dirname(__file__), "..", "experiments", "quickstart.ipynb")))
+    code = ["".join(cell["source"]) for cell in notebook["cells"] if cell["cell_type"] == "code"]
+    assert code[0].lstrip("# \n").startswith("What to train") and "settings = dict(" in code[0]
+    shown = []
+    display = types.SimpleNamespace(HTML=lambda text: text, display=shown.append)
+    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(display=display, get_ipython=lambda: None, version_info=(9, 0)))
+    monkeypatch.setitem(sys.modules, "IPython.display", display)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    namespace = {}
+    tiny = ('settings = dict(env="inverted_pendulum", method="td3", seeds=2, actor_hidden=(16, 16), '
+            'critic_hidden=(16, 16), batch_size=32, episode_length=60, eval_every=200, total_steps=400, '
+            'checkpoint_every=200, warmup_steps=100, eval_episodes=2, buffer_size=1000, quiet=True, '
+            'run_dir="runs/notebook_quick")')
+    for source in [tiny, *code[1:]]:
+        exec(compile(source, "quickstart.ipynb", "exec"), namespace)
+    assert list(namespace["returns"].columns) == [0, 1] and len(namespace["returns"]) == 3
+    assert len(shown) == 1 and "Brax visualizer" in shown[0]
