@@ -22,12 +22,12 @@ declare -A variant=(
   [lr1e-3]="actor_lr=1e-3 critic_lr=1e-3"
   [envs10]="num_envs=10"
   [td3]="method=td3"
-  [handover]="SWEEP T3=1e4,4e4"
+  [c_bc]="SWEEP c_bc=10,30"
   [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
   [batch128]="batch_size=128"
   [norm_lr1e-3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3"
 )
-order=(base norm lr1e-3 envs10 td3 handover envs20_utd0.25 batch128 norm_lr1e-3)
+order=(base norm lr1e-3 envs20_utd0.25 td3 c_bc envs10 batch128 norm_lr1e-3)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do

@@ -138,6 +138,35 @@ def _sniff(path: str) -> str:
 MAX_DEMO_BYTES = 4 * 2**30
 
 
+# A compressed member or dataset may inflate at most this much past its stored bytes once it is
+# larger than MIN_BOMB_BYTES: demo arrays (floats from physics) compress by 1-3x; only crafted
+# data, runs of one value, inflate a thousandfold (a zip or HDF5 bomb).
+MAX_INFLATION, MIN_BOMB_BYTES = 1000, 64 * 2**20
+
+
+def _available_memory() -> int:
+    """Physical memory free now, in bytes (the most a demo file may inflate to on this machine)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return MAX_DEMO_BYTES
+
+
+def _check_declared(path: str, name: str, declared: int, stored: int | None, total: int) -> None:
+    """One member's declared bytes against its stored bytes (compressed), then the running total
+    against the limit and the memory free: all before anything is read."""
+    if total > MAX_DEMO_BYTES:
+        raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {MAX_DEMO_BYTES:,}-byte "
+                        f"limit for a demo dataset ({name})")
+    if stored is not None and declared > MIN_BOMB_BYTES and declared > MAX_INFLATION * max(stored, 1):
+        raise DemoError(f"{path}: {name} declares {declared:,} bytes from {stored:,} stored, an inflation past "
+                        f"{MAX_INFLATION}x that no demo data has (a zip or HDF5 bomb?); refused before reading")
+    free = _available_memory()
+    if total > free:
+        raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {free:,} bytes of memory free "
+                        f"on this machine ({name}); free memory or use a smaller dataset")
+
+
 def _check_npz_sizes(path: str) -> None:
     """Each member's declared shape and dtype, from its .npy header, against the file and the limit."""
     total = 0
@@ -153,9 +182,23 @@ def _check_npz_sizes(path: str) -> None:
                 raise DemoError(f"{path}: member {info.filename} declares {shape} {dtype} ({declared:,} bytes) but "
                                 f"holds {info.file_size:,} bytes (file truncated or forged)")
             total += declared
-            if total > MAX_DEMO_BYTES:
-                raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {MAX_DEMO_BYTES:,}-byte "
-                                f"limit for a demo dataset (member {info.filename}: {shape} {dtype})")
+            stored = info.compress_size if info.compress_type != zipfile.ZIP_STORED else None
+            _check_declared(path, f"member {info.filename} ({shape} {dtype})", declared, stored, total)
+
+
+def _check_hdf5_sizes(path: str, f) -> None:
+    """Every dataset's declared shape and dtype against its stored bytes (compressed ones), the limit
+    and the memory free, before any is read."""
+    import h5py
+
+    datasets = []
+    f.visititems(lambda name, item: datasets.append((name, item)) if isinstance(item, h5py.Dataset) else None)
+    total = 0
+    for name, dataset in datasets:
+        declared = int(np.prod(dataset.shape, dtype=object)) * dataset.dtype.itemsize
+        total += declared
+        stored = dataset.id.get_storage_size() if dataset.compression is not None else None
+        _check_declared(path, f"dataset {name} ({dataset.shape} {dataset.dtype})", declared, stored, total)
 
 
 def _load_npz(path: str) -> Demos:
@@ -211,6 +254,7 @@ def _load_hdf5(path: str) -> Demos:
         raise DemoError(f"{path}: a Minari dataset folder must hold main_data.hdf5")
     try:
         with h5py.File(file_path, "r") as f:
+            _check_hdf5_sizes(path, f)
             if "observations" in f:
                 return _read_d4rl(path, f)
             episodes = sorted((k for k in f.keys() if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
@@ -221,6 +265,8 @@ def _load_hdf5(path: str) -> Demos:
         raise
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise DemoError(f"{path}: not a readable HDF5 demo file ({type(err).__name__}: {err})") from None
+    except MemoryError:
+        raise DemoError(f"{path}: its arrays do not fit in memory") from None
 
 
 def _read_d4rl(path, f) -> Demos:

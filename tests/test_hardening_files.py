@@ -162,6 +162,39 @@ def test_a_demo_header_that_declares_more_than_the_file_or_the_limit_is_refused_
         demo_io.load(forged("deflated.npz", (10**12, 17), zipfile.ZIP_DEFLATED))
 
 
+def test_bombs_and_files_larger_than_free_memory_are_refused_before_reading(tmp_path, monkeypatch):
+    """Under the size limit but still hostile: a deflated .npz member of zeros (100 MB from about
+    100 kB), an HDF5 dataset declared but never written (compressed chunks, nothing stored), and a
+    dataset larger than the memory free; each is one DemoError before any array is read."""
+    import zipfile
+
+    import h5py
+    import numpy as np
+
+    from td3fg_jax import demos as demo_io
+
+    bomb = tmp_path / "bomb.npz"
+    zeros = np.zeros((25 * 2**20,), np.float32)  # 100 MiB
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        with archive.open("observations.npy", "w", force_zip64=True) as member:
+            np.lib.format.write_array(member, zeros)
+    assert bomb.stat().st_size < 2**20
+    read = []
+    monkeypatch.setattr(np.lib.format, "read_array", lambda *a, **k: read.append(1))
+    with pytest.raises(demo_io.DemoError, match="inflation past 1000x"):
+        demo_io.load(str(bomb))
+    empty = tmp_path / "bomb.hdf5"
+    with h5py.File(empty, "w") as f:
+        for name in ("observations", "next_observations"):
+            f.create_dataset(name, shape=(2**22, 17), dtype="f4", compression="gzip", chunks=(2**16, 17))
+    with pytest.raises(demo_io.DemoError, match="dataset .*observations .* inflation past 1000x"):
+        demo_io.load(str(empty))
+    monkeypatch.setattr(demo_io, "_available_memory", lambda: 100)
+    with pytest.raises(demo_io.DemoError, match="past the 100 bytes of memory free"):
+        demo_io.load(demo_file(tmp_path))
+    assert not read
+
+
 def test_a_damaged_saved_generator_is_set_aside_and_taken_from_the_checkpoint(tmp_path, pointmass_demos):
     import numpy as np
 
