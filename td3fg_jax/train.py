@@ -254,7 +254,7 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
                          {"config": C.to_json(config, hparams)})
     history = rundir.History(history, rows.seeds)
     finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
-    if config.render_final and finished and hasattr(env, "_env"):
+    if config.render_final and finished and hasattr(env, "physics_env"):
         out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))
         log(f"[run] final policy rendered: {out}")
     return trainer, history

@@ -95,6 +95,12 @@ def test_no_module_reaches_into_another_objects_private_attributes():
             if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
                 owner = node.value.id if isinstance(node.value, ast.Name) else None
                 assert owner in ("self", "cls"), f"{name}:{node.lineno} reads {ast.unparse(node)}"
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and \
+                    node.func.id in ("hasattr", "getattr", "setattr") and len(node.args) > 1:
+                attribute = node.args[1]
+                if isinstance(attribute, ast.Constant) and str(attribute.value).startswith("_") and \
+                        not str(attribute.value).startswith("__"):
+                    assert ast.unparse(node.args[0]) in ("self", "cls"), f"{name}:{node.lineno} {ast.unparse(node)}"
 
 
 @pytest.mark.parametrize("module", ["td3fg_jax.train", "td3fg_jax.demos", "td3fg_jax.config"])
