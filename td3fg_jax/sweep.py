@@ -242,15 +242,9 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             generator_params = None
             if config.uses_generator:
                 generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows),
-                                                             os.path.join(group_dir, "checkpoints"), log)
-            trainer = train.Trainer.build(config, rows.hparams[0], env=env, generator_params=generator_params,
-                                          log=log, rows=rows)
-            trainer.use_program_cache(log)  # env came from envs.make(config.env, ...)
-            if config.uses_generator and generator_params is None:  # every process: orbax coordinates the write
-                checkpoint.save_generator(group_dir, trainer.state.generator, trainer.generator_info)
-            ckpt_dir = os.path.join(group_dir, "checkpoints")
-            history, start = train.resume_state(trainer, folders, ckpt_dir, log)
-            train.run_chunks(trainer, folders, ckpt_dir, log, start, history, None, {"sweep": record})
+                                                             os.path.join(group_dir, rundir.CHECKPOINTS), log)
+            train.run_group(config, rows, group_dir, folders, log, env=env, cacheable=True,
+                            generator=generator_params, meta={"sweep": record})
             _barrier(f"sweep-group-{index}-trained")
             if primary:
                 with open(os.path.join(group_dir, "DONE"), "w") as f:

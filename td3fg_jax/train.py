@@ -241,23 +241,40 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
     run_dir = config.run_dir
     log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
         f"({ {'new': 'new run', 'resumable': 'resuming', 'no_checkpoint': 'restarting: no checkpoint yet'}[state]})")
-    trainer = Trainer.build(config, hparams, env=env, demos=demos, generator_params=generator, log=log, rows=rows)
-    if env_from_config:
-        trainer.use_program_cache(log)
-    if config.uses_generator and generator is None:
-        checkpoint.save_generator(run_dir, trainer.state.generator, trainer.generator_info)
     folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
-    history, start_chunk = resume_state(trainer, folders, ckpt_dir, log) if state == "resumable" else ([], 0)
-    if state != "new":  # the command is recorded once the restore has worked
-        rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
-    history = run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks,
-                         {"config": C.to_json(config, hparams)})
+
+    def record_command():  # once the restore has worked
+        if state != "new":
+            rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
+
+    trainer, history = run_group(config, rows, run_dir, folders, log, env=env, cacheable=env_from_config, demos=demos,
+                                 generator=generator, meta={"config": C.to_json(config, hparams)},
+                                 after_restore=record_command, stop_after_chunks=stop_after_chunks)
     history = rundir.History(history, rows.seeds)
     finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
     if config.render_final and finished and hasattr(env, "physics_env"):
         out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))
         log(f"[run] final policy rendered: {out}")
     return trainer, history
+
+
+def run_group(config: Config, rows: Rows, home: str, folders: list[OutputFolder], log, *, env, cacheable: bool,
+              generator, meta: dict, demos=None, after_restore=None, stop_after_chunks: int | None = None):
+    """One compiled program's share of a run or a sweep (a run is a sweep of one group): the trainer
+    (with `generator`, or one pretrained now and saved in `home`), the stored program when the env
+    came from the config (`cacheable`), the newest intact checkpoint under home, then the chunks.
+    Returns (trainer, history)."""
+    trainer = Trainer.build(config, rows.hparams[0], env=env, demos=demos, generator_params=generator, log=log,
+                            rows=rows)
+    if cacheable:
+        trainer.use_program_cache(log)
+    if config.uses_generator and generator is None:  # every process: orbax coordinates the write
+        checkpoint.save_generator(home, trainer.state.generator, trainer.generator_info)
+    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
+    history, start_chunk = resume_state(trainer, folders, ckpt_dir, log)
+    if after_restore is not None:
+        after_restore()
+    return trainer, run_chunks(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta)
 
 
 def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log):
