@@ -22,12 +22,13 @@ declare -A variant=(
   [lr1e-3]="actor_lr=1e-3 critic_lr=1e-3"
   [envs10]="num_envs=10"
   [td3]="method=td3"
-  [c_bc]="SWEEP c_bc=10,30"
+  [c_bc30]="c_bc=30"
+  [c_bc_sweep]="SWEEP c_bc=10,30"
   [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
   [batch128]="batch_size=128"
   [norm_lr1e-3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3"
 )
-order=(base norm lr1e-3 envs20_utd0.25 td3 c_bc envs10 batch128 norm_lr1e-3)
+order=(base norm lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 norm_lr1e-3 c_bc_sweep)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
