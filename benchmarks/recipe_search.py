@@ -78,7 +78,7 @@ def time_variant(name: str, keys: str, common: str, bc_steps: int) -> dict:
 
 
 def child(name: str, bc_steps: int) -> None:
-    from td3fg_jax import config as C, generator, rundir, train
+    from td3fg_jax import config as C, generator, rundir, trainer as train
 
     keys = variant_keys()
     overrides = dict(kv.split("=", 1) for kv in keys["_common"].split())

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import agent, buffer, config as C, demos as demo_io, envs, networks, program, train  # noqa: E402
+from td3fg_jax import agent, buffer, config as C, demos as demo_io, envs, networks, program, trainer as train  # noqa: E402
 from td3fg_jax.make_demos import rollouts  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

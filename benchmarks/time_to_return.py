@@ -76,7 +76,7 @@ def cell_dir(runs: str, env: str, agent: str, seed: int) -> str:
 
 def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool) -> dict:
     """Our trainer in this process, timed around its BC pretraining and its evaluations."""
-    from td3fg_jax import config as C, generator, rundir, train
+    from td3fg_jax import config as C, generator, rundir, trainer as train
 
     _, recipe, method = agent.split("_")
     keys = [f"env={env}", f"method={method}", f"recipe={recipe}", f"seed={seed}", f"total_steps={steps}",

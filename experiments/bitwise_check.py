@@ -27,7 +27,7 @@ import hashlib, json, os, sys
 sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
 import jax, jax.numpy as jnp, numpy as np
 from probes import small
-from td3fg_jax import demos as demo_io, envs, train
+from td3fg_jax import demos as demo_io, envs, trainer as train
 try:
     from td3fg_jax.make_demos import rollouts
 except ImportError:  # before the make_demos package (86ed5ab and earlier)

@@ -6,8 +6,8 @@ From Python (the same keys as the command line):
     trainer, history = td3fg_jax.train(env="halfcheetah", method="td3fg", seeds=5, total_steps=50_000)
     policy, env = td3fg_jax.load_policy(trainer.config.run_dir)   # policy(obs) -> action, jitted
 
-`td3fg_jax.train` is also the module of the training loop (`td3fg_jax.train.Trainer`, ...); calling
-it runs `python -m td3fg_jax.run` with keyword settings. Both are imported on first use, so that
+`td3fg_jax.train` runs `python -m td3fg_jax.run` with keyword settings; the loop itself is
+`td3fg_jax.trainer` (`Trainer`, ...). Both import the package's modules on first use, so that
 `import td3fg_jax` stays light.
 """
 __version__ = "0.1.0"
@@ -24,9 +24,10 @@ def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
     return loaded, loaded.env
 
 
-def __getattr__(name):
-    if name == "train":  # the module, made callable (see td3fg_jax/train.py's last lines)
-        import importlib
+def train(**settings):
+    """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
+    `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history). The loop itself
+    is td3fg_jax.trainer (`Trainer`, `trainer.train(config, hparams)`)."""
+    from td3fg_jax import config as C, rundir, trainer
 
-        return importlib.import_module("td3fg_jax.train")
-    raise AttributeError(f"module 'td3fg_jax' has no attribute {name!r}")
+    return trainer.train(*rundir.resolve(C.keyword_overrides(settings)))

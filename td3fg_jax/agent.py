@@ -254,7 +254,7 @@ def map_in_groups(fn, rows, group: int):
 
 def _delayed(config: Config, update_index, step, state):
     """Run `step` when (update_index + 1) % policy_delay == 0; otherwise zeros of its metrics.
-    `update_index` must not be batched over seeds (train.py derives it from the chunk clock)."""
+    `update_index` must not be batched over seeds (trainer.py derives it from the chunk clock)."""
     do_step = (jnp.asarray(update_index) + 1) % config.policy_delay == 0
     state, metrics = run_if(do_step, step, state)
     return state, {**metrics, "actor_updated": do_step.astype(jnp.float32)}
@@ -264,7 +264,7 @@ def td3_update(config: Config, nets: Networks, state: TrainState, key, update_in
                weights: schedules.Weights) -> tuple[TrainState, dict]:
     """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0.
 
-    `update_index` must not be batched over seeds (train.py derives it from the chunk clock),
+    `update_index` must not be batched over seeds (trainer.py derives it from the chunk clock),
     so the delay stays a real branch under vmap, and skipped actor steps cost nothing.
     """
     hp, loss = state.hparams, losses.make_losses(config, nets.normalized(state.obs_stats))

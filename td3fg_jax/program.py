@@ -2,7 +2,7 @@
 states, with their compiler options and the trace counter the tests use to catch re-compilation.
 
 chunk = jit(vmap over seeds(lax.scan over env steps: act, step, store, update)); the impure
-outer loop that drives it is train.py.
+outer loop that drives it is trainer.py.
 """
 from __future__ import annotations
 

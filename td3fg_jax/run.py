@@ -6,7 +6,7 @@ import sys
 if __name__ == "__main__" and not {"help", "--help", "-h", "quiet=true"} & set(sys.argv[1:]):
     print("[run] loading JAX, Brax and MuJoCo ...", flush=True)  # the imports below take seconds: say so first
 
-from td3fg_jax import cli, config as C, rundir, train  # noqa: E402
+from td3fg_jax import cli, config as C, rundir, trainer as train  # noqa: E402
 
 
 def main(argv: list[str]) -> int:

@@ -33,7 +33,7 @@ import time
 import jax
 from jax.experimental import multihost_utils
 
-from td3fg_jax import checkpoint, cli, config as C, envs, generator, program, rundir, train
+from td3fg_jax import checkpoint, cli, config as C, envs, generator, program, rundir, trainer as train
 from td3fg_jax.config import ConfigError, setting as _field
 from td3fg_jax.files import atomic_write
 from td3fg_jax.rows import Rows

@@ -88,7 +88,7 @@ def straight_and_resumed(tmp_path, *common: str):
     """Train `common` straight to its end in tmp_path/straight, and again in tmp_path/interrupted,
     stopped after 3 chunks and resumed; returns (straight trainer, its history, resumed trainer,
     its history)."""
-    from td3fg_jax import train
+    from td3fg_jax import trainer as train
 
     config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
     straight, rows = train.train(config, hparams)

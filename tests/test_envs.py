@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from probes import Counter, TwoStep, leaves, small
-from td3fg_jax import config as C, envs, train
+from td3fg_jax import config as C, envs, trainer as train
 from td3fg_jax.config import ConfigError
 
 

@@ -5,7 +5,7 @@ import os
 import pytest
 
 from probes import small
-from td3fg_jax import config as C, envs, run, train
+from td3fg_jax import config as C, envs, run, trainer as train
 
 
 def resolve(*args):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from probes import same, small
-from td3fg_jax import checkpoint, program, program_cache, report, rundir, sweep, train
+from td3fg_jax import checkpoint, program, program_cache, report, rundir, sweep, trainer as train
 from td3fg_jax.config import ConfigError
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}

@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from probes import small
-from td3fg_jax import checkpoint, config as C, rundir, train
+from td3fg_jax import checkpoint, config as C, rundir, trainer as train
 
 
 def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):

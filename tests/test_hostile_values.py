@@ -60,7 +60,7 @@ def test_evaluation_and_bc_memory_are_estimated_before_allocating():
 def test_printed_resume_commands_are_shell_quoted(tmp_path):
     from td3fg_jax import rundir
     from probes import small
-    from td3fg_jax import train
+    from td3fg_jax import trainer as train
 
     folder = tmp_path / "a run"
     config, hparams = small(f"run_dir={folder}", "total_steps=200", "checkpoint_every=200")
@@ -145,7 +145,7 @@ def test_an_interrupt_lost_in_a_finalizer_still_stops_the_run_at_the_next_chunk(
     and lost (seen with matplotlib's TransformNode under SIGTERM); the request it leaves behind
     stops the chunk loop."""
     from probes import small
-    from td3fg_jax import errors, train
+    from td3fg_jax import errors, trainer as train
 
     config, hparams = small(f"run_dir={tmp_path / 'run'}", "total_steps=2000", "checkpoint_every=200")
     original = train.Trainer.run_chunk

@@ -103,10 +103,10 @@ def test_no_module_reaches_into_another_objects_private_attributes():
                     assert ast.unparse(node.args[0]) in ("self", "cls"), f"{name}:{node.lineno} {ast.unparse(node)}"
 
 
-@pytest.mark.parametrize("module", ["td3fg_jax.train", "td3fg_jax.demos", "td3fg_jax.config"])
+@pytest.mark.parametrize("module", ["td3fg_jax.trainer", "td3fg_jax.demos", "td3fg_jax.config"])
 def test_the_hub_modules_stay_small_and_config_reads_no_files(module):
     tree = modules()[module]
-    if module == "td3fg_jax.train":  # the impure outer loop: the jitted maths lives in program, agent, losses
+    if module == "td3fg_jax.trainer":  # the impure outer loop: the jitted maths lives in program, agent, losses
         attributes = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
         assert not attributes & {"grad", "value_and_grad", "scan", "fori_loop", "while_loop"}
     calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}

@@ -1,6 +1,5 @@
 """The OU process: its time step sets the per-step correlation; dt = 1 is the old dt-free formula."""
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

@@ -6,7 +6,7 @@ import numpy as np
 
 import td3fg_jax
 from probes import same, small, straight_and_resumed
-from td3fg_jax import agent, train
+from td3fg_jax import agent, trainer as train
 
 
 def test_statistics_are_the_moments_of_every_observation_stored():

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from probes import ActionReward, ConstantReward, NeverEnding, TwoStep, small
-from td3fg_jax.train import Trainer
+from td3fg_jax.trainer import Trainer
 
 FAST = ["actor_hidden=32,32", "critic_hidden=32,32", "actor_lr=1e-3", "critic_lr=1e-3", "tau=0.05",
         "warmup_steps=100", "eval_every=500", "checkpoint_every=500", "total_steps=3000", "episode_length=5", "target_noise=0.1",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from probes import same, small, straight_and_resumed
-from td3fg_jax import program, program_cache, train
+from td3fg_jax import program, program_cache, trainer as train
 
 
 @pytest.fixture

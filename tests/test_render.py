@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from probes import small
-from td3fg_jax import render, train
+from td3fg_jax import render, trainer as train
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
 

@@ -13,7 +13,7 @@ from probes import ActionReward, ConstantReward, small
 from td3fg_jax import buffer, config as C, demos as demo_io, losses, networks
 from td3fg_jax.config import ConfigError, Hparams
 from td3fg_jax.schedules import weights_at
-from td3fg_jax.train import Trainer
+from td3fg_jax.trainer import Trainer
 
 
 def test_tanh_gaussian_log_prob_is_the_change_of_variables_density():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from probes import SMALL, small
-from td3fg_jax import program, report, sweep, train
+from td3fg_jax import program, report, sweep, trainer as train
 from td3fg_jax.config import ConfigError
 
 BASE = [a for a in SMALL if not a.startswith(("quiet", "total_steps", "checkpoint_every"))] + [

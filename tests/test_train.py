@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from probes import leaves, same, small, straight_and_resumed
-from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, train
+from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, trainer as train
 from td3fg_jax.config import ConfigError
 
 find_spec = importlib.util.find_spec
@@ -443,7 +443,7 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
                                        episode_length=50, eval_every=200, total_steps=400, checkpoint_every=200,
                                        warmup_steps=100, eval_episodes=2, buffer_size=1000, quiet=True,
                                        run_dir=str(tmp_path / "api"))
-    assert len(history) == 3 and td3fg_jax.train.Trainer is train.Trainer
+    assert len(history) == 3 and isinstance(trainer, train.Trainer) and callable(td3fg_jax.train)
     policy, env = td3fg_jax.load_policy(str(tmp_path / "api"))
     obs = jnp.linspace(-1, 1, env.observation_size)
     expected = trainer.nets.actor(seed_slice(trainer.state.actor, 0), obs)

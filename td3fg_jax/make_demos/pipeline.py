@@ -28,7 +28,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import checkpoint, envs, networks, policy, program, program_cache, rundir, train
+from td3fg_jax import checkpoint, envs, networks, policy, program, program_cache, rundir, trainer as train
 from td3fg_jax.make_demos import ppo_expert, rollouts
 from td3fg_jax.config import ConfigError, setting as _field
 

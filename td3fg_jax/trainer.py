@@ -2,17 +2,15 @@
 lock the run folder, run chunks, evaluate, log, checkpoint, resume, stop cleanly on faults.
 
 Between chunks Python evaluates deterministically, writes per-seed metrics, plots and
-checkpoints, as brax's SAC does around its scanned inner loop. Calling this module,
-`td3fg_jax.train(env=..., ...)`, runs it with keyword settings (the last lines).
+checkpoints, as brax's SAC does around its scanned inner loop. `td3fg_jax.train(env=..., ...)`
+(the package's function) runs `train` here with keyword settings.
 """
 from __future__ import annotations
 
 import dataclasses
 import os
 import shlex
-import sys
 import time
-import types
 
 import jax
 import jax.numpy as jnp
@@ -290,15 +288,3 @@ def resume_state(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, l
     trainer.state = restored.replace(hparams=checkpoint.resumed_hparams(restored.hparams, trainer.state.hparams, log))
     log(f"[run] restored checkpoint at env step {step:,}")
     return rundir.read_history(folders, len(trainer.rows), step, trainer.config.eval_every), step // trainer.config.eval_every
-
-
-class _CallableModule(types.ModuleType):
-    """Lets `td3fg_jax.train(...)` run training while `td3fg_jax.train.Trainer` stays this module's."""
-
-    def __call__(self, **settings):
-        """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
-        `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history)."""
-        return train(*rundir.resolve(C.keyword_overrides(settings)))
-
-
-sys.modules[__name__].__class__ = _CallableModule
