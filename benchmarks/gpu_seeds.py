@@ -23,7 +23,7 @@ import run as R  # noqa: E402
 
 
 def write(out, argv, info, quick, compile_s, times, steps):
-    lines = [*R.results_header("Seeds on one device: N vmapped seeds against one (issue #4)",
+    lines = [*R.results_header("Seeds on one device: N vmapped seeds against one",
                                " ".join(["python benchmarks/gpu_seeds.py", *argv]), info, quick),
              f"TD3fG on {'pointmass' if quick else 'ant'}, 1 env per seed, one update per env step, chunks of "
              f"{steps} env steps per seed, timed alternately in {len(times[1])} rounds; medians [min-max]. "

@@ -87,7 +87,7 @@ def mjx_env_steps(name: str, batch: int, steps: int, repeats: int):
     @jax.jit
     def rollout(physics, actions):
         def body(physics, action):
-            # as the trainer maps envs: a batch of 1 runs unbatched (NOTES attempt 18)
+            # as the trainer maps envs: a batch of 1 runs unbatched (HISTORY.md row 18)
             physics, obs, reward, done = agent.vmap_rows(env.step)(physics, action)
             return physics, reward
 
@@ -238,7 +238,7 @@ def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.
     B x in @ in x out and its input-gradient shape B x out @ out x in back to back. The loop body
     is nothing but the two dots. An earlier version added the loop counter to the input each
     iteration, so that XLA could not hoist the product; that elementwise op cost about a third of
-    the measured rate on this CPU, and so understated the ceiling (benchmarks/NOTES.md, attempt 14).
+    the measured rate on this CPU, and so understated the ceiling (benchmarks/HISTORY.md, row 14).
     W has orthonormal rows or columns, so y keeps its scale and never reaches denormals or
     infinities. W and W^T are separate arguments, so XLA cannot multiply them together first."""
     sizes = [obs + act, *hidden, 1]
@@ -424,7 +424,7 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
              "## Environment steps per second (mjx backend; native MuJoCo on the same model and solver settings)",
              "", "The envs are vmapped, except that a batch of 1 runs unbatched, as the trainer runs one env "
              "(`agent.vmap_rows`; under a size-1 vmap, halfcheetah and walker2d step 2-3x slower: "
-             "`SIZE_ONE_VMAP.md`).", "", "| env | batch | env-steps/s |", "|---|---|---|"]
+             "`benchmarks/HISTORY.md`, row 18).", "", "| env | batch | env-steps/s |", "|---|---|---|"]
     for key, (rate, (low, high)) in r["env_steps"].items():
         env, batch = key.split("/B=")
         lines.append(f"| {env} | {batch} | {rate:,.0f} [{low:,.0f}-{high:,.0f}] |")

@@ -204,7 +204,7 @@ def run_if(predicate, step, state):
 
     A while loop of 0 or 1 trips rather than `lax.cond`, whose operand would be the whole state
     (networks, optimiser moments, replay buffer) and which XLA:CPU may copy; the loop updates its
-    carry in place (benchmarks/NOTES.md, attempt 8). With an unbatched predicate it stays a real
+    carry in place (benchmarks/HISTORY.md, row 8). With an unbatched predicate it stays a real
     branch under vmap, so skipped steps cost nothing.
     """
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(step, state)[1])
@@ -217,7 +217,7 @@ def vmap_rows(fn, in_axes=0):
 
     XLA:CPU compiles a size-1 batch axis into slower code than none at all: under it, a SAC update
     with LayerNorm critics ran 1.56x slower, a halfcheetah MJX step 2.8x slower, and a halfcheetah
-    TD3 training chunk 1.15x slower (benchmarks/SIZE_ONE_VMAP.md, NOTES attempt 18). One seed and
+    TD3 training chunk 1.15x slower (benchmarks/HISTORY.md, row 18). One seed and
     one env per seed are the common case, so every per-seed and per-env map goes through here."""
     def mapped(*args):
         axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)

@@ -131,8 +131,8 @@ def chunk_compiler_options() -> dict:
     """XLA options for the training chunk. On CPU, copy insertion with region analysis: without it,
     XLA copied the replay ring's sampled columns on every env step, because the step both writes
     the new rows and gathers a minibatch from the ring. That cost O(capacity) per step: on
-    halfcheetah at a 1M-row ring, 31.3 against 16.8 ms per env step (benchmarks/RING_COPIES.md,
-    NOTES attempt 19). The option only removes copies; the results are bitwise the same (tested)."""
+    halfcheetah at a 1M-row ring, 31.3 against 16.8 ms per env step (benchmarks/HISTORY.md,
+    row 19). The option only removes copies; the results are bitwise the same (tested)."""
     return {"xla_cpu_copy_insertion_use_region_analysis": True} if jax.default_backend() == "cpu" else {}
 
 

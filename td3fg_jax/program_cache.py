@@ -1,7 +1,7 @@
 """Warm starts without re-tracing: the training chunk and the evaluator kept on disk as jax.export programs.
 
 JAX's persistent cache skips XLA compilation, but every new process still traces the program,
-and tracing the MJX physics is most of a warm start (about 10 s for ant; benchmarks/NOTES.md,
+and tracing the MJX physics is most of a warm start (about 10 s for ant; benchmarks/HISTORY.md,
 attempt 10). `ExportedProgram` wraps a jitted function: the first call in a process looks for a
 serialized `jax.export.Exported` of it under a key, exports and stores one if there is none, and
 from then on calls the stored program, so a run and its resumption execute the same program.

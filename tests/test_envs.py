@@ -84,7 +84,7 @@ def test_auto_reset_loop_equals_a_select_between_stepped_and_fresh_states_bitwis
     some, the time limit truncates the rest): bitwise the states of the select. (On MJX, XLA fuses
     the reset's forward pass differently inside the loop, so there the accelerations and the forces
     behind them differ slightly (qacc by up to 2e-5) while observations, positions, velocities, clocks and keys
-    stay bitwise equal: benchmarks/NOTES.md, attempt 20. Not tested here: two MJX compiles cost a minute.)"""
+    stay bitwise equal: benchmarks/HISTORY.md, row 20. Not tested here: two MJX compiles cost a minute.)"""
     env, count, episode_length, steps = envs.make("pointmass"), 16, 9, 30
     states = jax.vmap(lambda k: envs.reset(env, k))(jax.random.split(jax.random.PRNGKey(1), count))
     actions = 3.0 * jax.random.normal(jax.random.PRNGKey(2), (steps, count, env.action_size))
