@@ -113,7 +113,7 @@ def read_meta(directory: str, step: int) -> dict:
         try:
             return manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
         except Exception as err:  # orbax raises several types for unreadable folders
-            raise CheckpointError(f"checkpoint {directory}/{step} is unreadable: {err}") from None
+            raise CheckpointError(f"checkpoint {directory}/{step} is unreadable: {one_line(err)}") from None
 
 
 # Leaves a newer version may add to a state: hyperparameters that an older checkpoint cannot hold.
@@ -159,7 +159,7 @@ def restore(directory: str, step: int, like, log=None, expect: dict | None = Non
         try:
             restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
         except Exception as err:
-            raise CheckpointError(f"checkpoint {directory}/{step} could not be restored: {err}") from None
+            raise CheckpointError(f"checkpoint {directory}/{step} could not be restored: {one_line(err)}") from None
     stored = restored["state"]
     recorded = meta.get("digests") or {}
     damaged = [key for key, leaf in stored.items() if key in recorded and digest(leaf) != recorded[key]]
@@ -169,6 +169,14 @@ def restore(directory: str, step: int, like, log=None, expect: dict | None = Non
                                 f"was written ({', '.join(names.get(k, k) for k in damaged[:3])})")
     filled = [stored.get(stored_key.get(row, ""), leaf) for row, leaf in zip(expected, leaves)]
     return jax.tree.unflatten(treedef, filled), meta
+
+
+def one_line(err: Exception, limit: int = 240) -> str:
+    """An orbax or TensorStore error as one line: its first line, without the spec dump that
+    TensorStore appends ("See full TensorStore details: ..."), at most `limit` characters."""
+    text = str(err).split("See full TensorStore details")[0].strip().splitlines()
+    text = (text[0] if text else type(err).__name__).rstrip(" .:")
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def all_steps(directory: str) -> list[int]:
@@ -205,8 +213,8 @@ def restore_newest_intact(directory: str, like, log=print, expect: dict | None =
         else:
             if failures:
                 moved = set_aside(directory, [s for s in all_steps(directory) if s > step])
-                log(f"[checkpoint] {'; '.join(failures)}. Falling back to the checkpoint at env step {step:,} "
-                    f"(the damaged ones are kept as {', '.join(moved)}).")
+                log(f"[checkpoint] falling back to the checkpoint at env step {step:,}; the newer one(s), reported "
+                    f"above, are kept as {', '.join(moved)}")
             return state, step
         if log is not None:
             log(f"[checkpoint] {failures[-1]}")

@@ -169,9 +169,26 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path):
     trainer = train.Trainer.build(config, hparams)
     state, step = checkpoint.restore_newest_intact(str(tmp_path / "run" / "checkpoints"), trainer.state,
                                                    messages.append)
-    assert step == 200 and any("400" in m and "Falling back to the checkpoint at env step 200" in m for m in messages)
+    assert step == 200 and "falling back to the checkpoint at env step 200" in messages[-1] and "400" in messages[-1]
     resumed, history = train.train(config, hparams)  # and the run goes on from 200 to the same end
     assert same(resumed.state, straight.state) and len(history) == 4
+
+
+def test_a_truncated_checkpoint_file_is_one_short_line_reported_once(tmp_path):
+    """TensorStore's error for a cut file carries a 60-line spec; what the user reads is one line
+    naming the checkpoint, said once, and then one line saying which checkpoint the run goes on from."""
+    common = ["total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}"]
+    config, hparams = small(*common)
+    train.train(config, hparams)
+    data = sorted((tmp_path / "checkpoints" / "400" / "state").rglob("d/*"), key=os.path.getsize)[-1]
+    os.truncate(data, 100)
+    messages = []
+    trainer = train.Trainer.build(*small(*common, "resume=true"))
+    _, step = checkpoint.restore_newest_intact(str(tmp_path / "checkpoints"), trainer.state, messages.append)
+    assert step == 200 and len(messages) == 2
+    assert messages[0].startswith(f"[checkpoint] checkpoint {tmp_path / 'checkpoints'}/400 could not be restored: ")
+    assert all("\n" not in m and "TensorStore details" not in m and len(m) < 400 for m in messages), messages
+    assert "falling back to the checkpoint at env step 200" in messages[1] and "could not" not in messages[1]
 
 
 def test_digests_catch_changed_data_that_orbax_reads_without_complaint(tmp_path):
