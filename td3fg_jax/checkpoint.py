@@ -16,10 +16,12 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import signal
 import threading
 import time
+import warnings
 
 import jax
 from jax.experimental import multihost_utils
@@ -65,13 +67,29 @@ def digest(leaf) -> str:
     return hashlib.sha256(array.dtype.str.encode() + str(array.shape).encode() + array.tobytes()).hexdigest()
 
 
+@contextlib.contextmanager
+def orbax_errors_quiet():
+    """While orbax saves or restores here, its own error logs stay unprinted: a failure (a full disk,
+    an unwritable folder) is logged with a traceback by each of its worker threads, about 260 lines,
+    then raised in the calling thread, where this module turns it into one line."""
+    logger = logging.getLogger("absl")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        with warnings.catch_warnings():  # and its "coroutine ... was never awaited" after a failed save
+            warnings.filterwarnings("ignore", message="coroutine .* was never awaited", category=RuntimeWarning)
+            yield
+    finally:
+        logger.setLevel(level)
+
+
 def save(directory: str, step: int, state, meta: dict) -> None:
     """Write `state` as checkpoint `step`; raises CheckpointError when orbax does not write it (it
     skips a step it already holds, with only a warning)."""
     stored = _stored_leaves(state)
     meta = {**meta, "layout": layout(state), "digests": {key: digest(leaf) for key, leaf in stored.items()}}
     try:
-        with _manager(directory) as manager:
+        with orbax_errors_quiet(), _manager(directory) as manager:
             saved = manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(stored),
                                                                meta=ocp.args.JsonSave(meta)))
             manager.wait_until_finished()
@@ -275,8 +293,15 @@ def save_generator(run_dir: str, params, info: dict) -> None:
     generator.json. Made once, before training; a resumed run reads them back instead of
     pretraining again (and every checkpoint holds a copy, in its TrainState)."""
     path = os.path.abspath(os.path.join(run_dir, GENERATOR))
-    with ocp.StandardCheckpointer() as checkpointer:
-        checkpointer.save(path, params, force=True)
+    try:
+        with orbax_errors_quiet(), ocp.StandardCheckpointer() as checkpointer:
+            checkpointer.save(path, params, force=True)
+    except Exception as err:
+        reason = os_reason(err)
+        if reason is None:
+            raise
+        raise RunIOError(f"could not write the generator {path}: {reason}; free space or fix the folder's "
+                         "permissions, then run the same command again") from None
     if jax.process_index() == 0:
         with atomic_write(os.path.join(run_dir, "generator.json")) as f:
             json.dump({**info, "digests": _leaf_digests(params)}, f, indent=2)

@@ -327,3 +327,23 @@ def test_report_skips_a_damaged_run_and_marks_unfinished_ones(tmp_path, capsys):
     assert "(in progress)" not in text.split("| good |")[1].split("\n")[0]
     shown = cli("td3fg_jax.report", "help")
     assert shown.returncode == 0 and shown.stdout.startswith("usage: python -m td3fg_jax.report")
+
+
+def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_tracebacks(tmp_path, monkeypatch, capfd):
+    """orbax logs a failed save from each of its worker threads (8 tracebacks, about 260 lines) before
+    raising; the user reads the one RunIOError line only."""
+    common = ["checkpoint_every=200", f"run_dir={tmp_path}"]
+    train.train(*small("total_steps=200", *common))
+    real_makedirs = os.makedirs
+
+    def refuse(path, *args, **kwargs):
+        if "orbax-checkpoint-tmp" in str(path):
+            raise PermissionError(1, "Operation not permitted", str(path))
+        return real_makedirs(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "makedirs", refuse)
+    capfd.readouterr()
+    with pytest.raises(train.RunIOError, match="could not write checkpoint .*400: Operation not permitted"):
+        train.train(*small("total_steps=400", *common, "resume=true", "quiet=true"))
+    _, err = capfd.readouterr()
+    assert "Traceback" not in err and "ERROR:absl" not in err and "never awaited" not in err, err[-3000:]
