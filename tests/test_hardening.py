@@ -1,6 +1,7 @@
 """Faults and hostile input: nothing on disk is lost, nothing from disk runs as code, and every
 fault is one clear message. Each test here failed before the guarantee it checks existed."""
 import json
+import logging
 import os
 import pickle
 import signal
@@ -329,7 +330,8 @@ def test_report_skips_a_damaged_run_and_marks_unfinished_ones(tmp_path, capsys):
     assert shown.returncode == 0 and shown.stdout.startswith("usage: python -m td3fg_jax.report")
 
 
-def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_tracebacks(tmp_path, monkeypatch, capfd):
+def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_tracebacks(tmp_path, monkeypatch, capfd,
+                                                                                     caplog):
     """orbax logs a failed save from each of its worker threads (8 tracebacks, about 260 lines) before
     raising; the user reads the one RunIOError line only."""
     common = ["checkpoint_every=200", f"run_dir={tmp_path}"]
@@ -347,3 +349,5 @@ def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_traceb
         train.train(*small("total_steps=400", *common, "resume=true", "quiet=true"))
     _, err = capfd.readouterr()
     assert "Traceback" not in err and "ERROR:absl" not in err and "never awaited" not in err, err[-3000:]
+    # under pytest, log records are captured rather than printed: none of orbax's may reach a handler
+    assert not [r for r in caplog.records if r.name == "absl" and r.levelno >= logging.ERROR]
