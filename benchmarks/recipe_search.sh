@@ -27,8 +27,12 @@ declare -A variant=(
   [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
   [batch128]="batch_size=128"
   [norm_lr1e-3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3"
+  # Levers on top of normalize_obs=true, the first lever that helped (coordinate ascent from there)
+  [norm_envs20_utd0.25]="normalize_obs=true num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [norm_c_bc30]="normalize_obs=true c_bc=30"
+  [norm_td3]="normalize_obs=true method=td3"
 )
-order=(base norm lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 norm_lr1e-3 c_bc_sweep)
+order=(base norm lr1e-3 norm_envs20_utd0.25 norm_c_bc30 norm_td3 envs20_utd0.25 c_bc30 td3 envs10 batch128 norm_lr1e-3 c_bc_sweep)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
