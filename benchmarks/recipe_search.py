@@ -116,7 +116,8 @@ def time_all(names=None) -> None:
     timing = json.load(open(TIMING)) if os.path.exists(TIMING) else {}
     # The generator's BC pretraining is the same for every TD3fG variant: timed once at the recipe's
     # 20k steps (the baseline); the others pretrain 1,000 steps, only so that their chunks can run.
-    for name in names or keys:
+    done = [name for name in keys if os.path.exists(os.path.join(STORE, name, "done"))]
+    for name in names or done:
         print(f"[time] {name}", flush=True)
         timing[name] = time_variant(name, keys[name], "", bc_steps=20_000 if name == "base" else 1000)
         timing[name].update(machine=description(), date=time.strftime("%Y-%m-%d", time.gmtime()))

@@ -32,7 +32,7 @@ declare -A variant=(
   [norm_c_bc30]="normalize_obs=true c_bc=30"
   [norm_td3]="normalize_obs=true method=td3"
 )
-order=(base norm lr1e-3 norm_envs20_utd0.25 norm_c_bc30 norm_td3 envs20_utd0.25 c_bc30 td3 envs10 batch128 norm_lr1e-3 c_bc_sweep)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
