@@ -29,10 +29,14 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
     except failures as err:
         print(f"error: {err}", file=sys.stderr)
         return 2, None
-    except Interrupted as err:
+    except (Interrupted, KeyboardInterrupt) as err:
         # a second Ctrl-C now would only interrupt the interpreter's exit handlers (JAX's among them)
         # and print their traceback: the stop is already under way
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         errors.clear_stop()
-        print(f"\n{err}", file=sys.stderr)
+        # a bare KeyboardInterrupt came before the job opened its folder (while loading Brax, making
+        # the env, reading demos): nothing was written, so the same command starts it again
+        message = str(err) if isinstance(err, Interrupted) else ("interrupted while starting, before anything "
+                                                                 "was written; run the same command again to start")
+        print(f"\n{message}", file=sys.stderr)
         return 130, None

@@ -351,3 +351,18 @@ def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_traceb
     assert "Traceback" not in err and "ERROR:absl" not in err and "never awaited" not in err, err[-3000:]
     # under pytest, log records are captured rather than printed: none of orbax's may reach a handler
     assert not [r for r in caplog.records if r.name == "absl" and r.levelno >= logging.ERROR]
+
+
+def test_a_stop_while_starting_is_one_line_not_a_traceback(capsys):
+    """SIGTERM or Ctrl-C while Brax is still being imported (before the job has a folder): the
+    handler's KeyboardInterrupt reaches run_job bare; it is one line, exit 130, and says to rerun."""
+    from td3fg_jax import cli as command_line
+
+    def starting():
+        raise KeyboardInterrupt  # what errors.request_stop raises inside an import
+
+    status, result = command_line.run_job(starting)
+    err = capsys.readouterr().err
+    assert (status, result) == (130, None) and "Traceback" not in err
+    assert [line for line in err.splitlines() if line.strip()] == [
+        "interrupted while starting, before anything was written; run the same command again to start"]
