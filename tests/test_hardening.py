@@ -361,7 +361,12 @@ def test_a_stop_while_starting_is_one_line_not_a_traceback(capsys):
     def starting():
         raise KeyboardInterrupt  # what errors.request_stop raises inside an import
 
-    status, result = command_line.run_job(starting)
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        status, result = command_line.run_job(starting)
+    finally:  # run_job ignores a second Ctrl-C after a stop; the rest of this session needs it
+        signal.signal(signal.SIGINT, handlers[0])
+        signal.signal(signal.SIGTERM, handlers[1])
     err = capsys.readouterr().err
     assert (status, result) == (130, None) and "Traceback" not in err
     assert [line for line in err.splitlines() if line.strip()] == [
