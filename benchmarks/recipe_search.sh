@@ -14,7 +14,9 @@ cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
 runs=runs/recipe_search
 store=benchmarks/recipe_search
-common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 quiet=true"
+# normalize_obs=false: the baseline is recipe=fast as it was when the search began (ae7eb28); the
+# recipe has since taken normalize_obs=true from this search, which the norm_* variants set.
+common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 normalize_obs=false quiet=true"
 
 declare -A variant=(
   [base]=""

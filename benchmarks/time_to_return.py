@@ -50,7 +50,8 @@ EVAL_EVERY, EVAL_EPISODES = 5000, 10
 HIDDEN, LR, TAU, BATCH, WARMUP, REPLAY = (256, 256), 3e-4, 0.005, 256, 5000, 200_000
 
 AGENTS = {
-    "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo)",
+    "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo; observation "
+                       "normalisation since 2026-12-17, after benchmarks/RECIPE_SEARCH.md)",
     "ours_fast_td3": "ours, recipe=fast method=td3",
     "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001, "
                         "generator on the paper's 640 transitions of 10 trajectories; schedules T1/T2/T3 at "
