@@ -32,6 +32,9 @@ STORE = os.path.join(HERE, "recipe_search")
 TIMING = os.path.join(STORE, "timing.json")
 THRESHOLDS = (1908.0, 3000.0)  # halfcheetah: the first study's generator, and the project's target
 TIMED_CHUNK = 2500  # env steps per timed chunk
+# Variants that differ from another only in traced settings (rates, c_bc) run the same compiled
+# program at the same cost: they take that variant's timing instead of one of their own.
+COST_AS = {"lr1e-3": "base", "c_bc30": "base", "c_bc_sweep": "base", "norm_lr1e-3": "norm", "norm_c_bc30": "norm"}
 
 
 def variant_keys() -> dict[str, str]:
@@ -116,7 +119,7 @@ def time_all(names=None) -> None:
     timing = json.load(open(TIMING)) if os.path.exists(TIMING) else {}
     # The generator's BC pretraining is the same for every TD3fG variant: timed once at the recipe's
     # 20k steps (the baseline); the others pretrain 1,000 steps, only so that their chunks can run.
-    done = [name for name in keys if os.path.exists(os.path.join(STORE, name, "done"))]
+    done = [name for name in keys if os.path.exists(os.path.join(STORE, name, "done")) and name not in COST_AS]
     for name in names or done:
         print(f"[time] {name}", flush=True)
         timing[name] = time_variant(name, keys[name], "", bc_steps=20_000 if name == "base" else 1000)
@@ -180,9 +183,11 @@ def report(out: str) -> None:
         for t in THRESHOLDS:
             hits = [steps_to(c, t) for c in curves]
             reach.append(max(hits) if all(h is not None for h in hits) else None)
-        t_info = timing.get(name)
+        t_info = timing.get(COST_AS.get(name, name))
         uses_bc = "method=td3 " not in f"{variant} "
         per_k = f"{t_info['s_per_step'] * 1000:.2f}" if t_info else "-"
+        if t_info and name in COST_AS:
+            per_k += f" (as {COST_AS[name]})"
 
         def minutes(steps):
             if steps is None or not t_info or (uses_bc and bc_s is None):
