@@ -33,8 +33,11 @@ declare -A variant=(
   [norm_envs20_utd0.25]="normalize_obs=true num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
   [norm_c_bc30]="normalize_obs=true c_bc=30"
   [norm_td3]="normalize_obs=true method=td3"
+  # The two levers that helped, together; and TD3 itself at that recipe
+  [norm_lr1e-3_envs20_utd0.25]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [norm_lr1e-3_td3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 method=td3"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
