@@ -45,13 +45,15 @@ THRESHOLDS = {"halfcheetah": (1908.0, 3000.0), "walker2d": (255.0, 1000.0), "ant
 # issue describes (halfcheetah near 3,000 at 50k steps); the same budget for every agent.
 BUDGET = {"halfcheetah": 100_000, "walker2d": 100_000, "ant": 100_000}
 EVAL_EVERY, EVAL_EPISODES = 5000, 10
-# The fast recipe's sizes and rates, which the peers are given too (Brax SAC's and rejax's defaults
-# differ; what each was given is in the results file).
+# The peers' sizes and rates: 256-256 and Adam 3e-4, the values SAC and TD3 are usually run with
+# (Brax SAC's and rejax's defaults differ; what each was given is in the results file). Ours at
+# recipe=fast has used Adam 1e-3 since 2026-12-17 (benchmarks/RECIPE_SEARCH.md); whether the peers
+# gain from 1e-3 too has not been measured.
 HIDDEN, LR, TAU, BATCH, WARMUP, REPLAY = (256, 256), 3e-4, 0.005, 256, 5000, 200_000
 
 AGENTS = {
-    "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo; observation "
-                       "normalisation since 2026-12-17, after benchmarks/RECIPE_SEARCH.md)",
+    "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo; since "
+                       "2026-12-17, after benchmarks/RECIPE_SEARCH.md, with observation normalisation and Adam 1e-3)",
     "ours_fast_td3": "ours, recipe=fast method=td3",
     "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001, "
                         "generator on the paper's 640 transitions of 10 trajectories; schedules T1/T2/T3 at "

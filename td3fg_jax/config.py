@@ -204,17 +204,18 @@ PRESETS["rlpd_cpu"] = {**RLPD, "critic_ensemble": 2, "critic_target_subset": 2, 
 
 # Recipes: the settings around a method. `paper` is the dataclass defaults (the paper's values, or
 # its authors' code's where the paper is silent). `fast` is the recipe that learns in minutes on a CPU
-# (benchmarks/TIME_TO_RETURN.md): the TD3 rates and sizes most implementations use, observation
-# normalisation (benchmarks/RECIPE_SEARCH.md: on halfcheetah it raised the return at 50k steps from
-# 2,080 to 3,281, both seeds better at nearly every evaluation), and the
+# (benchmarks/TIME_TO_RETURN.md): 256-256 networks, Adam 1e-3 (the TD3 paper's rate), tau 0.005, no
+# L2, observation normalisation (benchmarks/RECIPE_SEARCH.md, halfcheetah, 2 seeds, 50k steps:
+# normalisation raised TD3fG's final return from 2,080 to 3,281, and Adam 1e-3 on top of it to 5,162,
+# reaching 3,000 at 30k steps instead of 45k), and the
 # decay horizons placed at the paper's fractions of the run (T1 = 0.8, T2 = T3 = 0.4 of total_steps,
 # as 6e5 and 3e5 of 750k), unless given. Its generator trains on every demo trajectory: the paper's
 # 640 transitions of 10 trajectories give halfcheetah a generator no better than a random policy
 # (experiments/results/demo_quality.md).
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": {},
-    "fast": dict(actor_hidden=(256, 256), critic_hidden=(256, 256), generator_hidden=(256, 256), actor_lr=3e-4,
-                 critic_lr=3e-4, weight_decay=0.0, tau=0.005, total_steps=100_000, buffer_size=200_000,
+    "fast": dict(actor_hidden=(256, 256), critic_hidden=(256, 256), generator_hidden=(256, 256), actor_lr=1e-3,
+                 critic_lr=1e-3, weight_decay=0.0, tau=0.005, total_steps=100_000, buffer_size=200_000,
                  warmup_steps=5000, bc_steps=20_000, gen_trajectories=0, gen_transitions=0, normalize_obs=True),
 }
 # `quick`: the fast recipe cut to a run that shows learning in minutes on a laptop CPU (a first look,

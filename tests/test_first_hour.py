@@ -14,11 +14,11 @@ def resolve(*args):
 
 def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
     config, hparams = resolve("recipe=fast", "total_steps=50000")
-    assert (config.actor_hidden, config.critic_hidden, hparams.actor_lr, hparams.tau, hparams.weight_decay) == \
-        ((256, 256), (256, 256), 3e-4, 0.005, 0.0)
+    assert (config.actor_hidden, config.critic_hidden, hparams.actor_lr, hparams.critic_lr, hparams.tau,
+            hparams.weight_decay, config.normalize_obs) == ((256, 256), (256, 256), 1e-3, 1e-3, 0.005, 0.0, True)
     assert (hparams.T1, hparams.T2, hparams.T3) == (40_000, 20_000, 20_000)
-    _, given = resolve("recipe=fast", "T3=1e4", "actor_lr=1e-3")
-    assert (given.T3, given.actor_lr, given.T1) == (1e4, 1e-3, 80_000)  # explicit keys win
+    _, given = resolve("recipe=fast", "T3=1e4", "actor_lr=3e-4")
+    assert (given.T3, given.actor_lr, given.T1) == (1e4, 3e-4, 80_000)  # explicit keys win
     paper, paper_hparams = resolve("recipe=paper")
     assert (paper.actor_hidden, paper_hparams.actor_lr, paper_hparams.T1) == ((256, 512, 256), 1e-4, 6e5)
     quick, quick_hparams = resolve("recipe=quick")
