@@ -27,7 +27,11 @@ import hashlib, json, os, sys
 sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
 import jax, jax.numpy as jnp, numpy as np
 from probes import small
-from td3fg_jax import demos as demo_io, envs, trainer as train
+from td3fg_jax import demos as demo_io, envs
+try:
+    from td3fg_jax import trainer as train
+except ImportError:  # commits before 2026-12-17 named the module train
+    from td3fg_jax import train
 try:
     from td3fg_jax.make_demos import rollouts
 except ImportError:  # before the make_demos package (86ed5ab and earlier)
