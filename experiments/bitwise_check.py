@@ -28,9 +28,11 @@ sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
 import jax, jax.numpy as jnp, numpy as np
 from probes import small
 from td3fg_jax import demos as demo_io, envs
-try:
+# commits before 2026-12-17 named the loop module train (asked by file: the editable install's
+# finder would otherwise hand an old checkout today's trainer.py)
+if os.path.exists(os.path.join(os.getcwd(), "td3fg_jax", "trainer.py")):
     from td3fg_jax import trainer as train
-except ImportError:  # commits before 2026-12-17 named the module train
+else:
     from td3fg_jax import train
 try:
     from td3fg_jax.make_demos import rollouts
