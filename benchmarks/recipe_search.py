@@ -29,6 +29,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 STORE = os.path.join(HERE, "recipe_search")
+SCRIPT = os.path.join(HERE, "recipe_search.sh")
 TIMING = os.path.join(STORE, "timing.json")
 THRESHOLDS = (1908.0, 3000.0)  # halfcheetah: the first study's generator, and the project's target
 TIMED_CHUNK = 2500  # env steps per timed chunk
@@ -40,7 +41,7 @@ COST_AS = {"lr1e-3": "base", "c_bc30": "base", "c_bc_sweep": "base", "norm_lr1e-
 
 def variant_keys() -> dict[str, str]:
     """Each variant's keys, as recipe_search.sh defines them (the script is the single source)."""
-    text = open(os.path.join(HERE, "recipe_search.sh")).read()
+    text = open(SCRIPT).read()
     keys, order = {}, []
     for line in text.splitlines():
         line = line.strip()

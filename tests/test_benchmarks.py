@@ -119,3 +119,42 @@ def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypa
     assert len(started) == 1 and "agent=rejax_td3" in started[0]
     stored = json.load(open(ttr.stored_cell(str(store), "halfcheetah", "rejax_td3", 0)))
     assert stored["curve"] == [[0, 0.0, 2.0]]
+
+
+def test_recipe_search_reads_its_variants_from_the_script_and_reports_minutes_from_timed_parts(tmp_path,
+                                                                                              monkeypatch):
+    """The variants come from recipe_search.sh alone (one source); a variant reaches a threshold only
+    when both seeds do, and its minutes are BC + first chunk + (steps - 5,000) x seconds per step,
+    with a traced-only variant taking the timing of the variant whose program it shares."""
+    import json
+
+    from benchmarks import recipe_search as rs
+
+    keys = rs.variant_keys()
+    assert list(keys)[:3] == ["_common", "base", "norm"] and keys["norm"] == "normalize_obs=true"
+    assert "normalize_obs=false" in keys["_common"] and all(name in keys for name in rs.COST_AS)
+    monkeypatch.setattr(rs, "STORE", str(tmp_path))
+    monkeypatch.setattr(rs, "TIMING", str(tmp_path / "timing.json"))
+    monkeypatch.setattr(rs, "HERE", str(tmp_path))
+    header = "env_steps,eval_return\n"
+    curves = {"norm": ([(0, -100), (25000, 3100), (50000, 3500)], [(0, -50), (25000, 2000), (50000, 3200)]),
+              "norm_lr1e-3": ([(0, -100), (25000, 3100), (50000, 3500)], [(0, -50), (25000, 2000), (50000, 2900)])}
+    for name, seeds in curves.items():
+        (tmp_path / name / "metrics").mkdir(parents=True)
+        (tmp_path / name / "done").write_text("x")
+        for seed, rows in enumerate(seeds):
+            (tmp_path / name / "metrics" / f"seed_{seed}.csv").write_text(
+                header + "".join(f"{s},{r}\n" for s, r in rows))
+    (tmp_path / "timing.json").write_text(json.dumps({
+        "base": {"bc_s": 60.0, "first_chunk_s": 30.0, "s_per_step": 0.004, "machine": "test"},
+        "norm": {"bc_s": 1.0, "first_chunk_s": 30.0, "s_per_step": 0.004, "machine": "test"}}))
+    out = tmp_path / "RECIPE_SEARCH.md"
+    out.write_text("old table\n\n## Reading\n\nkept by hand.\n")
+    rs.report(str(out))
+    text = out.read_text()
+    norm = next(line for line in text.splitlines() if line.startswith("| norm |"))
+    # 1,908: both seeds at 25k -> (60 + 30 + 20,000 x 0.004) / 60 = 2.8; 3,000: the slower seed at 50k -> 4.5
+    assert "| 25k | 50k | 4.00 | 2.8 | 4.5 |" in norm
+    lr = next(line for line in text.splitlines() if line.startswith("| norm_lr1e-3 |"))
+    assert "| 25k | not reached | 4.00 (as norm) | 2.8 | - |" in lr
+    assert text.endswith("## Reading\n\nkept by hand.\n") and "old table" not in text
