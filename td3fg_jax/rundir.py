@@ -374,7 +374,8 @@ def progress_line(config: Config, step: int, rows: int, chunk_times: list, retur
     eta = format_duration(seconds_per_chunk * chunks_left) if len(chunk_times) > 1 or not chunks_left else \
         "after the next chunk (this one compiled)"
     return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} run{'s' if rows != 1 else ''}) "
-            f"| ETA {eta} | eval {returns.mean():.1f} ± {returns.mean(axis=1).std():.1f} | "
+            f"| ETA {eta} | eval {returns.mean():.1f}"
+            + (f" (± {returns.mean(axis=1).std():.1f} over seeds)" if rows > 1 else "") + " | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | "
             + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
 

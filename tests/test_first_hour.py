@@ -89,6 +89,9 @@ def test_progress_is_plain_lines_off_a_terminal_and_the_first_eta_waits_for_a_st
     returns, metrics = np.zeros((1, 2)), {name: np.zeros(1) for name in ("critic_loss", "alpha", "beta", "gamma", "delta")}
     first = rundir.progress_line(config, 5000, 1, [90.0], returns, metrics)
     assert "ETA after the next chunk" in first and "(1 run)" in first
+    assert "| eval 0.0 |" in first and "±" not in first  # one seed has no spread to show
+    spread = rundir.progress_line(config, 5000, 2, [90.0], np.array([[1.0, 3.0], [5.0, 7.0]]), metrics)
+    assert "| eval 4.0 (± 2.0 over seeds) |" in spread  # the spread of the seeds' means, labelled
     later = rundir.progress_line(config, 10000, 2, [90.0, 10.0], returns, metrics)
     assert "ETA 0m20s" in later  # two chunks left at the steady 10 s, the compiling 90 s left out
     assert "1,000 env-steps/s (2 runs)" in later
