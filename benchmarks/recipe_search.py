@@ -208,15 +208,27 @@ def report(out: str) -> None:
     if machines:
         lines += ["", f"Timing machine: {'; '.join(machines)}."]
     lines += ["", "![curves](recipe_search_halfcheetah.png)", ""]
-    figure, axis = plt.subplots(figsize=(8, 4.5))
+    figure, (axis, by_time) = plt.subplots(1, 2, figsize=(12, 4.5))
+    variant_of = {label: name for label, name, _, _ in rows}
     for i, (label, curves) in enumerate(curves_of.items()):
         steps = curves[0][:, 0]
         mean = np.mean([c[:, 1] for c in curves], axis=0)
-        axis.plot(steps / 1000, mean, color=f"C{i % 10}", linestyle="-" if i < 10 else "--", label=label)
+        style = dict(color=f"C{i % 10}", linestyle="-" if i < 10 else "--", label=label)
+        axis.plot(steps / 1000, mean, **style)
+        name = variant_of[label]
+        t_info = timing.get(COST_AS.get(name, name))
+        uses_bc = "method=td3 " not in f"{keys[name]} "
+        if t_info and (bc_s is not None or not uses_bc):  # the same model as the table's minutes
+            minutes = [((bc_s if uses_bc else 0.0) + t_info["first_chunk_s"] + max(s - 5000, 0) * t_info["s_per_step"])
+                       / 60 if s > 0 else 0.0 for s in steps]
+            by_time.plot(minutes, mean, **style)
     for t in THRESHOLDS:
         axis.axhline(t, color="grey", linestyle=":", linewidth=0.8)
+        by_time.axhline(t, color="grey", linestyle=":", linewidth=0.8)
     axis.set(xlabel="env steps (thousands)", ylabel="deterministic return (mean of 2 seeds)",
              title="halfcheetah: recipe=fast TD3fG, one lever at a time")
+    by_time.set(xlabel="estimated training minutes, one seed (a model: see the text)",
+                title="the same, against estimated minutes (timed variants)")
     axis.legend(fontsize=7, ncol=2)
     figure.tight_layout()
     figure.savefig(os.path.join(HERE, "recipe_search_halfcheetah.png"), dpi=90)
