@@ -14,9 +14,10 @@ cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
 runs=runs/recipe_search
 store=benchmarks/recipe_search
-# normalize_obs=false: the baseline is recipe=fast as it was when the search began (ae7eb28); the
-# recipe has since taken normalize_obs=true from this search, which the norm_* variants set.
-common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 normalize_obs=false quiet=true"
+# normalize_obs=false and Adam 3e-4: the baseline is recipe=fast as it was when the search began
+# (ae7eb28); the recipe has since taken normalize_obs=true and Adam 1e-3 from this search, which
+# the variants below set where they use them.
+common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 quiet=true"
 
 declare -A variant=(
   [base]=""
@@ -36,8 +37,10 @@ declare -A variant=(
   # The two levers that helped, together; and TD3 itself at that recipe
   [norm_lr1e-3_envs20_utd0.25]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
   [norm_lr1e-3_td3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 method=td3"
+  # run on 2026-12-17 as "norm_c_bc30" after recipe=fast had taken Adam 1e-3, so at 1e-3: named for what it ran
+  [norm_lr1e-3_c_bc30]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 c_bc=30"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
