@@ -414,6 +414,25 @@ def open_log(path: str, quiet: bool):
     return log, log_file
 
 
+def logged_scalars(entry: dict, row: int, eval_every: int, train_seconds: dict) -> dict:
+    """What TensorBoard and W&B show for one row of a history entry: every finite metric column under
+    metrics/ or weights/, and, for a chunk that trained (the step-0 row has no wall_s), env-steps per
+    second and the training seconds so far in this process (accumulated into `train_seconds`)."""
+    values = {}
+    for column in METRIC_COLUMNS:
+        if column == "env_steps" or column not in entry:
+            continue
+        value = float(np.asarray(entry[column])[row])
+        if np.isfinite(value):
+            values[f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}"] = value
+    seconds = float(np.asarray(entry["wall_s"])[row]) if "wall_s" in entry else 0.0
+    if seconds > 0:
+        train_seconds[row] += seconds
+        values["time/env_steps_per_s"] = eval_every / seconds
+        values["time/training_seconds"] = train_seconds[row]
+    return values
+
+
 class TensorBoardLog:
     """TensorBoard event files beside the CSVs: FOLDER/tensorboard/seed_<s>, one scalar per metric
     column (the schedule weights included), the env step as the x axis. The CSVs stay the source
@@ -436,17 +455,8 @@ class TensorBoardLog:
     def write(self, entry: dict) -> None:
         for row, writer in self.writers.items():
             step = int(np.asarray(entry["env_steps"])[row])
-            for column in METRIC_COLUMNS:
-                if column in ("env_steps",) or column not in entry:
-                    continue
-                value = float(np.asarray(entry[column])[row])
-                if np.isfinite(value):
-                    writer.add_scalar(f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}", value, step)
-            seconds = float(np.asarray(entry["wall_s"])[row]) if "wall_s" in entry else 0.0
-            if seconds > 0:  # the step-0 row trains nothing
-                self.train_seconds[row] += seconds
-                writer.add_scalar("time/env_steps_per_s", self.folder.config.eval_every / seconds, step)
-                writer.add_scalar("time/training_seconds", self.train_seconds[row], step)
+            for tag, value in logged_scalars(entry, row, self.folder.config.eval_every, self.train_seconds).items():
+                writer.add_scalar(tag, value, step)
             writer.flush()
 
     def close(self) -> None:
@@ -478,7 +488,8 @@ class WandbLog:
         for row, seed in zip(folder.rows, folder.seeds):
             ident = hashlib.sha256(f"{os.path.abspath(folder.path)}:{seed}".encode()).hexdigest()[:16]
             run = wandb.init(project=config.wandb_project, group=name, name=f"{name}_seed{seed}", id=ident,
-                             resume="allow" if config.wandb_mode == "online" else None, dir=directory, mode=config.wandb_mode, reinit="create_new",
+                             resume="allow" if config.wandb_mode == "online" else None, dir=directory,
+                             mode=config.wandb_mode, reinit="create_new",
                              settings=wandb.Settings(silent=config.quiet, quiet=True),
                              config={**dataclasses.asdict(config), **dataclasses.asdict(hparams_of_rows[row]),
                                      "seed": seed})
@@ -489,19 +500,8 @@ class WandbLog:
 
     def write(self, entry: dict) -> None:
         for row, run in self.runs.items():
-            values = {"env_steps": int(np.asarray(entry["env_steps"])[row])}
-            for column in METRIC_COLUMNS:
-                if column == "env_steps" or column not in entry:
-                    continue
-                value = float(np.asarray(entry[column])[row])
-                if np.isfinite(value):
-                    values[f"{'weights' if column in WEIGHT_COLUMNS else 'metrics'}/{column}"] = value
-            seconds = float(np.asarray(entry["wall_s"])[row]) if "wall_s" in entry else 0.0
-            if seconds > 0:
-                self.train_seconds[row] += seconds
-                values["time/env_steps_per_s"] = self.folder.config.eval_every / seconds
-                values["time/training_seconds"] = self.train_seconds[row]
-            run.log(values)
+            run.log({"env_steps": int(np.asarray(entry["env_steps"])[row]),
+                     **logged_scalars(entry, row, self.folder.config.eval_every, self.train_seconds)})
 
     def close(self) -> None:
         for run in self.runs.values():
