@@ -28,6 +28,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.dirname(HERE))
+from td3fg_jax.files import atomic_write  # noqa: E402  (the package's own atomic write; no jax import)
+
 STORE = os.path.join(HERE, "recipe_search")
 SCRIPT = os.path.join(HERE, "recipe_search.sh")
 TIMING = os.path.join(STORE, "timing.json")
@@ -126,10 +129,8 @@ def time_all(names=None) -> None:
         print(f"[time] {name}", flush=True)
         timing[name] = time_variant(name, keys[name], "", bc_steps=20_000 if name == "base" else 1000)
         timing[name].update(machine=description(), date=time.strftime("%Y-%m-%d", time.gmtime()))
-        tmp = TIMING + ".tmp"
-        with open(tmp, "w") as f:
+        with atomic_write(TIMING) as f:
             json.dump(timing, f, indent=1)
-        os.replace(tmp, TIMING)
     print(json.dumps(timing, indent=1))
 
 
@@ -238,10 +239,8 @@ def report(out: str) -> None:
         text = open(out).read()
         if "\n## Reading" in text:
             context = text[text.index("\n## Reading"):]
-    tmp = out + ".tmp"
-    with open(tmp, "w") as f:
+    with atomic_write(out) as f:
         f.write("\n".join(lines) + "\n" + context)
-    os.replace(tmp, out)
     print("\n".join(lines))
 
 

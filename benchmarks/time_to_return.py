@@ -254,11 +254,11 @@ def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool) -> None:
 
 
 def write_json(value, path: str) -> None:
+    from td3fg_jax.files import atomic_write  # the package's own atomic write (no jax import)
+
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
+    with atomic_write(path) as f:
         json.dump(value, f, indent=1)
-    os.replace(tmp, path)
 
 
 def stored_cell(store: str, env: str, agent: str, seed: int) -> str:
