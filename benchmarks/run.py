@@ -8,6 +8,7 @@ blocked on, each measurement is repeated, and the median and the spread (min-max
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
@@ -22,6 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from td3fg_jax import agent, buffer, config as C, demos as demo_io, envs, networks, program, trainer as train  # noqa: E402
 from td3fg_jax.make_demos import rollouts  # noqa: E402
+from td3fg_jax.mapping import vmap_rows  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import compile_time  # noqa: E402
@@ -88,7 +90,7 @@ def mjx_env_steps(name: str, batch: int, steps: int, repeats: int):
     def rollout(physics, actions):
         def body(physics, action):
             # as the trainer maps envs: a batch of 1 runs unbatched (HISTORY.md row 18)
-            physics, obs, reward, done = agent.vmap_rows(env.step)(physics, action)
+            physics, obs, reward, done = vmap_rows(env.step)(physics, action)
             return physics, reward
 
         return jax.lax.scan(body, physics, actions)[1]
@@ -208,12 +210,13 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
         "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
         f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
         f"batch_size={batch}", "buffer_size=10000", *overrides], later_wins=True))
-    nets = agent.Networks.from_config(config, act)
-    nets = patch_nets(nets) if patch_nets else nets
+    algorithm = agent.Algorithm.from_config(config, obs, act)
+    if patch_nets:
+        algorithm = dataclasses.replace(algorithm, nets=patch_nets(algorithm.nets))
     generator = networks.init_actor(jax.random.PRNGKey(2), hidden, obs, act)
     env_state = envs.EnvState(physics=jnp.zeros(()), obs=jnp.zeros((1, obs)), steps=jnp.zeros((1,), jnp.int32),
                               key=jnp.zeros((1, 2), jnp.uint32))
-    state = agent.init_state(config, hparams, jax.random.PRNGKey(0), env_state, obs, act, generator)
+    state = algorithm.init_state(hparams, jax.random.PRNGKey(0), env_state, generator)
     k = jax.random.split(jax.random.PRNGKey(3), 4)
     filler = buffer.Transition(obs=jax.random.normal(k[0], (10000, obs)),
                                action=jax.random.uniform(k[1], (10000, act), minval=-1, maxval=1),
@@ -224,7 +227,7 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
     @jax.jit
     def many(state):
         def body(state, j):
-            return agent.update(config, nets, state, jax.random.fold_in(state.key, j), j)[0], None
+            return algorithm.update(state, jax.random.fold_in(state.key, j), j)[0], None
 
         return jax.lax.scan(body, state, jnp.arange(updates))[0].critic
 
@@ -423,7 +426,7 @@ def write_results(out: str, r: dict, quick: bool, command: str) -> None:
              "Medians of repeated timed calls after a warm-up call; brackets give the min-max range.", "",
              "## Environment steps per second (mjx backend; native MuJoCo on the same model and solver settings)",
              "", "The envs are vmapped, except that a batch of 1 runs unbatched, as the trainer runs one env "
-             "(`agent.vmap_rows`; under a size-1 vmap, halfcheetah and walker2d step 2-3x slower: "
+             "(`mapping.vmap_rows`; under a size-1 vmap, halfcheetah and walker2d step 2-3x slower: "
              "`benchmarks/HISTORY.md`, row 18).", "", "| env | batch | env-steps/s |", "|---|---|---|"]
     for key, (rate, (low, high)) in r["env_steps"].items():
         env, batch = key.split("/B=")

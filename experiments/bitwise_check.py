@@ -4,8 +4,10 @@
 
 Each side trains pointmass (16-16 networks, 2 seeds, 400 env steps, hand-made demos) with td3,
 td3fg, ddpgfd, qfilter, ibrl, bc_finetune, rlpd_cpu (4 critics, 2 updates per step) and
-td3fg_replay, from a `git worktree` of the commit in a fresh process. It then compares every
-leaf of the final TrainState and every metric CSV cell except `wall_s` (a clock). Prints one line
+td3fg_replay, from a `git worktree` of the commit in a fresh process; then a TD3fG run stopped at
+its first checkpoint and resumed to the end (`td3fg_resume`), and a sweep of two traced actor
+rates x 2 seeds in one program (`sweep`). It compares every leaf of the final TrainState (the
+sweep: every combination's metrics only) and every metric CSV cell except `wall_s` (a clock). Prints one line
 per method and exits 1 on any difference. A few minutes per side on a 2-core CPU.
 """
 from __future__ import annotations
@@ -20,6 +22,7 @@ import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 METHODS = ("td3", "td3fg", "ddpgfd", "qfilter", "ibrl", "bc_finetune", "rlpd_cpu", "td3fg_replay")
+CASES = (*METHODS, "td3fg_resume", "sweep")
 
 # Run inside the checkout under test (its own td3fg_jax first on sys.path).
 FINGERPRINT = r'''
@@ -54,6 +57,18 @@ for method in methods:
     for leaf in jax.tree.leaves(trainer.state):
         digest.update(np.asarray(leaf).tobytes())
     states[method] = digest.hexdigest()
+# a resume: stopped at the first checkpoint (step 200), then continued to 400
+resume_dir = os.path.join(out_dir, "td3fg_resume")
+for steps, resume in ((200, "false"), (400, "true")):
+    config, hp = small("method=td3fg", f"run_dir={resume_dir}", "seeds=2", f"total_steps={steps}",
+                       f"demos={demo_path}", f"resume={resume}")
+    trainer, _ = train.train(config, hp)
+states["td3fg_resume"] = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(trainer.state))).hexdigest()
+# a sweep: two traced values x 2 seeds, one program
+from probes import SMALL
+from td3fg_jax import sweep
+sweep.run([*SMALL, "method=td3fg", f"demos={demo_path}", "seeds=2", "total_steps=400", "actor_lr=1e-3,3e-4",
+           f"sweep_dir={os.path.join(out_dir, 'sweep')}"])
 json.dump(states, open(os.path.join(out_dir, "states.json"), "w"))
 '''
 
@@ -66,11 +81,16 @@ def fingerprint(checkout: str, out_dir: str) -> dict:
         return json.load(f)
 
 
-def csv_cells(run_dir: str) -> list:
+def csv_cells(folder: str) -> list:
+    """Every metric CSV under `folder` (a run, or a sweep's combination folders), all cells but wall_s."""
     rows = []
-    for name in sorted(os.listdir(os.path.join(run_dir, "metrics"))):
-        with open(os.path.join(run_dir, "metrics", name)) as f:
-            rows.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)])
+    for root, subdirs, files in sorted(os.walk(folder)):
+        subdirs.sort()
+        if os.path.basename(root) == "metrics":
+            for name in sorted(files):
+                with open(os.path.join(root, name)) as f:
+                    rows.append((os.path.relpath(os.path.join(root, name), folder),
+                                 [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]))
     return rows
 
 
@@ -90,11 +110,13 @@ def main(argv: list[str]) -> int:
             sides[label] = (os.path.join(work, f"runs_{label}"), fingerprint(checkout, os.path.join(work, f"runs_{label}")))
         (base_dir, base), (other_dir, other) = sides["base"], sides["other"]
         same = True
-        for method in METHODS:
-            state_same = base[method] == other[method]
-            csv_same = csv_cells(os.path.join(base_dir, method)) == csv_cells(os.path.join(other_dir, method))
+        for method in CASES:
+            state_same = base.get(method) == other.get(method)
+            base_cells = csv_cells(os.path.join(base_dir, method))
+            csv_same = bool(base_cells) and base_cells == csv_cells(os.path.join(other_dir, method))
             same &= state_same and csv_same
-            print(f"{method:14s} state {'same' if state_same else 'DIFFERENT'}   "
+            state = "n/a" if method not in base else "same" if state_same else "DIFFERENT"
+            print(f"{method:14s} state {state:9s} "
                   f"metric CSVs (all but wall_s) {'same' if csv_same else 'DIFFERENT'}")
         print("bitwise the same" if same else "DIFFERENT")
         return 0 if same else 1

@@ -4,7 +4,7 @@ From Python (the same keys as the command line):
 
     import td3fg_jax
     trainer, history = td3fg_jax.train(env="halfcheetah", method="td3fg", seeds=5, total_steps=50_000)
-    policy, env = td3fg_jax.load_policy(trainer.config.run_dir)   # policy(obs) -> action, jitted
+    policy, env = td3fg_jax.load_policy(trainer.config.run.run_dir)   # policy(obs) -> action, jitted
 
 `td3fg_jax.train` runs `python -m td3fg_jax.run` with keyword settings; the loop itself is
 `td3fg_jax.trainer` (`Trainer`, ...). Both import the package's modules on first use, so that
@@ -27,7 +27,7 @@ def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
 def train(**settings):
     """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
     `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history). The loop itself
-    is td3fg_jax.trainer (`Trainer`, `trainer.train(config, hparams)`)."""
-    from td3fg_jax import config as C, rundir, trainer
+    is td3fg_jax.trainer (`Trainer`, `trainer.train(config, hparams)`, which does not render)."""
+    from td3fg_jax import config as C, run, rundir
 
-    return trainer.train(*rundir.resolve(C.keyword_overrides(settings)))
+    return run.train_and_render(*rundir.resolve(C.keyword_overrides(settings)))

@@ -10,8 +10,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from td3fg_jax import agent, losses, networks
+from td3fg_jax import losses, networks
 from td3fg_jax.agent import make_optimizer
+from td3fg_jax.mapping import map_in_groups
 
 
 @flax.struct.dataclass
@@ -48,7 +49,7 @@ def make_train_chunk(hidden, action_size: int, batch_size: int, steps: int, seed
         state, losses_ = jax.lax.scan(minibatch_step, state, None, length=steps)
         return state, jnp.mean(losses_)
 
-    return jax.jit(lambda *rows: agent.map_in_groups(lambda row: one_seed(*row), rows, seed_group), donate_argnums=(0,))
+    return jax.jit(lambda *rows: map_in_groups(lambda row: one_seed(*row), rows, seed_group), donate_argnums=(0,))
 
 
 def evaluate_mse(params_batched, hidden, action_size, obs, actions, count):

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from td3fg_jax import layout as folder_layout
 from td3fg_jax.errors import RunIOError
 from td3fg_jax.files import atomic_write
 
@@ -281,7 +282,7 @@ def field_of_seed(directory: str, step: int, like, seed_index: int, field: str =
     return tree_like(stored, prefix, like, seed_index)
 
 
-GENERATOR = "generator"  # the folder, beside the checkpoints, that holds the frozen generators
+GENERATOR = folder_layout.GENERATOR  # the folder, beside the checkpoints, that holds the frozen generators
 
 
 def _leaf_digests(tree) -> dict:
@@ -303,7 +304,7 @@ def save_generator(run_dir: str, params, info: dict) -> None:
         raise RunIOError(f"could not write the generator {path}: {reason}; free space or fix the folder's "
                          "permissions, then run the same command again") from None
     if jax.process_index() == 0:
-        with atomic_write(os.path.join(run_dir, "generator.json")) as f:
+        with atomic_write(folder_layout.generator_returns_path(run_dir)) as f:
             json.dump({**info, "digests": _leaf_digests(params)}, f, indent=2)
 
 
@@ -316,7 +317,7 @@ def load_generator(run_dir: str, like, ckpt_dir: str | None = None, log=print):
     if not os.path.isdir(path):
         return None
     try:
-        with open(os.path.join(run_dir, "generator.json")) as f:
+        with open(folder_layout.generator_returns_path(run_dir)) as f:
             recorded = json.load(f).get("digests") or {}
     except (OSError, ValueError, AttributeError):
         recorded = {}

@@ -97,7 +97,6 @@ class Config:
     num_envs: int = _field(1, "parallel environments per seed")
     reset_pool: int = _field(0, "0 = auto-resets run the env's reset; K = they draw from K initial states made per "
                                 "seed up front (faster compile; evaluation always resets exactly)")
-    total_steps: int = _field(750_000, "env steps per seed")
     warmup_steps: int = _field(1000, "uniform-random env steps before learning starts")
     updates_per_step: float = _field(1.0, "gradient updates per env step (UTD); a fraction needs updates_per_step * "
                                       "num_envs whole (0.25 with num_envs=20)")
@@ -106,23 +105,12 @@ class Config:
     buffer_size: int = _field(50_000, "online replay capacity (transitions per seed)")
     eval_every: int = _field(5000, "env steps per chunk; evaluation runs after each chunk")
     eval_episodes: int = _field(10, "deterministic evaluation episodes per seed")
-    generator_eval_episodes: int = _field(30, "episodes of the step-0 evaluation of the generator and the initial actor "
-                                              "(rounded up to a multiple of eval_episodes): the generator's line and "
-                                              "the report's threshold need more than a chunk's evaluation")
-    checkpoint_every: int = _field(50_000, "env steps between checkpoints (a multiple of eval_every)")
-    # Output
-    run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
-    resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
-    quiet: bool = _field(False, "print nothing but errors")
-    render_final: bool = _field(False, "at the end, write RUN/final.html: a deterministic episode of the first "
-                                "seed's final actor in Brax's viewer (no OpenGL needed)")
-    tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
-                               "tensorboardX: pip install -e '.[tensorboard]')")
-    wandb: bool = _field(False, "also log to Weights & Biases, one W&B run per seed grouped by run folder, files in "
-                         "RUN/wandb (needs wandb: pip install -e '.[wandb]')")
-    wandb_mode: str = _field("offline", "offline: no network, `wandb sync RUN/wandb/offline-run-*` uploads later; "
-                             "online: stream to the W&B server (needs a login)", ("offline", "online"))
-    wandb_project: str = _field("td3fg_jax", "W&B project name")
+    # How this run is driven (not part of the program): total_steps, run_dir, resume, ...
+    run: "RunOptions" = dataclasses.field(default_factory=lambda: RunOptions())
+
+    def with_run(self, **options) -> "Config":
+        """This config with some run options changed (the program stays the same)."""
+        return dataclasses.replace(self, run=dataclasses.replace(self.run, **options))
 
     @property
     def uses_generator(self) -> bool:
@@ -140,6 +128,33 @@ class Config:
     def updates_per_iter(self) -> int:
         """Gradient updates after each step of all num_envs envs (validate() makes this whole)."""
         return round(self.updates_per_step * self.num_envs)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How the outer loop drives a run: how long, where, what it reports. Not part of the compiled
+    program or of what a chunk computes: the program cache keys on the rest of Config, a
+    checkpoint restores into any run whose program settings equal its own, and a resume may change
+    any of these. On the command line they are keys like any other."""
+
+    total_steps: int = _field(750_000, "env steps per seed")
+    checkpoint_every: int = _field(50_000, "env steps between checkpoints (a multiple of eval_every)")
+    generator_eval_episodes: int = _field(30, "episodes of the step-0 evaluation of the generator and the initial actor "
+                                              "(rounded up to a multiple of eval_episodes): the generator's line and "
+                                              "the report's threshold need more than a chunk's evaluation")
+    run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
+    resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
+    quiet: bool = _field(False, "print nothing but errors")
+    render_final: bool = _field(False, "at the end, write RUN/final.html: a deterministic episode of the first "
+                                "seed's final actor in Brax's viewer (no OpenGL needed)")
+    tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
+                               "tensorboardX: pip install -e '.[tensorboard]')")
+    wandb: bool = _field(False, "also log to Weights & Biases, one W&B run per seed grouped by run folder, files in "
+                         "RUN/wandb (needs wandb: pip install -e '.[wandb]')")
+    wandb_mode: str = _field("offline", "offline: no network, `wandb sync RUN/wandb/offline-run-*` uploads later; "
+                             "online: stream to the W&B server (needs a login)", ("offline", "online"))
+    wandb_project: str = _field("td3fg_jax", "W&B project name")
+
 
 
 @flax.struct.dataclass
@@ -224,9 +239,23 @@ RECIPES["quick"] = {**RECIPES["fast"], "total_steps": 30_000, "eval_every": 3000
                     "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000, "generator_eval_episodes": 10}
 RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
 
-_CONFIG_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+_PROGRAM_FIELDS = {f.name: f for f in dataclasses.fields(Config) if f.name != "run"}
+_RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunOptions)}
+_CONFIG_FIELDS = {**_PROGRAM_FIELDS, **_RUN_FIELDS}  # the static keys: the program's and the run options
 _HPARAM_FIELDS = {f.name: f for f in dataclasses.fields(Hparams)}
 ALL_KEYS = {**_CONFIG_FIELDS, **_HPARAM_FIELDS}
+
+
+def make_config(settings: dict[str, Any]) -> Config:
+    """A Config from flat static keys (the command line's shape): program keys and run options."""
+    return Config(**{k: v for k, v in settings.items() if k in _PROGRAM_FIELDS},
+                  run=RunOptions(**{k: v for k, v in settings.items() if k in _RUN_FIELDS}))
+
+
+def flat_settings(config: Config) -> dict[str, Any]:
+    """The config's static keys, flat (program keys, then run options), as the command line names them."""
+    program = {k: v for k, v in dataclasses.asdict(config).items() if k != "run"}
+    return {**program, **dataclasses.asdict(config.run)}
 
 
 def _suggest(word: str, options) -> str:
@@ -358,12 +387,12 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
     preset = {**recipe, **PRESETS[method]}
     merged = {**{k: v for k, v in preset.items() if k in _CONFIG_FIELDS}, **config_kwargs}
     merged_hparams = {**{k: v for k, v in preset.items() if k in _HPARAM_FIELDS}, **hparam_kwargs}
-    total_steps = merged.get("total_steps", Config.total_steps)
+    total_steps = merged.get("total_steps", RunOptions.total_steps)
     for name, fraction in RECIPE_SCHEDULE_FRACTIONS.get(merged.get("recipe", Config.recipe), {}).items():
         merged_hparams.setdefault(name, float(round(fraction * total_steps)))
     notices = derive_coupled(merged, set(config_kwargs))
-    config, hparams = Config(**merged), Hparams(**merged_hparams)
-    if notices and not config.quiet:
+    config, hparams = make_config(merged), Hparams(**merged_hparams)
+    if notices and not config.run.quiet:
         print("[config] " + "; ".join(notices))
     validate(config, hparams)
     return config, hparams
@@ -407,39 +436,35 @@ def derive_coupled(merged: dict, explicit: set) -> list[str]:
     return notices
 
 
-# Settings of the outer loop only, not of the compiled program or of what a run computes: the program
-# cache keys on everything else, and a checkpoint is restored only into a run whose other settings
-# equal those it recorded.
-RUN_OPTIONS = ("run_dir", "resume", "quiet", "total_steps", "checkpoint_every", "tensorboard", "render_final",
-               "generator_eval_episodes", "wandb", "wandb_mode", "wandb_project")
-
-
 def program_settings(config: Config) -> dict:
-    """The static settings that make a run what it is (everything but RUN_OPTIONS), JSON-shaped."""
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
-            if k not in RUN_OPTIONS}
-
-
-# A resume may also change any traced setting (Hparams): the run continues from the checkpoint
-# with the new values, and config.json's command list records the change.
-RESUME_MAY_CHANGE = ("total_steps", "quiet", "resume", "run_dir", "tensorboard", "wandb", "wandb_mode", "wandb_project")
+    """The static settings that make the program what it is: the whole Config but its run
+    options, JSON-shaped (what the program cache keys on and a checkpoint records)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items() if k != "run"}
 
 
 def resolve_resume(overrides: dict[str, Any], stored: tuple[Config, Hparams]) -> tuple[Config, Hparams]:
-    """For resume=true: the stored config, with only RESUME_MAY_CHANGE keys and traced settings overridable."""
+    """For resume=true: the stored config, whose program settings must be the ones given; the run
+    options and the traced settings (Hparams) may change: the run continues from the checkpoint
+    with the new values, and config.json's command list records the change."""
     stored_config, stored_hparams = stored
     run_dir = overrides.get("run_dir", "")
-    stored = {**dataclasses.asdict(stored_config), **dataclasses.asdict(stored_hparams)}
-    changed = [f"{k}: stored {stored[k]!r}, given {v!r}" for k, v in overrides.items()
-               if k not in RESUME_MAY_CHANGE and k not in _HPARAM_FIELDS and stored[k] != v]
+    stored_program = program_settings(stored_config)
+    changed = [f"{k}: stored {stored_program[k]!r}, given {v!r}" for k, v in overrides.items()
+               if k in _PROGRAM_FIELDS and _json_shaped(v) != stored_program[k]]
     if changed:
-        raise ConfigError("resume=true continues the stored config; only " + ", ".join(RESUME_MAY_CHANGE)
-                          + " and the traced settings may change, but these differ:\n  - " + "\n  - ".join(changed))
-    merged = {**stored, **overrides, "resume": True, "run_dir": run_dir}
-    config = Config(**{k: v for k, v in merged.items() if k in _CONFIG_FIELDS})
+        raise ConfigError("resume=true continues the stored config: its program settings may not change (the run "
+                          "options " + ", ".join(_RUN_FIELDS) + " and the traced settings may), but these differ:"
+                          "\n  - " + "\n  - ".join(changed))
+    merged = {**flat_settings(stored_config), **dataclasses.asdict(stored_hparams), **overrides, "resume": True,
+              "run_dir": run_dir}
+    config = make_config(merged)
     hparams = Hparams(**{k: v for k, v in merged.items() if k in _HPARAM_FIELDS})
     validate(config, hparams)
     return config, hparams
+
+
+def _json_shaped(value):
+    return list(value) if isinstance(value, tuple) else value
 
 
 NON_NEGATIVE_HPARAMS = ("actor_lr", "critic_lr", "bc_lr", "temperature_lr", "weight_decay", "target_noise",
@@ -453,29 +478,30 @@ MAX_ROWS = 100_000  # far past any memory; the memory estimate refuses much less
 
 def validate(config: Config, hparams: Hparams) -> None:
     problems = []
+    settings = flat_settings(config)
     positive = ("episode_length", "seeds", "num_envs", "total_steps", "updates_per_step", "policy_delay",
                 "batch_size", "buffer_size", "eval_every", "eval_episodes", "generator_eval_episodes",
                 "checkpoint_every", "bc_batch_size",
                 "bc_chunk", "critic_ensemble")
     for name in NON_NEGATIVE_CONFIG:
-        if getattr(config, name) < 0:
-            problems.append(f"{name}={getattr(config, name)} must be >= 0 (0 means all, or off)")
+        if settings[name] < 0:
+            problems.append(f"{name}={settings[name]} must be >= 0 (0 means all, or off)")
     if config.seed < 0:
         problems.append(f"seed={config.seed} must be >= 0 (PRNG keys are made from unsigned seeds)")
     for switch, module, extra in (("tensorboard", "tensorboardX", "tensorboard"), ("wandb", "wandb", "wandb")):
-        if getattr(config, switch) and importlib.util.find_spec(module) is None:  # before any folder is made
+        if settings[switch] and importlib.util.find_spec(module) is None:  # before any folder is made
             problems.append(f"{switch}=true needs {module}: pip install -e '.[{extra}]'")
-    if not config.wandb_project.strip() or any(c in config.wandb_project for c in "/\\#?%:"):
-        problems.append(f"wandb_project={config.wandb_project!r}: give a name without / \\ # ? % :")
+    if not config.run.wandb_project.strip() or any(c in config.run.wandb_project for c in "/\\#?%:"):
+        problems.append(f"wandb_project={config.run.wandb_project!r}: give a name without / \\ # ? % :")
     if config.seed + config.seeds > MAX_INT:
         problems.append(f"seed={config.seed} plus seeds={config.seeds} passes {MAX_INT:,}, the largest seed the "
                         "program's PRNG keys take")
-    if any(ord(ch) < 32 for ch in config.run_dir):
-        problems.append(f"run_dir={config.run_dir!r} holds a control character (a newline splits the log and every "
+    if any(ord(ch) < 32 for ch in config.run.run_dir):
+        problems.append(f"run_dir={config.run.run_dir!r} holds a control character (a newline splits the log and every "
                         "printed command); choose a plain name")
     for name in positive:
-        if getattr(config, name) <= 0:
-            problems.append(f"{name} must be positive, got {getattr(config, name)}")
+        if settings[name] <= 0:
+            problems.append(f"{name} must be positive, got {settings[name]}")
     if not math.isfinite(config.updates_per_step) or config.updates_per_step > 1000:
         problems.append(f"updates_per_step={config.updates_per_step} must be finite and at most 1000 per env step")
     if problems:  # the checks below divide by these
@@ -483,8 +509,8 @@ def validate(config: Config, hparams: Hparams) -> None:
     if config.batch_size > config.buffer_size:
         problems.append(f"batch_size={config.batch_size} is larger than buffer_size={config.buffer_size}: every "
                         "minibatch would repeat rows; raise buffer_size or lower batch_size")
-    if config.warmup_steps > config.total_steps:
-        problems.append(f"warmup_steps={config.warmup_steps} is more than total_steps={config.total_steps}: the run "
+    if config.warmup_steps > config.run.total_steps:
+        problems.append(f"warmup_steps={config.warmup_steps} is more than total_steps={config.run.total_steps}: the run "
                         "would never learn")
     if config.seeds > MAX_ROWS:
         problems.append(f"seeds={config.seeds} is more than {MAX_ROWS:,} runs in one program")
@@ -494,11 +520,11 @@ def validate(config: Config, hparams: Hparams) -> None:
                         f"number of updates per env iteration (got {per_iter:g})")
     if config.eval_every % config.num_envs:
         problems.append(f"eval_every={config.eval_every} must be a multiple of num_envs={config.num_envs}")
-    if config.total_steps % config.eval_every:
-        problems.append(f"total_steps={config.total_steps} must be a multiple of eval_every={config.eval_every} "
-                        f"(try total_steps={math.ceil(config.total_steps / config.eval_every) * config.eval_every})")
-    if config.checkpoint_every % config.eval_every:
-        problems.append(f"checkpoint_every={config.checkpoint_every} must be a multiple of eval_every={config.eval_every}")
+    if config.run.total_steps % config.eval_every:
+        problems.append(f"total_steps={config.run.total_steps} must be a multiple of eval_every={config.eval_every} "
+                        f"(try total_steps={math.ceil(config.run.total_steps / config.eval_every) * config.eval_every})")
+    if config.run.checkpoint_every % config.eval_every:
+        problems.append(f"checkpoint_every={config.run.checkpoint_every} must be a multiple of eval_every={config.eval_every}")
     if config.bc_steps % config.bc_chunk:
         problems.append(f"bc_steps={config.bc_steps} must be a multiple of bc_chunk={config.bc_chunk}")
     if config.warmup_steps < 0:
@@ -542,7 +568,9 @@ def validate(config: Config, hparams: Hparams) -> None:
 
 
 def to_json(config: Config, hparams: Hparams) -> dict:
-    return {"config": dataclasses.asdict(config), "hparams": dataclasses.asdict(hparams)}
+    """config.json's settings: the program's static keys, the run options, the traced keys."""
+    return {"config": program_settings(config), "run": dataclasses.asdict(config.run),
+            "hparams": dataclasses.asdict(hparams)}
 
 
 def from_json(blob: dict) -> tuple[Config, Hparams]:
@@ -551,7 +579,10 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
     and range. A damaged or edited config.json is refused, never filled in with today's defaults."""
     if not isinstance(blob, dict) or not isinstance(blob.get("config"), dict) or not isinstance(blob.get("hparams"), dict):
         raise ConfigError("stored config has no 'config' and 'hparams' sections")
-    config_dict, hparams = dict(blob["config"]), dict(blob["hparams"])
+    if not isinstance(blob.get("run", {}), dict):
+        raise ConfigError("stored config's 'run' section is not a mapping")
+    # before RunOptions (2026-12-17) the run options were stored among the "config" keys
+    config_dict, hparams = {**blob["config"], **blob.get("run", {})}, dict(blob["hparams"])
     unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(hparams) - set(_HPARAM_FIELDS))
     if unknown:
         raise ConfigError(f"stored config has keys this version does not know: {sorted(unknown)}")
@@ -574,7 +605,7 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
             else repr(value) if kind is float else str(value)
 
     typed = parse_overrides([f"{name}={text(name, value)}" for name, value in {**config_dict, **hparams}.items()])
-    config = Config(**{k: v for k, v in typed.items() if k in _CONFIG_FIELDS})
+    config = make_config(typed)
     return config, Hparams(**{k: v for k, v in typed.items() if k in _HPARAM_FIELDS})
 
 
@@ -587,7 +618,8 @@ BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": Fal
 
 def help_text() -> str:
     lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), ""]
-    for title, fields in (("Static settings (recompile when changed)", _CONFIG_FIELDS),
+    for title, fields in (("Static settings (recompile when changed)", _PROGRAM_FIELDS),
+                          ("Run options (how the run is driven; a resume may change them)", _RUN_FIELDS),
                           ("Traced hyperparameters (vmappable)", _HPARAM_FIELDS)):
         lines += [title + ":", *fields_help(fields), ""]
     return "\n".join(lines)

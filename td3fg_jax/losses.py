@@ -1,13 +1,15 @@
 """Losses: TD3 critic, and the actor losses of TD3, TD3fG (decaying BC) and the Q-filter; SAC's
 target, actor and temperature losses (RLPD's base learner); plus BC. Also the names of every
-metric the updates report, and `make_losses`, which binds a config's choices and networks.
+metric the updates report.
 
-Pure functions, batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
+`Losses` holds one update's choices, apply functions and fixed inputs; its methods are pure,
+batch in, (loss, metrics) out. This is where TD3fG differs from TD3: the actor
 loss adds c_bc * gamma(t) * MSE(pi(s), generator(s)) and scales the Q term by delta(t).
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -49,30 +51,6 @@ def target_q(target_critic_fn, critic_target_params, obs, action, key, subset: i
     return jnp.min(target_critic_fn(subset_params(critic_target_params, key, subset), obs, action), axis=0)
 
 
-def td3_target(critic_target_params, actor_target_params, batch, key, hp, actor_fn, critic_fn,
-               ibrl: str = "none", generator_params=None, generator_fn=None, target_subset: int = 2,
-               target_critic_fn=None):
-    """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)).
-
-    IBRL ('hard' or 'soft'): the bootstrap uses whichever of the RL proposal and the frozen
-    generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them).
-    With a larger ensemble, the min runs over `target_subset` members drawn at random
-    (`target_critic_fn` evaluates that many; default: `critic_fn`, for the full ensemble)."""
-    next_action = actor_fn(actor_target_params, batch.next_obs)
-    smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
-                         -hp.target_noise_clip, hp.target_noise_clip)
-    next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
-    next_q = target_q(target_critic_fn or critic_fn, critic_target_params, batch.next_obs, next_action,
-                      jax.random.fold_in(key, TARGET_SUBSET_STREAM), target_subset)
-    if ibrl != "none":
-        imitation_q = jnp.min(critic_fn(critic_target_params, batch.next_obs,
-                                        generator_fn(generator_params, batch.next_obs)), axis=0)
-        use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, IBRL_TARGET_STREAM), ibrl, hp.ibrl_beta)
-        next_q = jnp.where(use_imitation, imitation_q, next_q)
-    # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
-    return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
-
-
 def choose_imitation(rl_q, imitation_q, key, mode: str, beta):
     """IBRL's choice between proposals: True where the imitation proposal is taken.
     hard: the higher Q wins (ties go to RL); soft: P(imitation) = softmax(beta * [Q_rl, Q_il])[1]."""
@@ -82,69 +60,112 @@ def choose_imitation(rl_q, imitation_q, key, mode: str, beta):
     return jax.random.uniform(key, rl_q.shape) < p_imitation
 
 
-def sac_target(critic_target_params, actor_params, temperature, batch, key, hp, gaussian_fn, target_critic_fn,
-               target_subset: int, backup_entropy: bool = True):
-    """y = r + discount (1 - terminated) [min_{subset} Q'(s', a') - temperature log pi(a'|s')], a' ~ pi(s').
-    The next action comes from the current actor (SAC has no actor target)."""
-    sample_key, subset_key = jax.random.split(key)
-    mean, log_std = gaussian_fn(actor_params, batch.next_obs)
-    next_action, next_log_prob = networks.tanh_gaussian_sample(mean, log_std, sample_key)
-    next_q = target_q(target_critic_fn, critic_target_params, batch.next_obs, next_action, subset_key, target_subset)
-    if backup_entropy:
-        next_q = next_q - temperature * next_log_prob
-    return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+@dataclasses.dataclass(frozen=True)
+class Losses:
+    """The losses of one update, as methods of ~5 arguments: what varies between an update's loss
+    calls (parameters being differentiated, the batch, a key) is passed; the rest is held here.
 
+    Held: the static choices (which BC term, IBRL mode, the target's ensemble subset, the critic
+    loss's reduction over members, SAC's entropy backup), the apply functions (`nets`, an
+    agent.Networks already normalised by the state's observation statistics), and what no step of
+    the update changes: the traced hyperparameters, the schedule weights at this env step, the
+    frozen generator's parameters and SAC's temperature. agent.Algorithm.losses builds it."""
 
-def critic_loss(critic_params, target, batch, critic_fn, reduction: str = "sum"):
-    """Each member's MSE to the shared target, summed over the members (the reference TD3) or
-    averaged over them (RLPD's SAC)."""
-    q = critic_fn(critic_params, batch.obs, batch.action)  # (members, B)
-    per_member = jnp.mean((q - jax.lax.stop_gradient(target)[None]) ** 2, axis=1)
-    loss = jnp.sum(per_member) if reduction == "sum" else jnp.mean(per_member)
-    return loss, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
+    nets: Any  # agent.Networks: actor, critic, generator, gaussian (SAC), target_critic (subset ensemble)
+    hp: Any  # config.Hparams as arrays
+    weights: Any = None  # schedules.Weights at the update's env step
+    generator: Any = None  # the frozen generator's parameters (None when unused)
+    temperature: Any = None  # SAC's entropy temperature, constant within an update
+    bc_mode: str = "none"  # none | decay (TD3fG) | qfilter
+    ibrl: str = "none"  # none | hard | soft
+    target_subset: int = 2  # target critics the min runs over (TD3: both twins)
+    critic_reduction: str = "sum"  # over members: sum (the reference TD3) or mean (RLPD's SAC)
+    backup_entropy: bool = True  # SAC: subtract temperature log pi from the bootstrap
 
+    def target_critic_fn(self):
+        return self.nets.target_critic or self.nets.critic
 
-def actor_loss(actor_params, critic_params, generator_params, batch, weights, hp, bc_mode, actor_fn, critic_fn,
-               generator_fn):
-    """TD3: -mean Q1(s, pi(s)). TD3fG ('decay'): c_bc gamma(t) MSE(pi, pi_BC) - delta(t) mean Q1.
-    Q-filter: per-sample BC where Q1(s, pi_BC(s)) > Q1(s, pi(s)), plus -mean Q1, no decaying weights."""
-    action = actor_fn(actor_params, batch.obs)
-    q1 = critic_fn(critic_params, batch.obs, action)[0]
-    metrics = {"q_pi": jnp.mean(q1)}
-    if bc_mode == "none":
-        loss = -jnp.mean(q1)
-    else:
-        reference = jax.lax.stop_gradient(generator_fn(generator_params, batch.obs))  # the generator is frozen
-        per_sample_mse = jnp.mean((action - reference) ** 2, axis=-1)
-        metrics["bc_mse"] = jnp.mean(per_sample_mse)
-        if bc_mode == "decay":
-            loss = hp.c_bc * weights.gamma * jnp.mean(per_sample_mse) - weights.delta * jnp.mean(q1)
-        elif bc_mode == "qfilter":
-            q_reference = critic_fn(critic_params, batch.obs, reference)[0]
-            keep = jax.lax.stop_gradient((q_reference > q1).astype(jnp.float32))
-            loss = hp.qfilter_bc_weight * jnp.mean(keep * per_sample_mse) - jnp.mean(q1)
-            metrics["qfilter_keep"] = jnp.mean(keep)
+    def td3_target(self, critic_target, actor_target, batch, key):
+        """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)).
+
+        IBRL ('hard' or 'soft'): the bootstrap uses whichever of the RL proposal and the frozen
+        generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them).
+        With a larger ensemble, the min runs over `target_subset` members drawn at random."""
+        hp = self.hp
+        next_action = self.nets.actor(actor_target, batch.next_obs)
+        smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
+                             -hp.target_noise_clip, hp.target_noise_clip)
+        next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
+        next_q = target_q(self.target_critic_fn(), critic_target, batch.next_obs, next_action,
+                          jax.random.fold_in(key, TARGET_SUBSET_STREAM), self.target_subset)
+        if self.ibrl != "none":
+            imitation_q = jnp.min(self.nets.critic(critic_target, batch.next_obs,
+                                                   self.nets.generator(self.generator, batch.next_obs)), axis=0)
+            use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, IBRL_TARGET_STREAM),
+                                             self.ibrl, hp.ibrl_beta)
+            next_q = jnp.where(use_imitation, imitation_q, next_q)
+        # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
+        return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+
+    def sac_target(self, critic_target, actor, batch, key):
+        """y = r + discount (1 - terminated) [min_{subset} Q'(s', a') - temperature log pi(a'|s')], a' ~ pi(s').
+        The next action comes from the current actor (SAC has no actor target)."""
+        sample_key, subset_key = jax.random.split(key)
+        mean, log_std = self.nets.gaussian(actor, batch.next_obs)
+        next_action, next_log_prob = networks.tanh_gaussian_sample(mean, log_std, sample_key)
+        next_q = target_q(self.target_critic_fn(), critic_target, batch.next_obs, next_action, subset_key,
+                          self.target_subset)
+        if self.backup_entropy:
+            next_q = next_q - self.temperature * next_log_prob
+        return batch.reward + self.hp.discount * (1.0 - batch.terminated) * next_q
+
+    def critic(self, critic_params, target, batch):
+        """Each member's MSE to the shared target, summed over the members (the reference TD3) or
+        averaged over them (RLPD's SAC)."""
+        q = self.nets.critic(critic_params, batch.obs, batch.action)  # (members, B)
+        per_member = jnp.mean((q - jax.lax.stop_gradient(target)[None]) ** 2, axis=1)
+        loss = jnp.sum(per_member) if self.critic_reduction == "sum" else jnp.mean(per_member)
+        return loss, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
+
+    def actor(self, actor_params, critic_params, batch):
+        """TD3: -mean Q1(s, pi(s)). TD3fG ('decay'): c_bc gamma(t) MSE(pi, pi_BC) - delta(t) mean Q1.
+        Q-filter: per-sample BC where Q1(s, pi_BC(s)) > Q1(s, pi(s)), plus -mean Q1, no decaying weights."""
+        hp, weights = self.hp, self.weights
+        action = self.nets.actor(actor_params, batch.obs)
+        q1 = self.nets.critic(critic_params, batch.obs, action)[0]
+        metrics = {"q_pi": jnp.mean(q1)}
+        if self.bc_mode == "none":
+            loss = -jnp.mean(q1)
         else:
-            raise ValueError(f"unknown bc_loss mode {bc_mode!r}")
-    return loss, actor_metrics(**metrics, actor_loss=loss)
+            reference = jax.lax.stop_gradient(self.nets.generator(self.generator, batch.obs))  # the generator is frozen
+            per_sample_mse = jnp.mean((action - reference) ** 2, axis=-1)
+            metrics["bc_mse"] = jnp.mean(per_sample_mse)
+            if self.bc_mode == "decay":
+                loss = hp.c_bc * weights.gamma * jnp.mean(per_sample_mse) - weights.delta * jnp.mean(q1)
+            elif self.bc_mode == "qfilter":
+                q_reference = self.nets.critic(critic_params, batch.obs, reference)[0]
+                keep = jax.lax.stop_gradient((q_reference > q1).astype(jnp.float32))
+                loss = hp.qfilter_bc_weight * jnp.mean(keep * per_sample_mse) - jnp.mean(q1)
+                metrics["qfilter_keep"] = jnp.mean(keep)
+            else:
+                raise ValueError(f"unknown bc_loss mode {self.bc_mode!r}")
+        return loss, actor_metrics(**metrics, actor_loss=loss)
 
-
-def sac_actor_loss(actor_params, critic_params, generator_params, temperature, batch, key, weights, hp,
-                   bc_mode, gaussian_fn, critic_fn, generator_fn):
-    """SAC as RLPD: mean(temperature log pi(a|s) - mean over the ensemble of Q(s, a)), a ~ pi(s).
-    With bc_mode='decay' (TD3fG on SAC), the Q term is scaled by delta(t) and
-    c_bc gamma(t) MSE(tanh(mean), pi_BC(s)) is added."""
-    mean, log_std = gaussian_fn(actor_params, batch.obs)
-    action, log_prob = networks.tanh_gaussian_sample(mean, log_std, key)
-    q = jnp.mean(critic_fn(critic_params, batch.obs, action), axis=0)
-    entropy = -jnp.mean(log_prob)
-    q_weight, bc_term, bc_mse = 1.0, 0.0, jnp.zeros(())
-    if bc_mode == "decay":
-        reference = jax.lax.stop_gradient(generator_fn(generator_params, batch.obs))
-        bc_mse = jnp.mean((jnp.tanh(mean) - reference) ** 2)
-        q_weight, bc_term = weights.delta, hp.c_bc * weights.gamma * bc_mse
-    loss = jnp.mean(jax.lax.stop_gradient(temperature) * log_prob - q_weight * q) + bc_term
-    return loss, actor_metrics(actor_loss=loss, q_pi=jnp.mean(q), bc_mse=bc_mse, entropy=entropy)
+    def sac_actor(self, actor_params, critic_params, batch, key):
+        """SAC as RLPD: mean(temperature log pi(a|s) - mean over the ensemble of Q(s, a)), a ~ pi(s).
+        With bc_mode='decay' (TD3fG on SAC), the Q term is scaled by delta(t) and
+        c_bc gamma(t) MSE(tanh(mean), pi_BC(s)) is added."""
+        mean, log_std = self.nets.gaussian(actor_params, batch.obs)
+        action, log_prob = networks.tanh_gaussian_sample(mean, log_std, key)
+        q = jnp.mean(self.nets.critic(critic_params, batch.obs, action), axis=0)
+        entropy = -jnp.mean(log_prob)
+        q_weight, bc_term, bc_mse = 1.0, 0.0, jnp.zeros(())
+        if self.bc_mode == "decay":
+            reference = jax.lax.stop_gradient(self.nets.generator(self.generator, batch.obs))
+            bc_mse = jnp.mean((jnp.tanh(mean) - reference) ** 2)
+            q_weight, bc_term = self.weights.delta, self.hp.c_bc * self.weights.gamma * bc_mse
+        loss = jnp.mean(jax.lax.stop_gradient(self.temperature) * log_prob - q_weight * q) + bc_term
+        return loss, actor_metrics(actor_loss=loss, q_pi=jnp.mean(q), bc_mse=bc_mse, entropy=entropy)
 
 
 def temperature_loss(log_temperature, entropy, target_entropy):
@@ -159,41 +180,3 @@ def bc_loss(params, obs, demo_action, actor_fn, mask=None):
     if mask is None:
         return jnp.mean(per_sample)
     return jnp.sum(per_sample * mask) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class Losses:
-    """The losses above with a config's static choices and its apply functions bound, so that an
-    update passes only arrays (built by `make_losses`)."""
-
-    config: object  # config.Config
-    nets: object  # agent.Networks
-
-    def td3_target(self, critic_target, actor_target, generator, batch, key, hp):
-        config, nets = self.config, self.nets
-        return td3_target(critic_target, actor_target, batch, key, hp, nets.actor, nets.critic, config.ibrl, generator,
-                          nets.generator, config.critic_target_subset, nets.target_critic)
-
-    def sac_target(self, critic_target, actor, temperature, batch, key, hp):
-        config, nets = self.config, self.nets
-        return sac_target(critic_target, actor, temperature, batch, key, hp, nets.gaussian, nets.target_critic,
-                          config.critic_target_subset, config.backup_entropy)
-
-    def critic(self, critic_params, target, batch):
-        """Summed over the twins for TD3 (the reference code), averaged over the ensemble for SAC (RLPD)."""
-        return critic_loss(critic_params, target, batch, self.nets.critic,
-                           "mean" if self.config.learner == "sac" else "sum")
-
-    def actor(self, actor_params, critic_params, generator, batch, weights, hp):
-        nets = self.nets
-        return actor_loss(actor_params, critic_params, generator, batch, weights, hp, self.config.bc_loss, nets.actor,
-                          nets.critic, nets.generator)
-
-    def sac_actor(self, actor_params, critic_params, generator, temperature, batch, key, weights, hp):
-        nets = self.nets
-        return sac_actor_loss(actor_params, critic_params, generator, temperature, batch, key, weights, hp,
-                              self.config.bc_loss, nets.gaussian, nets.critic, nets.generator)
-
-
-def make_losses(config, nets) -> Losses:
-    return Losses(config, nets)

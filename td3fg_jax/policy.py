@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, checkpoint, config as C, envs, networks, rundir
+from td3fg_jax import agent, checkpoint, config as C, envs, layout, networks, rundir
 from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
@@ -24,7 +24,7 @@ class PolicyError(C.ConfigError):
 
 def run_config(run_dir: str) -> C.Config:
     """The stored config of a run folder (or of a sweep's combination folder)."""
-    if not os.path.isfile(os.path.join(run_dir, "config.json")):
+    if not os.path.isfile(layout.config_path(run_dir)):
         raise PolicyError(f"{run_dir} is not a run folder: it has no config.json")
     return C.from_json(rundir.read_stored(run_dir))[0]
 
@@ -35,7 +35,7 @@ def load_actor(run_dir: str, seed_index: int = 0):
     config = run_config(run_dir)
     home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
     seed_index += first_row
-    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
+    ckpt_dir = layout.checkpoints_dir(home)
     step = checkpoint.latest_step(ckpt_dir)
     if step is None:
         raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
@@ -64,7 +64,7 @@ def policy_of_run(run_dir: str, seed: int, which: str):
         home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
         rows = config.seeds
         if home != run_dir:  # a sweep's group holds the generators of all its combinations' rows
-            with open(os.path.join(home, "generator.json")) as f:
+            with open(layout.generator_returns_path(home)) as f:
                 rows = len(json.load(f)["bc_mse_per_seed"])
         like = generator_like(config, env, Rows(tuple(range(rows)), (C.Hparams(),) * rows))
         params = checkpoint.load_generator(home, like)

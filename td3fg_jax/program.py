@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import agent, buffer, envs, losses, noise, schedules
+from td3fg_jax.mapping import map_in_groups, run_if, vmap_rows
 from td3fg_jax.config import Config, ConfigError, Hparams
 from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
@@ -40,16 +41,17 @@ RESET_POOL_STREAM = 1
 INITIAL_EVAL_INDEX = 0x7FFFFFFF
 
 
-def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
+def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
     """jit(vmap(scan)) over `iters_per_chunk` env steps; `chunk_index` is shared by all seeds.
 
     With seed_group = k > 0 the rows run k at a time, one group after another. A wide vmap's
     updates cost more per seed on a CPU (its working set outgrows the caches), but it shares the
     physics and the per-step overheads, and end to end it wins (benchmarks/RESULTS.md)."""
+    config = algorithm.config
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_iter
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
-    env_step = agent.vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool),
+    env_step = vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool),
                                in_axes=(0, 0, None))
 
     def one_seed(state: agent.TrainState, chunk_index):
@@ -66,7 +68,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
             action = jax.lax.cond(
                 warm,
                 lambda: jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0),
-                lambda: agent.explore_action(config, nets, state, state.env.obs, ou, weights, action_key))
+                lambda: algorithm.explore_action(state, state.env.obs, ou, weights, action_key))
             # 2. Step every env (auto-reset inside; next_obs is the pre-reset observation)
             env_state, result = env_step(state.env, action, state.reset_pool)
             # 3. Store
@@ -87,8 +89,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
 
                 def one_update(state, j):
                     update_index = (global_iter - warmup_iters) * updates_per_iter + j
-                    return agent.update(config, nets, state, jax.random.fold_in(update_key, j), update_index,
-                                        update_weights)
+                    return algorithm.update(state, jax.random.fold_in(update_key, j), update_index, update_weights)
 
                 state, metrics = jax.lax.scan(one_update, state, jnp.arange(updates_per_iter))
                 actor_steps = metrics.pop("actor_updated")
@@ -96,7 +97,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
                            else (jnp.sum(v), jnp.asarray(updates_per_iter, jnp.float32)) for k, v in metrics.items()}
                 return state, summary
 
-            state, update_summary = agent.run_if(jnp.logical_not(warm), run_updates, state)
+            state, update_summary = run_if(jnp.logical_not(warm), run_updates, state)
             finite = jnp.all(jnp.isfinite(result.reward)) & jnp.all(jnp.isfinite(result.next_obs))
             step_record = {"updates": update_summary,
                            "episode_return_sum": jnp.sum(jnp.where(episode_over, episode_return, 0.0)),
@@ -122,8 +123,7 @@ def make_chunk(config: Config, env, nets: agent.Networks, seed_group: int = 0):
                                                               )).astype(jnp.float32)
         return state, metrics
 
-    return jax.jit(lambda states, chunk_index: agent.map_in_groups(lambda s: one_seed(s, chunk_index), states,
-                                                                   seed_group), donate_argnums=(0,),
+    return jax.jit(lambda states, chunk_index: map_in_groups(lambda s: one_seed(s, chunk_index), states, seed_group), donate_argnums=(0,),
                    compiler_options=chunk_compiler_options())
 
 
@@ -136,19 +136,21 @@ def chunk_compiler_options() -> dict:
     return {"xla_cpu_copy_insertion_use_region_analysis": True} if jax.default_backend() == "cpu" else {}
 
 
-def make_evaluate(config: Config, env, nets: agent.Networks):
+def make_evaluate(algorithm: agent.Algorithm, env):
     """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]. Takes
     (actor, critic, generator, obs_stats, keys, of_generator).
 
     `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
     the actor, on the same episodes: one compiled program serves both."""
 
+    config, nets = algorithm.config, algorithm.nets
+
     def one_seed(actor_params, critic_params, generator_params, obs_stats, key, of_generator):
         TRACE_COUNTS["evaluate"] += 1
         normalized = nets.normalized(obs_stats)  # the training statistics, frozen: evaluation adds none
 
         def policy(obs):
-            action = agent.greedy_action(config, normalized, actor_params, critic_params, generator_params, obs)
+            action = algorithm.greedy_action(normalized, actor_params, critic_params, generator_params, obs)
             if generator_params is None:
                 return action
             return jnp.where(of_generator, nets.generator(generator_params, obs), action)
@@ -167,14 +169,16 @@ def make_evaluate(config: Config, env, nets: agent.Networks):
                                                length=config.episode_length)
             return total
 
-        return agent.vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
+        return vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
 
-    return jax.jit(agent.vmap_rows(one_seed, in_axes=(0, 0, 0, 0, 0, None)))
+    return jax.jit(vmap_rows(one_seed, in_axes=(0, 0, 0, 0, 0, None)))
 
 
 def initial_states(config: Config, rows: Rows, env, keys, generator_params=None, regions=None,
                    region_counts=None, abstract: bool = False):
     """The vmapped initial TrainState; `abstract=True` returns only its shapes (nothing is compiled)."""
+    algorithm = agent.Algorithm.from_config(config, env.observation_size, env.action_size)
+
     def one_seed(key, hparams, generator, region, region_count):
         init_key, env_key = jax.random.split(key)
         reset_keys = jax.random.split(env_key, config.num_envs)
@@ -184,8 +188,7 @@ def initial_states(config: Config, rows: Rows, env, keys, generator_params=None,
         # one vmapped reset for the envs and the pool: two would compile the env's reset twice
         states = jax.vmap(lambda k: envs.reset(env, k))(reset_keys)
         env_state = jax.tree.map(lambda x: x[:config.num_envs], states)
-        state = agent.init_state(config, hparams, init_key, env_state, env.observation_size, env.action_size,
-                                 generator, region, region_count)
+        state = algorithm.init_state(hparams, init_key, env_state, generator, (region, region_count))
         if config.reset_pool:
             pool = jax.tree.map(lambda x: x[config.num_envs:], states)
             state = state.replace(reset_pool=envs.ResetPool(physics=pool.physics, obs=pool.obs))

@@ -2,7 +2,7 @@
 
 JAX's persistent cache skips XLA compilation, but every new process still traces the program,
 and tracing the MJX physics is most of a warm start (about 10 s for ant; benchmarks/HISTORY.md,
-attempt 10). `ExportedProgram` wraps a jitted function: the first call in a process looks for a
+row 10). `ExportedProgram` wraps a jitted function: the first call in a process looks for a
 serialized `jax.export.Exported` of it under a key, exports and stores one if there is none, and
 from then on calls the stored program, so a run and its resumption execute the same program.
 
@@ -26,7 +26,6 @@ others is not used at all: a stored program runs as code in this process.
 from __future__ import annotations
 
 import ast
-import dataclasses
 import functools
 import hashlib
 import json
@@ -227,7 +226,7 @@ def stored_programs(config, chunk, evaluate, chunk_options: dict, log=print):
     folder = cache_dir()
     if folder is None or not usable():
         return None
-    identity = {k: v for k, v in dataclasses.asdict(config).items() if k not in C.RUN_OPTIONS}
+    identity = C.program_settings(config)
     return (ExportedProgram("chunk", chunk, folder, identity, donate_argnums=(0,), log=log,
                             compiler_options=chunk_options),
             ExportedProgram("evaluate", evaluate, folder, identity, log=log))

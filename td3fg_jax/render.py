@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import cli, config as C, demos as demo_io, envs
+from td3fg_jax import cli, config as C, demos as demo_io, envs, layout
 from td3fg_jax.policy import PolicyError, policy_of_run
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
@@ -252,6 +252,20 @@ def render(settings: RenderConfig) -> str:
     else:
         write_frames(frames_of(env, states, settings.width, settings.height), settings.out, fps, settings.frames)
     return settings.out
+
+
+def render_final(trainer, history) -> str | None:
+    """RUN/final.html, Brax's viewer of a deterministic episode of the first seed's final actor,
+    when the run asked for it (render_final=true), finished, and its env has a body to draw; the
+    path written, or None. `run` and `td3fg_jax.train` call it after training."""
+    config = trainer.config
+    finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.run.total_steps
+    if not (config.run.render_final and finished and hasattr(trainer.env, "physics_env")):
+        return None
+    out = render(RenderConfig(run_dir=config.run.run_dir, out=os.path.join(config.run.run_dir, layout.FINAL_HTML)))
+    if not config.run.quiet:
+        print(f"[run] final policy rendered: {out}")
+    return out
 
 
 def choose_gl_backend() -> None:

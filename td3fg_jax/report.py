@@ -11,23 +11,17 @@ final-return IQMs follows, as in the paper's tables.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
-import warnings
 
 import numpy as np
 
+from td3fg_jax import layout
 from td3fg_jax.files import atomic_write
 
 
 def find_runs(root: str) -> list[str]:
-    found = []
-    for folder, subdirs, files in os.walk(root):
-        subdirs[:] = sorted(d for d in subdirs if not d.startswith("_") and d not in ("checkpoints", "generator"))
-        if "config.json" in files and os.path.isdir(os.path.join(folder, "metrics")):
-            found.append(folder)
-    return sorted(found)
+    return layout.find_run_folders(root)
 
 
 class RunUnreadable(ValueError):
@@ -37,27 +31,18 @@ class RunUnreadable(ValueError):
 def load_run(folder: str) -> dict:
     """A run's config, per-seed evaluation curves, generator returns and whether it has finished.
     Raises RunUnreadable naming the file that is damaged."""
-    path = os.path.join(folder, "config.json")
+    path = layout.config_path(folder)
     try:
-        with open(path) as f:
-            stored = json.load(f)
-        config, hparams = stored["config"], stored["hparams"]
+        settings = layout.read_settings(folder)
+        config, hparams = settings["config"], settings["hparams"]
         env, method, total_steps = config["env"], config["method"], float(config["total_steps"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise RunUnreadable(f"{path}: not a readable run config ({type(err).__name__}: {err})") from None
     curves, generator = {}, {}
-    for name in sorted(os.listdir(os.path.join(folder, "metrics"))):
-        if not (name.startswith("seed_") and name.endswith(".csv")):
-            continue
-        csv = os.path.join(folder, "metrics", name)
+    for seed, csv in layout.metric_csvs(folder).items():
         try:
-            seed = int(name[5:-4])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # genfromtxt warns on an empty file; we say it below
-                table = np.genfromtxt(csv, delimiter=",", names=True, ndmin=1)
-            if table.dtype.names is None or "env_steps" not in table.dtype.names or "eval_return" not in table.dtype.names:
-                raise ValueError("no env_steps/eval_return header")
-        except (ValueError, IndexError) as err:  # IndexError: numpy's answer to an empty file
+            table = layout.read_metrics(csv, required=("env_steps", "eval_return"))
+        except ValueError as err:
             raise RunUnreadable(f"{csv}: not a metrics table ({err})") from None
         if len(table):
             curves[seed] = (np.asarray(table["env_steps"], float), np.asarray(table["eval_return"], float))

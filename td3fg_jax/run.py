@@ -6,7 +6,14 @@ import sys
 if __name__ == "__main__" and not {"help", "--help", "-h", "quiet=true"} & set(sys.argv[1:]):
     print("[run] loading JAX, Brax and MuJoCo ...", flush=True)  # the imports below take seconds: say so first
 
-from td3fg_jax import cli, config as C, rundir, trainer as train  # noqa: E402
+from td3fg_jax import cli, config as C, render, rundir, trainer as train  # noqa: E402
+
+
+def train_and_render(config: C.Config, hparams: C.Hparams):
+    """Train (trainer.train), then write RUN/final.html if render_final=true; (trainer, history)."""
+    trainer, history = train.train(config, hparams)
+    render.render_final(trainer, history)
+    return trainer, history
 
 
 def main(argv: list[str]) -> int:
@@ -19,7 +26,7 @@ def main(argv: list[str]) -> int:
     except C.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if overrides.get("method", "auto") == "auto" and not overrides.get("resume") and not config.quiet:
+    if overrides.get("method", "auto") == "auto" and not overrides.get("resume") and not config.run.quiet:
         reason = ("demos available" if config.method == "td3fg" else
                   f"no demonstrations ship for env={config.env}; pass demos=FILE for TD3fG")
         print(f"[run] method=auto -> {config.method} ({reason})")
@@ -27,7 +34,7 @@ def main(argv: list[str]) -> int:
     if complete:  # say so before anything is built or compiled
         print(complete)
         return 0
-    return cli.run_job(lambda: train.train(config, hparams))[0]
+    return cli.run_job(lambda: train_and_render(config, hparams), (*cli.FAILURES, render.RenderError, OSError))[0]
 
 
 if __name__ == "__main__":

@@ -20,14 +20,14 @@ import os
 import shlex
 import sys
 import time
-import warnings
 
 import jax
 import numpy as np
 
-from td3fg_jax import checkpoint, config as C, losses
+from td3fg_jax import checkpoint, config as C, layout, losses
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
 from td3fg_jax.files import atomic_write, open_no_follow
+from td3fg_jax.layout import FolderState
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 # One CSV column per metric (the temperature's own loss is not logged); older runs' files have
 # exactly these, in this order, which a resume checks.
@@ -45,8 +45,6 @@ def default_run_dir(config: Config) -> str:
     return os.path.join("runs", f"{env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-LOCK_NAME = ".lock"
-CHECKPOINTS = "checkpoints"
 
 
 class FolderLock:
@@ -54,7 +52,7 @@ class FolderLock:
     the holder is written into the file so that a second process can name it."""
 
     def __init__(self, folder: str):
-        self.folder, self.path, self.file = folder, os.path.join(folder, LOCK_NAME), None
+        self.folder, self.path, self.file = folder, os.path.join(folder, layout.LOCK), None
 
     def __enter__(self) -> "FolderLock":
         os.makedirs(self.folder, exist_ok=True)
@@ -92,46 +90,46 @@ class FolderLock:
 
 def has_checkpoint(run_dir: str) -> bool:
     """Any finished orbax step folder (a digit-named folder) under run_dir/checkpoints."""
-    folder = os.path.join(run_dir, CHECKPOINTS)
+    folder = layout.checkpoints_dir(run_dir)
     return os.path.isdir(folder) and any(name.isdigit() for name in os.listdir(folder))
 
 
-def folder_state(run_dir: str) -> str:
-    """'new', 'resumable' or 'no_checkpoint'; RunFolderError for a folder that is not a run."""
+def folder_state(run_dir: str) -> FolderState:
+    """What the folder holds; RunFolderError for a folder that is not a run."""
     if not os.path.exists(run_dir):
-        return "new"
+        return FolderState.NEW
     if not os.path.isdir(run_dir):
         raise RunFolderError(f"run_dir={run_dir} is a file, not a folder; choose another run_dir")
-    entries = [name for name in os.listdir(run_dir) if name != LOCK_NAME]
+    entries = [name for name in os.listdir(run_dir) if name != layout.LOCK]
     if not entries:
-        return "new"
+        return FolderState.NEW
     links = [name for name in entries if os.path.islink(os.path.join(run_dir, name))]
-    metrics = os.path.join(run_dir, "metrics")
+    metrics = layout.metrics_dir(run_dir)
     if os.path.isdir(metrics) and not os.path.islink(metrics):
-        links += [os.path.join("metrics", n) for n in os.listdir(metrics) if os.path.islink(os.path.join(metrics, n))]
+        links += [os.path.join(layout.METRICS, n) for n in os.listdir(metrics) if os.path.islink(os.path.join(metrics, n))]
     if links:
         raise RunFolderError(f"{run_dir} holds symbolic links where a run keeps plain files ({', '.join(sorted(links)[:4])})"
                              ": a write there would land elsewhere. Remove them; nothing was changed.")
-    if not os.path.exists(os.path.join(run_dir, "config.json")):
+    if not os.path.exists(layout.config_path(run_dir)):
         raise RunFolderError(f"{run_dir} is not empty ({', '.join(sorted(entries)[:4])}) but holds no config.json, so "
                              "it is not a run this version can resume; nothing was changed. Choose another run_dir, "
                              "or empty it.")
-    return "resumable" if has_checkpoint(run_dir) else "no_checkpoint"
+    return FolderState.RESUMABLE if has_checkpoint(run_dir) else FolderState.NO_CHECKPOINT
 
 
 def checkpoint_home(run_dir: str, seeds: int) -> tuple[str, int]:
     """(folder holding the checkpoints and generator, index of this folder's first row there). A plain
     run keeps its own; a sweep's combination folder uses its group's, under SWEEP/_groups."""
-    if os.path.isdir(os.path.join(run_dir, CHECKPOINTS)):
+    if os.path.isdir(layout.checkpoints_dir(run_dir)):
         return run_dir, 0
     sweep_dir, name = os.path.split(os.path.abspath(run_dir))
-    plan = os.path.join(sweep_dir, "sweep.json")
+    plan = layout.sweep_plan_path(sweep_dir)
     if os.path.exists(plan):
         with open(plan) as f:
             groups = json.load(f)["groups"]
         for index, labels in enumerate(groups):
             if name in labels:
-                return os.path.join(sweep_dir, "_groups", f"group_{index:02d}"), labels.index(name) * seeds
+                return layout.group_home(sweep_dir, index), labels.index(name) * seeds
     return run_dir, 0
 
 
@@ -142,7 +140,7 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
     run_dir = overrides.get("run_dir", "")
     if not run_dir:
         raise ConfigError("resume=true needs run_dir=<the run folder to continue>")
-    path = os.path.join(run_dir, "config.json")
+    path = layout.config_path(run_dir)
     try:
         with open(path) as f:
             stored = from_json(json.load(f))
@@ -158,14 +156,14 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
 def complete_message(config: Config) -> str | None:
     """For a resume of a run whose checkpoints already reach total_steps: that it is complete, and
     how to extend it; else None."""
-    if not config.resume or not config.run_dir:
+    if not config.run.resume or not config.run.run_dir:
         return None
-    step = checkpoint.latest_step(os.path.join(config.run_dir, CHECKPOINTS))
-    if step is None or step < config.total_steps:
+    step = checkpoint.latest_step(layout.checkpoints_dir(config.run.run_dir))
+    if step is None or step < config.run.total_steps:
         return None
-    return (f"[run] {config.run_dir} is complete: {step:,} of total_steps={config.total_steps:,} env steps done, nothing "
+    return (f"[run] {config.run.run_dir} is complete: {step:,} of total_steps={config.run.total_steps:,} env steps done, nothing "
             f"to train. To train further, resume with a larger total_steps, e.g. python -m td3fg_jax.run "
-            f"{shlex.quote(f'run_dir={config.run_dir}')} resume=true total_steps={2 * config.total_steps}")
+            f"{shlex.quote(f'run_dir={config.run.run_dir}')} resume=true total_steps={2 * config.run.total_steps}")
 
 
 def nothing_to_resume(run_dir: str) -> ConfigError:
@@ -173,7 +171,7 @@ def nothing_to_resume(run_dir: str) -> ConfigError:
 
 
 def read_stored(run_dir: str) -> dict:
-    path = os.path.join(run_dir, "config.json")
+    path = layout.config_path(run_dir)
     try:
         with open(path) as f:
             return json.load(f)
@@ -185,7 +183,7 @@ def write_config(path: str, config: Config, hparams: Hparams, commands: list | N
     """config.json, atomically: the resolved config and hparams, every command that started or
     resumed the run (`commands`, oldest first, this process's last), and the jax version."""
     commands = [*(commands or []), {"argv": " ".join(sys.argv), "time": time.strftime("%Y-%m-%d %H:%M:%S")}]
-    blob = {**to_json(dataclasses.replace(config, resume=False), hparams), "command": commands[0]["argv"],
+    blob = {**to_json(config.with_run(resume=False), hparams), "command": commands[0]["argv"],
             "commands": commands, "jax": jax.__version__}
     with atomic_write(path) as f:
         json.dump(blob, f, indent=2)
@@ -209,12 +207,12 @@ class OutputFolder:
     seeds: tuple
 
     def csv(self, seed: int) -> str:
-        return os.path.join(self.path, "metrics", f"seed_{seed}.csv")
+        return layout.metrics_csv(self.path, seed)
 
 
 def write_metrics(folder: OutputFolder, history: list[dict]) -> None:
     """Per-seed CSVs, rewritten whole from the in-memory history (so a resume never duplicates rows)."""
-    os.makedirs(os.path.join(folder.path, "metrics"), exist_ok=True)
+    os.makedirs(layout.metrics_dir(folder.path), exist_ok=True)
     for row_index, seed in zip(folder.rows, folder.seeds):
         path = folder.csv(seed)
         with atomic_write(path) as f:
@@ -268,12 +266,8 @@ def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int, 
                 raise RunFolderError(f"{path} is missing, so the history up to step {up_to_step:,} would be lost. "
                                      + advice)
             try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    table = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
-                if table.dtype.names is None or "env_steps" not in table.dtype.names:
-                    raise ValueError("no header")
-            except (ValueError, IndexError) as err:  # IndexError: numpy's answer to an empty file
+                table = layout.read_metrics(path)
+            except ValueError as err:
                 raise RunFolderError(f"{path} is damaged ({err}). " + advice) from None
             table = table[table["env_steps"] <= up_to_step]
             missing = sorted(expected - {int(x) for x in table["env_steps"]})
@@ -320,7 +314,7 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     ax.set_title(f"{folder.config.env} / {folder.config.method}")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    with atomic_write(os.path.join(folder.path, "curve.png"), "wb") as f:
+    with atomic_write(os.path.join(folder.path, layout.CURVE), "wb") as f:
         fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
 
@@ -328,7 +322,7 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
 
 def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
-    path = os.path.join(folder.path, "generator.json")
+    path = layout.generator_returns_path(folder.path)
     info = {}
     if os.path.exists(path):
         with open(path) as f:
@@ -365,15 +359,15 @@ def progress_line(config: Config, step: int, rows: int, chunk_times: list, retur
         means = sorted((float(returns[list(f.rows)].mean()), os.path.basename(f.path.rstrip(os.sep))) for f in folders)
         steady = chunk_times[1:] or chunk_times
         rate = config.eval_every * rows / float(np.median(steady))
-        return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs, {len(folders)} "
+        return (f"step {step:,}/{config.run.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs, {len(folders)} "
                 f"combinations) | eval best {means[-1][1]} {means[-1][0]:.1f}, worst {means[0][1]} {means[0][0]:.1f}")
     steady = chunk_times[1:] or chunk_times
     seconds_per_chunk = float(np.median(steady))
     rate = config.eval_every * rows / seconds_per_chunk
-    chunks_left = (config.total_steps - step) // config.eval_every
+    chunks_left = (config.run.total_steps - step) // config.eval_every
     eta = format_duration(seconds_per_chunk * chunks_left) if len(chunk_times) > 1 or not chunks_left else \
         "after the next chunk (this one compiled)"
-    return (f"step {step:,}/{config.total_steps:,} | {rate:,.0f} env-steps/s ({rows} run{'s' if rows != 1 else ''}) "
+    return (f"step {step:,}/{config.run.total_steps:,} | {rate:,.0f} env-steps/s ({rows} run{'s' if rows != 1 else ''}) "
             f"| ETA {eta} | eval {returns.mean():.1f}"
             + (f" (± {returns.mean(axis=1).std():.1f} over seeds)" if rows > 1 else "") + " | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | "
@@ -444,11 +438,11 @@ class TensorBoardLog:
         except ImportError:
             raise ConfigError("tensorboard=true needs tensorboardX: pip install -e '.[tensorboard]'") from None
         self.folder = folder
-        self.writers = {row: SummaryWriter(os.path.join(folder.path, "tensorboard", f"seed_{seed}"),
+        self.writers = {row: SummaryWriter(os.path.join(folder.path, layout.TENSORBOARD, f"seed_{seed}"),
                                            purge_step=purge_step, flush_secs=30)
                         for row, seed in zip(folder.rows, folder.seeds)}
         self.train_seconds = dict.fromkeys(self.writers, 0.0)  # since this process started (wall_s is per chunk)
-        settings = json.dumps(dataclasses.asdict(folder.config), indent=1, default=str)
+        settings = json.dumps(C.flat_settings(folder.config), indent=1, default=str)
         for writer in self.writers.values():  # the config as text, as CleanRL and SB3 show it
             writer.add_text("config", "```\n" + settings + "\n```", global_step=purge_step or 0)
 
@@ -487,11 +481,11 @@ class WandbLog:
         self.runs = {}
         for row, seed in zip(folder.rows, folder.seeds):
             ident = hashlib.sha256(f"{os.path.abspath(folder.path)}:{seed}".encode()).hexdigest()[:16]
-            run = wandb.init(project=config.wandb_project, group=name, name=f"{name}_seed{seed}", id=ident,
-                             resume="allow" if config.wandb_mode == "online" else None, dir=directory,
-                             mode=config.wandb_mode, reinit="create_new",
-                             settings=wandb.Settings(silent=config.quiet, quiet=True),
-                             config={**dataclasses.asdict(config), **dataclasses.asdict(hparams_of_rows[row]),
+            run = wandb.init(project=config.run.wandb_project, group=name, name=f"{name}_seed{seed}", id=ident,
+                             resume="allow" if config.run.wandb_mode == "online" else None, dir=directory,
+                             mode=config.run.wandb_mode, reinit="create_new",
+                             settings=wandb.Settings(silent=config.run.quiet, quiet=True),
+                             config={**C.flat_settings(config), **dataclasses.asdict(hparams_of_rows[row]),
                                      "seed": seed})
             run.define_metric("env_steps")
             run.define_metric("*", step_metric="env_steps")
@@ -508,51 +502,51 @@ class WandbLog:
             run.finish()
 
 
-def check_run_dir(config: Config, hparams: Hparams) -> str:
-    """The folder's state ('new', 'resumable', 'no_checkpoint'), or RunFolderError when this
+def check_run_dir(config: Config, hparams: Hparams) -> FolderState:
+    """The folder's state, or RunFolderError when this
     command may not use it. Writes nothing."""
-    run_dir = config.run_dir
+    run_dir = config.run.run_dir
     state = folder_state(run_dir)
     home, _ = checkpoint_home(run_dir, config.seeds)
-    if state != "new" and home != run_dir:  # its checkpoints live with its sweep group: only the sweep may go on
+    if state != FolderState.NEW and home != run_dir:  # its checkpoints live with its sweep group: only the sweep may go on
         sweep_dir = os.path.dirname(os.path.abspath(run_dir))
         raise RunFolderError(f"{run_dir} is a combination of the sweep in {sweep_dir}, whose checkpoints live in "
                              f"{home}; a run here would start over and overwrite its CSVs. Continue the whole sweep: "
                              f"python -m td3fg_jax.sweep {shlex.quote(f'sweep_dir={sweep_dir}')} resume=true "
                              "(with the sweep's own keys; its sweep.json lists them)")
-    if state == "new" and config.resume:
+    if state == FolderState.NEW and config.run.resume:
         raise nothing_to_resume(run_dir)
-    if state == "resumable" and not config.resume:
+    if state == FolderState.RESUMABLE and not config.run.resume:
         raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
                              f"or choose another run_dir.")
-    if state == "no_checkpoint" and not config.resume:
+    if state == FolderState.NO_CHECKPOINT and not config.run.resume:
         stored_config, stored_hparams = from_json(read_stored(run_dir))
-        same = lambda c: dataclasses.replace(c, run_dir="", resume=False, quiet=False)
+        same = lambda c: c.with_run(run_dir="", resume=False, quiet=False)
         if same(stored_config) != same(config) or stored_hparams != hparams:
             raise RunFolderError(f"run folder {run_dir} holds a run that stopped before its first checkpoint, with "
                                  "other settings. Pass resume=true to restart it with its own settings, or choose "
                                  "another run_dir.")
-    if state == "resumable":
-        done = checkpoint.latest_step(os.path.join(run_dir, CHECKPOINTS))
-        if done is not None and config.total_steps < done:
-            raise RunFolderError(f"total_steps={config.total_steps:,} is below the {done:,} env steps this run has "
+    if state == FolderState.RESUMABLE:
+        done = checkpoint.latest_step(layout.checkpoints_dir(run_dir))
+        if done is not None and config.run.total_steps < done:
+            raise RunFolderError(f"total_steps={config.run.total_steps:,} is below the {done:,} env steps this run has "
                                  f"already done; give total_steps={done:,} or more")
     return state
 
 
 @contextlib.contextmanager
-def opened(config: Config, hparams: Hparams, state: str):
+def opened(config: Config, hparams: Hparams, state: FolderState):
     """Lock a checked run folder (its state as `check_run_dir` found it) for the block, write a new
     run's config.json, and yield (log function, the commands stored before this one)."""
-    run_dir = config.run_dir
+    run_dir = config.run.run_dir
     with FolderLock(run_dir):
         if folder_state(run_dir) != state:  # another process got there between the check and the lock
             raise RunFolderError(f"{run_dir} changed while this run started; rerun the command")
-        commands = stored_commands(run_dir) if state != "new" else []
-        os.makedirs(os.path.join(run_dir, "metrics"), exist_ok=True)
-        if state == "new":
-            write_config(os.path.join(run_dir, "config.json"), config, hparams)
-        log, log_file = open_log(os.path.join(run_dir, "log.txt"), config.quiet)
+        commands = stored_commands(run_dir) if state != FolderState.NEW else []
+        os.makedirs(layout.metrics_dir(run_dir), exist_ok=True)
+        if state == FolderState.NEW:
+            write_config(layout.config_path(run_dir), config, hparams)
+        log, log_file = open_log(layout.log_path(run_dir), config.run.quiet)
         try:
             yield log, commands
         finally:

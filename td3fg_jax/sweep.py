@@ -33,7 +33,7 @@ import time
 import jax
 from jax.experimental import multihost_utils
 
-from td3fg_jax import checkpoint, cli, config as C, envs, generator, program, rundir, trainer as train
+from td3fg_jax import checkpoint, cli, config as C, envs, generator, layout, program, rundir, trainer as train
 from td3fg_jax.config import ConfigError, setting as _field
 from td3fg_jax.files import atomic_write
 from td3fg_jax.rows import Rows
@@ -167,7 +167,7 @@ def run(argv: list[str]) -> str:
     first = groups[0].config
     sweep_dir = options["sweep_dir"] or os.path.join(
         "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}")
-    plan_path = os.path.join(sweep_dir, "sweep.json")
+    plan_path = layout.sweep_plan_path(sweep_dir)
     record = {"argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
               "groups": [[label for label, _, _ in g.combos] for g in groups]}
@@ -192,7 +192,7 @@ def run(argv: list[str]) -> str:
 def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
                 primary: bool) -> None:
     existed = os.path.exists(plan_path)
-    foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != rundir.LOCK_NAME]
+    foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != layout.LOCK]
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
     if existed:
         if not options["resume"]:
@@ -205,7 +205,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
     elif options["resume"]:
         raise ConfigError(f"resume=true but {plan_path} does not exist")
     elif foreign:
-        what = "a run folder" if os.path.exists(os.path.join(sweep_dir, "config.json")) else "not empty"
+        what = "a run folder" if os.path.exists(layout.config_path(sweep_dir)) else "not empty"
         raise ConfigError(f"sweep_dir={sweep_dir} is {what} and holds no sweep.json: a sweep there would write over "
                           "what it holds. Choose a new sweep_dir; nothing was changed.")
     elif primary:
@@ -214,17 +214,17 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             json.dump(record, f, indent=2)
 
     _barrier("sweep-plan-written")
-    log_name = "log.txt" if primary else f"log.process_{jax.process_index()}.txt"
-    log, log_file = rundir.open_log(os.path.join(sweep_dir, log_name), fixed.get("quiet", False))
+    log, log_file = rundir.open_log(layout.log_path(sweep_dir, None if primary else jax.process_index()),
+                                    fixed.get("quiet", False))
     devices = len(jax.devices())
     try:
         for index, group in enumerate(groups):
-            group_dir = os.path.join(sweep_dir, "_groups", f"group_{index:02d}")
+            group_dir = layout.group_home(sweep_dir, index)
             if os.path.exists(os.path.join(group_dir, "DONE")):
                 log(f"[sweep] group {index} already finished; skipped")
                 continue
             os.makedirs(group_dir, exist_ok=True)
-            config = dataclasses.replace(group.config, quiet=fixed.get("quiet", False))
+            config = group.config.with_run(quiet=fixed.get("quiet", False))
             env = envs.make(config.env, config.backend)
             rows, owners, real = group_rows(group, devices)
             estimate = program.check_memory(config, len(rows), env, options["memory_limit_gb"], f"group {index}")
@@ -235,14 +235,14 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                 path = os.path.join(sweep_dir, name)
                 os.makedirs(path, exist_ok=True)
                 if primary:
-                    rundir.write_config(os.path.join(path, "config.json"), dataclasses.replace(config, run_dir=path),
+                    rundir.write_config(layout.config_path(path), config.with_run(run_dir=path),
                                         hp)
                 members = tuple(r for r in range(real) if owners[r] == combo_index)
                 folders.append(rundir.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
             generator_params = None
             if config.uses_generator:
                 generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows),
-                                                             os.path.join(group_dir, rundir.CHECKPOINTS), log)
+                                                             layout.checkpoints_dir(group_dir), log)
             train.run_group(config, rows, group_dir, folders, log, env=env, cacheable=True,
                             generator=generator_params, meta={"sweep": record})
             _barrier(f"sweep-group-{index}-trained")

@@ -8,7 +8,6 @@ checkpoints, as brax's SAC does around its scanned inner loop. `td3fg_jax.train(
 from __future__ import annotations
 
 import dataclasses
-import os
 import shlex
 import time
 
@@ -16,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, errors, program_cache, render, rundir,
+from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, errors, layout, program_cache, rundir,
                        schedules)
 from td3fg_jax.config import Config, Hparams
 from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged  # noqa: F401 (callers name train.TrainingDiverged)
@@ -24,7 +23,11 @@ from td3fg_jax.generator import generator_like, pretrain_generators
 from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory, chunk_compiler_options,
                                enable_compilation_cache, initial_states, make_chunk, make_evaluate)
 from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size
+from td3fg_jax.layout import FolderState
 from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, last_checkpoint_text
+
+STARTING = {FolderState.NEW: "new run", FolderState.RESUMABLE: "resuming",
+            FolderState.NO_CHECKPOINT: "restarting: no checkpoint yet"}
 
 
 @dataclasses.dataclass
@@ -34,7 +37,7 @@ class Trainer:
     config: Config
     rows: Rows
     env: object
-    nets: agent.Networks
+    algorithm: agent.Algorithm
     state: agent.TrainState
     chunk: object
     evaluate: object
@@ -46,7 +49,7 @@ class Trainer:
         """`rows` (default: config.seeds seeds of `hparams`) sets the vmapped axis."""
         rows = rows or Rows.for_run(config, hparams)
         env = env if env is not None else envs.make(config.env, config.backend)
-        nets = agent.Networks.from_config(config, env.action_size)
+        algorithm = agent.Algorithm.from_config(config, env.observation_size, env.action_size)
         bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(rows.keys())
         info, regions, region_counts = {}, None, None
         needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
@@ -63,9 +66,9 @@ class Trainer:
             generator_params = None
         state = initial_states(config, rows, env, run_keys, generator_params, regions, region_counts)
         state = place_rows(state, sharding)
-        return cls(config=config, rows=rows, env=env, nets=nets, state=state,
-                   chunk=make_chunk(config, env, nets, seed_group_size(config, sharding)),
-                   evaluate=make_evaluate(config, env, nets),
+        return cls(config=config, rows=rows, env=env, algorithm=algorithm, state=state,
+                   chunk=make_chunk(algorithm, env, seed_group_size(config, sharding)),
+                   evaluate=make_evaluate(algorithm, env),
                    generator_info=info)
 
     def use_program_cache(self, log=print) -> bool:
@@ -91,10 +94,10 @@ class Trainer:
                                                jnp.asarray(of_generator))))
 
     def step0_returns(self, of_generator: bool = False) -> np.ndarray:
-        """[rows, episodes] of the step-0 evaluation: at least config.generator_eval_episodes
+        """[rows, episodes] of the step-0 evaluation: at least config.run.generator_eval_episodes
         episodes (whole calls of the evaluator, so nothing recompiles), the same for the actor and
         the generator."""
-        calls = -(-self.config.generator_eval_episodes // self.config.eval_episodes)
+        calls = -(-self.config.run.generator_eval_episodes // self.config.eval_episodes)
         return np.concatenate([self.eval_returns(INITIAL_EVAL_INDEX - call, of_generator) for call in range(calls)],
                               axis=1)
 
@@ -107,18 +110,18 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
         history.append(initial_evaluation(trainer, folders, log))
     generator_return = history[0].get("generator_return", np.full(len(trainer.rows), np.nan, np.float32))
     boards = []
-    if config.tensorboard and jax.process_index() == 0:
+    if config.run.tensorboard and jax.process_index() == 0:
         # on resume, events past the checkpoint (written before the stop) are purged from view
         boards = [rundir.TensorBoardLog(folder, purge_step=start_chunk * config.eval_every + 1 if start_chunk else None)
                   for folder in folders]
-    if config.wandb and jax.process_index() == 0:
+    if config.run.wandb and jax.process_index() == 0:
         boards += [rundir.WandbLog(folder, trainer.rows.hparams) for folder in folders]
     if start_chunk == 0:
         for board in boards:
             board.write(history[0])
     try:
-        with rundir.progress_bar(config.total_steps, start_chunk * config.eval_every, config.quiet) as advance:
-            if start_chunk < config.total_steps // config.eval_every:
+        with rundir.progress_bar(config.run.total_steps, start_chunk * config.eval_every, config.run.quiet) as advance:
+            if start_chunk < config.run.total_steps // config.eval_every:
                 log(f"[run] compiling the training program and running its first chunk of {config.eval_every:,} env "
                     "steps (a first start on this machine compiles for a minute or more; later starts use the cache)")
             return _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta,
@@ -131,8 +134,8 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
 def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_after_chunks, meta, generator_return,
                 boards, advance):
     config = trainer.config
-    total_chunks = config.total_steps // config.eval_every
-    chunks_per_checkpoint = config.checkpoint_every // config.eval_every
+    total_chunks = config.run.total_steps // config.eval_every
+    chunks_per_checkpoint = config.run.checkpoint_every // config.eval_every
     chunk_times = []
     for chunk_index in range(start_chunk, total_chunks):
         if stop_after_chunks is not None and chunk_index - start_chunk >= stop_after_chunks:
@@ -205,22 +208,22 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     the env, the memory the state needs, the demos, and on resume the steps already done. The
     folder is then locked for the whole run."""
     enable_compilation_cache()
-    run_dir = config.run_dir or rundir.default_run_dir(config)
-    config = dataclasses.replace(config, run_dir=run_dir)
+    run_dir = config.run.run_dir or rundir.default_run_dir(config)
+    config = config.with_run(run_dir=run_dir)
     state = rundir.check_run_dir(config, hparams)
     complete = rundir.complete_message(config)
-    if complete and not config.quiet:
+    if complete and not config.run.quiet:
         print(complete)
-    ckpt_dir = os.path.join(run_dir, rundir.CHECKPOINTS)
+    ckpt_dir = layout.checkpoints_dir(run_dir)
     env_from_config = env is None
     env = env if env is not None else envs.make(config.env, config.backend)
     rows = Rows.for_run(config, hparams)
     check_memory(config, len(rows), env)
     generator = None
-    if state != "new" and config.uses_generator:
+    if state != FolderState.NEW and config.uses_generator:
         generator = checkpoint.load_generator(run_dir, generator_like(config, env, rows),
-                                              os.path.join(run_dir, rundir.CHECKPOINTS),
-                                              (lambda m: None) if config.quiet else print)
+                                              layout.checkpoints_dir(run_dir),
+                                              (lambda m: None) if config.run.quiet else print)
     if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
         demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size)
     try:
@@ -236,24 +239,19 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
 
 def _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands, ckpt_dir, log,
                      stop_after_chunks):
-    run_dir = config.run_dir
+    run_dir = config.run.run_dir
     log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
-        f"({ {'new': 'new run', 'resumable': 'resuming', 'no_checkpoint': 'restarting: no checkpoint yet'}[state]})")
+        f"({STARTING[state]})")
     folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
 
     def record_command():  # once the restore has worked
-        if state != "new":
-            rundir.write_config(os.path.join(run_dir, "config.json"), config, hparams, commands)
+        if state != FolderState.NEW:
+            rundir.write_config(layout.config_path(run_dir), config, hparams, commands)
 
     trainer, history = run_group(config, rows, run_dir, folders, log, env=env, cacheable=env_from_config, demos=demos,
                                  generator=generator, meta={"config": C.to_json(config, hparams)},
                                  after_restore=record_command, stop_after_chunks=stop_after_chunks)
-    history = rundir.History(history, rows.seeds)
-    finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.total_steps
-    if config.render_final and finished and hasattr(env, "physics_env"):
-        out = render.render(render.RenderConfig(run_dir=run_dir, out=os.path.join(run_dir, "final.html")))
-        log(f"[run] final policy rendered: {out}")
-    return trainer, history
+    return trainer, rundir.History(history, rows.seeds)
 
 
 def run_group(config: Config, rows: Rows, home: str, folders: list[OutputFolder], log, *, env, cacheable: bool,
@@ -268,7 +266,7 @@ def run_group(config: Config, rows: Rows, home: str, folders: list[OutputFolder]
         trainer.use_program_cache(log)
     if config.uses_generator and generator is None:  # every process: orbax coordinates the write
         checkpoint.save_generator(home, trainer.state.generator, trainer.generator_info)
-    ckpt_dir = os.path.join(home, rundir.CHECKPOINTS)
+    ckpt_dir = layout.checkpoints_dir(home)
     history, start_chunk = resume_state(trainer, folders, ckpt_dir, log)
     if after_restore is not None:
         after_restore()

@@ -22,7 +22,7 @@ def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
     paper, paper_hparams = resolve("recipe=paper")
     assert (paper.actor_hidden, paper_hparams.actor_lr, paper_hparams.T1) == ((256, 512, 256), 1e-4, 6e5)
     quick, quick_hparams = resolve("recipe=quick")
-    assert (quick.total_steps, quick.eval_every, quick.actor_hidden, quick_hparams.T3) == (30_000, 3000, (256, 256), 12_000)
+    assert (quick.run.total_steps, quick.eval_every, quick.actor_hidden, quick_hparams.T3) == (30_000, 3000, (256, 256), 12_000)
     rlpd, rlpd_hparams = resolve("recipe=fast", "method=rlpd_cpu")
     assert rlpd.warmup_steps == 5000 and rlpd_hparams.tau == 0.005  # the method's own settings win over the recipe
 
@@ -30,8 +30,8 @@ def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
 def test_a_small_run_derives_its_coupled_keys_with_one_notice(capsys):
     config, _ = resolve("total_steps=12345", "bc_steps=2500")
     notice = capsys.readouterr().out
-    assert config.total_steps % config.eval_every == 0 and config.eval_every == 4115
-    assert config.checkpoint_every % config.eval_every == 0
+    assert config.run.total_steps % config.eval_every == 0 and config.eval_every == 4115
+    assert config.run.checkpoint_every % config.eval_every == 0
     assert config.bc_steps % config.bc_chunk == 0 and config.bc_chunk == 500
     assert notice.count("\n") == 1 and notice.startswith("[config] ")
     assert "eval_every=4115" in notice and "was 5000" in notice and "bc_chunk=500" in notice

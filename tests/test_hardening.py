@@ -226,7 +226,7 @@ def test_resume_refuses_to_lose_history_or_steps_and_records_commands(tmp_path):
     assert len(json.load(open(tmp_path / "config.json"))["commands"]) == 1  # failed resumes recorded nothing
     train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     stored = json.load(open(tmp_path / "config.json"))
-    assert len(stored["commands"]) == 2 and stored["config"]["total_steps"] == 600
+    assert len(stored["commands"]) == 2 and stored["run"]["total_steps"] == 600
 
 
 # ---- 7. sweep folders never collide
@@ -307,7 +307,7 @@ def test_a_resume_may_change_traced_settings_and_they_act(tmp_path):
     resumed, _ = train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}",
                                     "resume=true", "actor_lr=0.5"))
     assert float(resumed.state.hparams.actor_lr[0]) == 0.5
-    with pytest.raises(ConfigError, match="only total_steps"):
+    with pytest.raises(ConfigError, match="(?s)program settings may not change.*batch_size: stored 32, given 16"):
         train.train(*small("total_steps=800", f"run_dir={tmp_path}", "resume=true", "batch_size=16"))
 
 

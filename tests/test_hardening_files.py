@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from probes import small
-from td3fg_jax import checkpoint, config as C, rundir, trainer as train
+from td3fg_jax import checkpoint, config as C, layout, rundir, trainer as train
 
 
 def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):
@@ -70,7 +70,7 @@ def test_a_planted_lock_link_is_not_followed(tmp_path):
     target.write_text("keep me")
     folder = tmp_path / "run"
     folder.mkdir()
-    os.symlink(target, folder / rundir.LOCK_NAME)
+    os.symlink(target, folder / layout.LOCK)
     with pytest.raises(rundir.RunFolderError, match="symbolic link"):
         with rundir.FolderLock(str(folder)):
             pass

@@ -115,3 +115,15 @@ def test_the_hub_modules_stay_small_and_config_reads_no_files(module):
     if module == "td3fg_jax.demos":  # the format only: the rollouts live in make_demos
         names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
         assert not names & {"rollout", "random_policy"}
+
+
+@pytest.mark.parametrize("module", ["td3fg_jax.agent", "td3fg_jax.losses"])
+def test_the_maths_takes_few_arguments(module):
+    """The update's maths lives in small methods of one object (agent.Algorithm, losses.Losses) that
+    hold the static choices and apply functions, not in long positional signatures: at most six
+    parameters, self included."""
+    for node in ast.walk(modules()[module]):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            arguments = node.args
+            count = len(arguments.posonlyargs) + len(arguments.args) + len(arguments.kwonlyargs)
+            assert count <= 6, f"{module}.{node.name} takes {count} parameters"

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3fg_jax import buffer, losses, networks
+from td3fg_jax import agent, buffer, losses, networks
 from td3fg_jax.config import Hparams
 from td3fg_jax.schedules import weights_at
 
@@ -47,9 +47,15 @@ def setup():
                 actor_target=actor_target, batch=batch, **fns)
 
 
+def losses_of(s, hp, weights=None, generator=None, **choices):
+    """The fixture's networks (the generator shares the actor's shape) bound as one update's Losses."""
+    nets = agent.Networks(actor=s["actor_fn"], critic=s["critic_fn"], generator=s["actor_fn"])
+    return losses.Losses(nets=nets, hp=hp, weights=weights, generator=generator, **choices)
+
+
 def test_td3_target_and_critic_loss(setup):
     s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
-    target = losses.td3_target(s["critic_target"], s["actor_target"], s["batch"], key, hp, s["actor_fn"], s["critic_fn"])
+    target = losses_of(s, hp).td3_target(s["critic_target"], s["actor_target"], s["batch"], key)
     b = jax.tree.map(np.asarray, s["batch"])
     noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
     next_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)
@@ -57,7 +63,7 @@ def test_td3_target_and_critic_loss(setup):
                         np_critic(s["critic_target"], b.next_obs, next_action, 1))
     expected = b.reward + 0.9 * (1 - b.terminated) * q_next  # the truncated row (2) still bootstraps
     np.testing.assert_allclose(target, expected, rtol=1e-5, atol=1e-5)
-    loss, _ = losses.critic_loss(s["critic"], target, s["batch"], s["critic_fn"])
+    loss, _ = losses_of(s, hp).critic(s["critic"], target, s["batch"])
     expected_loss = sum(np.mean((np_critic(s["critic"], b.obs, b.action, i) - expected) ** 2) for i in (0, 1))
     np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
 
@@ -66,8 +72,8 @@ def test_td3_target_and_critic_loss(setup):
 def test_td3fg_actor_loss(setup, step):
     s, hp = setup, Hparams(T3=300.0, c_bc=3.0, theta=0.2)
     weights = weights_at(step, hp)
-    loss, metrics = losses.actor_loss(s["actor"], s["critic"], s["generator"], s["batch"], weights, hp, "decay",
-                                      s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    loss, metrics = losses_of(s, hp, weights, s["generator"], bc_mode="decay").actor(s["actor"], s["critic"],
+                                                                                     s["batch"])
     obs = np.asarray(s["batch"].obs)
     pi, ref = np_actor(s["actor"], obs), np_actor(s["generator"], obs)
     gamma = max(1 - step / 300.0, 0.0)
@@ -78,16 +84,15 @@ def test_td3fg_actor_loss(setup, step):
 
 def test_td3_actor_loss(setup):
     s, hp = setup, Hparams()
-    loss, _ = losses.actor_loss(s["actor"], s["critic"], None, s["batch"], weights_at(0, hp), hp, "none",
-                                s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    loss, _ = losses_of(s, hp, weights_at(0, hp)).actor(s["actor"], s["critic"], s["batch"])
     obs = np.asarray(s["batch"].obs)
     np.testing.assert_allclose(loss, -np.mean(np_critic(s["critic"], obs, np_actor(s["actor"], obs), 0)), rtol=1e-5)
 
 
 def test_qfilter_filters_per_sample(setup):
     s, hp = setup, Hparams(qfilter_bc_weight=1.0)
-    loss, metrics = losses.actor_loss(s["actor"], s["critic"], s["generator"], s["batch"], weights_at(0, hp), hp,
-                                      "qfilter", s["actor_fn"], s["critic_fn"], s["actor_fn"])
+    loss, metrics = losses_of(s, hp, weights_at(0, hp), s["generator"], bc_mode="qfilter").actor(
+        s["actor"], s["critic"], s["batch"])
     obs = np.asarray(s["batch"].obs)
     pi, ref = np_actor(s["actor"], obs), np_actor(s["generator"], obs)
     q_pi, q_ref = np_critic(s["critic"], obs, pi, 0), np_critic(s["critic"], obs, ref, 0)
@@ -100,8 +105,8 @@ def test_qfilter_filters_per_sample(setup):
 
 def test_bc_term_gradient_does_not_reach_generator(setup):
     s, hp = setup, Hparams()
-    grad = jax.grad(lambda g: losses.actor_loss(s["actor"], s["critic"], g, s["batch"], weights_at(0, hp), hp,
-                                                "decay", s["actor_fn"], s["critic_fn"], s["actor_fn"])[0])(s["generator"])
+    grad = jax.grad(lambda g: losses_of(s, hp, weights_at(0, hp), g, bc_mode="decay").actor(
+        s["actor"], s["critic"], s["batch"])[0])(s["generator"])
     assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(grad))
 
 
@@ -117,8 +122,8 @@ def test_bc_loss_masked(setup):
 
 def test_ibrl_bootstrap_takes_the_higher_q_proposal(setup):
     s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
-    target = losses.td3_target(s["critic_target"], s["actor_target"], s["batch"], key, hp, s["actor_fn"],
-                               s["critic_fn"], "hard", s["generator"], s["actor_fn"])
+    target = losses_of(s, hp, generator=s["generator"], ibrl="hard").td3_target(s["critic_target"], s["actor_target"],
+                                                                                s["batch"], key)
     b = jax.tree.map(np.asarray, s["batch"])
     noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
     rl_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)

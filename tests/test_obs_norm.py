@@ -31,12 +31,12 @@ def test_the_networks_read_normalised_observations_and_the_generator_raw_ones():
     stats = jax.tree.map(lambda x: x[0], trainer.state.obs_stats)
     actor = jax.tree.map(lambda x: x[0], trainer.state.actor)
     obs = jnp.asarray([[0.5, -0.2, 0.1, 0.0]])
-    normalized = trainer.nets.normalized(stats)
-    expected = trainer.nets.actor(actor, (obs - stats.mean) / stats.std)
+    normalized = trainer.algorithm.nets.normalized(stats)
+    expected = trainer.algorithm.nets.actor(actor, (obs - stats.mean) / stats.std)
     np.testing.assert_allclose(normalized.actor(actor, obs), expected, rtol=1e-6)
-    assert not np.allclose(normalized.actor(actor, obs), trainer.nets.actor(actor, obs))
-    assert normalized.generator is trainer.nets.generator
-    assert trainer.nets.normalized(None) is trainer.nets
+    assert not np.allclose(normalized.actor(actor, obs), trainer.algorithm.nets.actor(actor, obs))
+    assert normalized.generator is trainer.algorithm.nets.generator
+    assert trainer.algorithm.nets.normalized(None) is trainer.algorithm.nets
 
 
 def test_evaluation_leaves_the_statistics_frozen():
@@ -58,4 +58,4 @@ def test_resume_is_bitwise_and_the_loaded_policy_normalises(tmp_path, pointmass_
     stats = jax.tree.map(lambda x: x[0], straight.state.obs_stats)
     actor = jax.tree.map(lambda x: x[0], straight.state.actor)
     obs = jnp.asarray([0.3, 0.1, -0.4, 0.2])
-    np.testing.assert_allclose(policy(obs), straight.nets.actor(actor, agent.normalize_obs(obs, stats)), rtol=1e-6)
+    np.testing.assert_allclose(policy(obs), straight.algorithm.nets.actor(actor, agent.normalize_obs(obs, stats)), rtol=1e-6)

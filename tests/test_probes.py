@@ -23,7 +23,7 @@ def q_values(trainer, obs):
     """Q1(s, pi(s)) for seed 0 at the given observations."""
     params = jax.tree.map(lambda x: x[0], (trainer.state.actor, trainer.state.critic))
     obs = jnp.asarray(obs, jnp.float32)
-    return np.asarray(trainer.nets.critic(params[1], obs, trainer.nets.actor(params[0], obs))[0])
+    return np.asarray(trainer.algorithm.nets.critic(params[1], obs, trainer.algorithm.nets.actor(params[0], obs))[0])
 
 
 def test_constant_reward_gives_q_of_one():
@@ -38,7 +38,7 @@ def test_two_step_episode_gives_q_of_discount():
 
 def test_action_dependent_reward_is_solved():
     trainer, _ = train_on(ActionReward(), 4)
-    action = np.asarray(trainer.nets.actor(jax.tree.map(lambda x: x[0], trainer.state.actor), jnp.zeros((1, 1))))[0]
+    action = np.asarray(trainer.algorithm.nets.actor(jax.tree.map(lambda x: x[0], trainer.state.actor), jnp.zeros((1, 1))))[0]
     np.testing.assert_allclose(action, ActionReward.best, atol=0.1)
     returns = trainer.eval_returns(0)
     assert np.all(returns > 0.98)
@@ -80,6 +80,6 @@ def test_ibrl_uses_a_good_generator_and_outgrows_a_bad_one():
 def test_bf16_matmuls_still_solve_the_action_probe():
     # bf16 operands (f32 parameters, accumulation and activations) must not stop learning
     trainer, _ = train_on(ActionReward(), 4, "matmul_dtype=bfloat16")
-    action = np.asarray(trainer.nets.actor(jax.tree.map(lambda x: x[0], trainer.state.actor), jnp.zeros((1, 1))))[0]
+    action = np.asarray(trainer.algorithm.nets.actor(jax.tree.map(lambda x: x[0], trainer.state.actor), jnp.zeros((1, 1))))[0]
     np.testing.assert_allclose(action, ActionReward.best, atol=0.1)
     assert np.all(trainer.eval_returns(0) > 0.98)

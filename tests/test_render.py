@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from probes import small
-from td3fg_jax import render, trainer as train
+from td3fg_jax import render, run
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
 
@@ -19,7 +19,7 @@ def pendulum_run(tmp_path_factory):
     config, hparams = small("env=inverted_pendulum", "episode_length=60", "eval_every=200", "total_steps=200",
                             "checkpoint_every=200", "warmup_steps=100", "eval_episodes=1", "render_final=true",
                             f"run_dir={folder}")
-    train.train(config, hparams)
+    run.train_and_render(config, hparams)
     return folder
 
 

@@ -10,7 +10,7 @@ import optax
 import pytest
 
 from probes import ActionReward, ConstantReward, small
-from td3fg_jax import buffer, config as C, demos as demo_io, losses, networks
+from td3fg_jax import agent, buffer, config as C, demos as demo_io, losses, networks
 from td3fg_jax.config import ConfigError, Hparams
 from td3fg_jax.schedules import weights_at
 from td3fg_jax.trainer import Trainer
@@ -56,9 +56,10 @@ def test_sac_target_by_hand():
     hp = Hparams(discount=0.9)
     temperature = 0.3
     for backup in (True, False):
-        target = losses.sac_target({"members": jnp.zeros(3)}, None, temperature, batch, jax.random.PRNGKey(0), hp,
-                                   stub_gaussian(jnp.asarray(mean)), critic_fn, target_subset=3,
-                                   backup_entropy=backup)
+        nets = agent.Networks(actor=None, critic=critic_fn, generator=None, gaussian=stub_gaussian(jnp.asarray(mean)),
+                              target_critic=critic_fn)
+        bound = losses.Losses(nets=nets, hp=hp, temperature=temperature, target_subset=3, backup_entropy=backup)
+        target = bound.sac_target({"members": jnp.zeros(3)}, None, batch, jax.random.PRNGKey(0))
         sample_key = jax.random.split(jax.random.PRNGKey(0))[0]  # sac_target's first split draws a'
         next_action, log_prob = sample_by_hand(mean, sample_key, 3)
         soft_value = np.array([0.5, 2.0, -2.0]) + next_action.sum(-1) - (temperature * log_prob if backup else 0)
@@ -90,11 +91,12 @@ def test_sac_actor_loss_by_hand():
     generator_fn = lambda params, obs: jnp.full((obs.shape[0], 2), 0.5)
     action, log_prob = sample_by_hand(mean, jax.random.PRNGKey(0), 5)
     q = np.mean(2.0 * action.sum(-1))  # the mean over the two members (1x and 3x the action sum)
-    common = (None, None, None, 0.25, batch, jax.random.PRNGKey(0), weights, hp)
-    loss, metrics = losses.sac_actor_loss(*common, "none", stub_gaussian(jnp.asarray(mean)), critic_fn, generator_fn)
+    nets = agent.Networks(actor=None, critic=critic_fn, generator=generator_fn, gaussian=stub_gaussian(jnp.asarray(mean)))
+    bound = lambda bc_mode: losses.Losses(nets=nets, hp=hp, weights=weights, temperature=0.25, bc_mode=bc_mode)
+    loss, metrics = bound("none").sac_actor(None, None, batch, jax.random.PRNGKey(0))
     np.testing.assert_allclose(float(loss), 0.25 * np.mean(log_prob) - q, rtol=1e-5)
     np.testing.assert_allclose(float(metrics["entropy"]), -np.mean(log_prob), rtol=1e-5)
-    loss, _ = losses.sac_actor_loss(*common, "decay", stub_gaussian(jnp.asarray(mean)), critic_fn, generator_fn)
+    loss, _ = bound("decay").sac_actor(None, None, batch, jax.random.PRNGKey(0))
     bc = np.mean((np.tanh(mean) - 0.5) ** 2)
     np.testing.assert_allclose(float(loss), 0.25 * np.mean(log_prob) - 0.6 * q + 2.0 * 0.6 * bc, rtol=1e-5)
 
@@ -111,20 +113,16 @@ def test_temperature_rises_when_entropy_is_below_target_and_falls_above():
 
 
 def test_sac_update_steps_temperature_and_actor_only_on_delayed_steps():
-    from td3fg_jax import agent
-
     config, hparams = small("method=rlpd_cpu", "policy_delay=3", "replay_demo_transitions=4", "temperature_lr=0.01",
                             "batch_size=8")
     obs_size, action_size = 4, 2
-    nets = agent.Networks.from_config(config, action_size)
-    state = agent.init_state(config, hparams, jax.random.PRNGKey(0), None, obs_size, action_size,
-                             demo_region=jax.tree.map(lambda x: x[:4], buffer.empty_transitions(4, obs_size,
-                                                                                                action_size)),
-                             demo_size=4)
+    algorithm = agent.Algorithm.from_config(config, obs_size, action_size)
+    demo_region = jax.tree.map(lambda x: x[:4], buffer.empty_transitions(4, obs_size, action_size))
+    state = algorithm.init_state(hparams, jax.random.PRNGKey(0), None, demo=(demo_region, 4))
     state = state.replace(buffer=buffer.add(state.buffer, buffer.Transition(
         obs=jnp.ones((16, obs_size)), action=jnp.zeros((16, action_size)), reward=jnp.ones(16),
         next_obs=jnp.ones((16, obs_size)), terminated=jnp.zeros(16), truncated=jnp.zeros(16))))
-    step = jax.jit(lambda s, i: agent.update(config, nets, s, jax.random.PRNGKey(i), i))
+    step = jax.jit(lambda s, i: algorithm.update(s, jax.random.PRNGKey(i), i))
     for i in range(3):
         before = state
         state, metrics = step(state, i)
@@ -196,14 +194,14 @@ PROBE = ["actor_hidden=32,32", "critic_hidden=32,32", "actor_lr=1e-3", "critic_l
 
 def deterministic_action(trainer):
     params = jax.tree.map(lambda x: x[0], trainer.state.actor)
-    return np.asarray(trainer.nets.actor(params, jnp.zeros((1, 1))))[0]
+    return np.asarray(trainer.algorithm.nets.actor(params, jnp.zeros((1, 1))))[0]
 
 
 def critic_argmax(trainer):
     grid = np.linspace(-1, 1, 81)
     actions = np.stack(np.meshgrid(grid, grid, indexing="ij"), -1).reshape(-1, 2)
     critic = jax.tree.map(lambda x: x[0], trainer.state.critic)
-    q = np.asarray(trainer.nets.critic(critic, jnp.zeros((len(actions), 1)), jnp.asarray(actions))).mean(0)
+    q = np.asarray(trainer.algorithm.nets.critic(critic, jnp.zeros((len(actions), 1)), jnp.asarray(actions))).mean(0)
     return actions[np.argmax(q)]
 
 
@@ -237,7 +235,7 @@ def test_rlpd_learns_values_and_action_on_probes_with_half_demo_batches():
     for i in range(2):
         trainer.run_chunk(i)
     critic = jax.tree.map(lambda x: x[0], trainer.state.critic)
-    q = np.asarray(trainer.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
+    q = np.asarray(trainer.algorithm.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
     np.testing.assert_allclose(q, np.ones_like(q), atol=0.05)  # every member, every action: Q = 1
     trainer = Trainer.build(config, hparams, env=ActionReward(), demos=random_action_demos(ActionReward(), 200))
     for i in range(6):
@@ -258,6 +256,6 @@ def test_rlpd_switches_work_for_td3_on_a_probe():
     for i in range(2):
         trainer.run_chunk(i)
     critic = jax.tree.map(lambda x: x[0], trainer.state.critic)
-    q = np.asarray(trainer.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
+    q = np.asarray(trainer.algorithm.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
     assert q.shape == (4, 3)
     np.testing.assert_allclose(q, np.ones_like(q), atol=0.05)

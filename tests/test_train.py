@@ -235,7 +235,7 @@ def test_cli_smoke_run_and_errors(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "step 400/400" in done.stdout and "ETA" in done.stdout and "eval" in done.stdout
     stored = json.load(open(tmp_path / "cli" / "config.json"))
-    assert stored["config"]["total_steps"] == 400 and stored["config"]["method"] == "td3"
+    assert stored["run"]["total_steps"] == 400 and stored["config"]["method"] == "td3"
     bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "envv=ant"], capture_output=True, text=True, env=env)
     assert bad.returncode == 2 and "Did you mean: env" in bad.stderr
     bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=hoppr"], capture_output=True, text=True, env=env)
@@ -446,7 +446,7 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
     assert len(history) == 3 and isinstance(trainer, train.Trainer) and callable(td3fg_jax.train)
     policy, env = td3fg_jax.load_policy(str(tmp_path / "api"))
     obs = jnp.linspace(-1, 1, env.observation_size)
-    expected = trainer.nets.actor(seed_slice(trainer.state.actor, 0), obs)
+    expected = trainer.algorithm.nets.actor(seed_slice(trainer.state.actor, 0), obs)
     np.testing.assert_allclose(np.asarray(policy(obs)), np.asarray(expected), rtol=1e-6)
     batch = jnp.stack([obs, -obs])  # batched or not, the same actor
     np.testing.assert_allclose(np.asarray(policy.act(batch))[0], np.asarray(expected), rtol=1e-6)

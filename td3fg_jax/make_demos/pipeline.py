@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import sys
 import time
@@ -28,7 +27,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import checkpoint, envs, networks, policy, program, program_cache, rundir, trainer as train
+from td3fg_jax import checkpoint, envs, layout, networks, policy, program, program_cache, rundir, trainer as train
 from td3fg_jax.make_demos import ppo_expert, rollouts
 from td3fg_jax.config import ConfigError, setting as _field
 
@@ -144,7 +143,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     for steps in range(config.snapshot_every, config.expert_steps + 1, config.snapshot_every):
         path = snapshot_path(steps)
         if not os.path.exists(path):
-            resume = os.path.exists(os.path.join(run_dir, "config.json"))
+            resume = os.path.exists(layout.config_path(run_dir))
             cfg, hp = rundir.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
             started = time.time()
             train.train(cfg, hp)
@@ -221,8 +220,7 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
             params, _ = policy.load_actor(config.source, 0)
             snapshots = [(-1, os.path.join(config.source, "actor_for_demos.npz"))]
             checkpoint.save_actor_file(snapshots[0][1], params)
-            with open(os.path.join(config.source, "config.json")) as f:
-                stored = json.load(f)["config"]
+            stored = layout.read_settings(config.source)["config"]
             hidden, learner = stored["actor_hidden"], stored.get("learner", "td3")
         actor_fn, like = snapshot_actor(env, learner, hidden, expert_args(config))
         actors = {steps: checkpoint.load_actor_file(path, like) for steps, path in snapshots}
