@@ -69,6 +69,24 @@ def read_curves(folder: str) -> list[np.ndarray]:
     return curves
 
 
+def env_of(variant: str) -> str:
+    """The env a variant runs on: its own env= key, else the search's halfcheetah."""
+    for key in variant.replace("SWEEP ", "").split():
+        if key.startswith("env="):
+            return key[4:]
+    return "halfcheetah"
+
+
+def generator_returns(folder: str) -> list[float]:
+    """Each seed's generator return (the step-0 row's generator_return), in read_curves' order."""
+    returns = []
+    metrics = os.path.join(folder, "metrics")
+    for name in sorted(os.listdir(metrics)):
+        with open(os.path.join(metrics, name)) as f:
+            returns.append(float(next(csv.DictReader(f))["generator_return"]))
+    return returns
+
+
 def steps_to(curve: np.ndarray, threshold: float):
     hits = curve[curve[:, 1] >= threshold]
     return float(hits[0, 0]) if len(hits) else None
@@ -146,7 +164,7 @@ def report(out: str) -> None:
     keys = variant_keys()
     common = keys.pop("_common")
     timing = json.load(open(TIMING)) if os.path.exists(TIMING) else {}
-    rows, curves_of = [], {}
+    rows, curves_of, others = [], {}, []
     for name, variant in keys.items():
         base = os.path.join(STORE, name)
         if not os.path.exists(os.path.join(base, "done")):
@@ -156,6 +174,9 @@ def report(out: str) -> None:
         for sub in subs:
             label = name if sub == base else f"{name}: {os.path.basename(sub)}"
             curves = read_curves(sub)
+            if env_of(variant) != "halfcheetah":
+                others.append((label, variant, curves, generator_returns(sub)))
+                continue
             curves_of[label] = curves
             rows.append((label, name, variant, curves))
     lines = ["# Recipe search: one lever at a time, halfcheetah", "",
@@ -209,6 +230,21 @@ def report(out: str) -> None:
     if machines:
         lines += ["", f"Timing machine: {'; '.join(machines)}."]
     lines += ["", "![curves](recipe_search_halfcheetah.png)", ""]
+    if others:
+        lines += ["## The levers on other envs", "",
+                  "The same runner and seeds, at the env's own recipe=fast (the variant's keys say which levers); "
+                  "returns are means of the two seeds; the generator's is its step-0 evaluation (30 episodes).", "",
+                  "| variant | keys | generator | return at 25k | at 50k | final | best | steps to the generator's return |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for label, variant, curves, generator in others:
+            at = lambda s: np.mean([c[c[:, 0] == s][0, 1] for c in curves]) \
+                if all((c[:, 0] == s).any() for c in curves) else float("nan")
+            hits = [steps_to(c, g) for c, g in zip(curves, generator)]
+            reached = f"{max(hits) / 1000:.0f}k" if hits and all(h is not None for h in hits) else "not reached"
+            lines.append(f"| {label} | `{variant.replace('SWEEP ', '')}` | {np.mean(generator):.0f} | {at(25000):.0f} | "
+                         f"{at(50000):.0f} | {np.mean([c[-1, 1] for c in curves]):.0f} | "
+                         f"{np.mean([c[:, 1].max() for c in curves]):.0f} | {reached} |")
+        lines.append("")
     figure, (axis, by_time) = plt.subplots(1, 2, figsize=(12, 4.5))
     variant_of = {label: name for label, name, _, _ in rows}
     for i, (label, curves) in enumerate(curves_of.items()):

@@ -6,6 +6,7 @@ walker2d and ant, one seed per process, cells run back to back.
     python benchmarks/time_to_return.py envs=halfcheetah seeds=3 agents=ours_fast_td3fg,brax_sac
     python benchmarks/time_to_return.py report=true           # rewrite the results from the cells done
     python benchmarks/time_to_return.py quick=true out=/tmp/ttr  # tiny sizes: checks that the code runs
+    bash benchmarks/time_to_return_gpu.sh                     # on a GPU: the many-env regime beside them
 
 Each cell (env, agent, seed) runs in a fresh process in RUNS/<env>/<agent>/seed_<s>/ (scratch) and
 its result is kept in benchmarks/time_to_return_cells/<env>/<agent>/seed_<s>.json (committed: a new
@@ -68,6 +69,16 @@ AGENTS = {
                  "Gaussian exploration; evaluated by this script with rejax's deterministic act",
 }
 ORDER = ("ours_fast_td3fg", "brax_sac", "rejax_td3", "ours_fast_td3", "ours_paper_td3fg", "ours_paper_td3")
+# The many-env regime (FastTD3's: thousands of envs, a large batch, a few updates per env
+# iteration), for a GPU: benchmarks/time_to_return_gpu.sh runs it beside ours_fast_td3fg and Brax
+# SAC. Not in the CPU default, where one env at one update per step learns more per second
+# (benchmarks/RECIPE_SEARCH.md: 20 envs at UTD 0.25 drew with one env per minute and ended lower).
+MANY_ENVS, MANY_BATCH, MANY_UPDATES_PER_ITER, MANY_ITERS_PER_EVAL = 1024, 4096, 2, 50
+MANY_BUDGET = 4_096_000  # 80 evaluations of 50 iterations of 1,024 envs (envs_per_seed: a power of two <= 16,384)
+AGENTS["ours_manyenv_td3fg"] = (f"ours, recipe=fast method=td3fg with num_envs={MANY_ENVS} (or envs_per_seed=), "
+                                f"batch {MANY_BATCH}, {MANY_UPDATES_PER_ITER} updates per iteration of all envs, "
+                                f"buffer 2M, {MANY_BUDGET:,} env steps: the many-env regime, for a GPU")
+REPORT_ORDER = (*ORDER, "ours_manyenv_td3fg")
 
 
 def cell_dir(runs: str, env: str, agent: str, seed: int) -> str:
@@ -77,11 +88,22 @@ def cell_dir(runs: str, env: str, agent: str, seed: int) -> str:
 # ---- one cell, in its own process
 
 
-def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool) -> dict:
+def many_env_keys(envs_per_seed: int, quick: bool) -> list[str]:
+    envs_per_seed = 8 if quick else envs_per_seed
+    return [f"num_envs={envs_per_seed}", f"batch_size={64 if quick else MANY_BATCH}",
+            f"updates_per_step={MANY_UPDATES_PER_ITER / envs_per_seed!r}",
+            f"eval_every={envs_per_seed * (5 if quick else MANY_ITERS_PER_EVAL)}",
+            f"buffer_size={1000 if quick else 2_000_000}"]
+
+
+def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
+              ) -> dict:
     """Our trainer in this process, timed around its BC pretraining and its evaluations."""
     from td3fg_jax import config as C, generator, rundir, trainer as train
 
     _, recipe, method = agent.split("_")
+    many = recipe == "manyenv"
+    recipe = "fast" if many else recipe
     keys = [f"env={env}", f"method={method}", f"recipe={recipe}", f"seed={seed}", f"total_steps={steps}",
             f"eval_every={EVAL_EVERY}", f"eval_episodes={EVAL_EPISODES}", f"checkpoint_every={steps}",
             f"run_dir={os.path.join(folder, 'run')}", "quiet=true", f"T1={0.8 * steps:g}", f"T2={0.4 * steps:g}",
@@ -91,6 +113,8 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
     if quick:
         keys += ["actor_hidden=16,16", "critic_hidden=16,16", "generator_hidden=16,16", "bc_steps=1000",
                  "batch_size=32", "warmup_steps=100", "episode_length=50", "eval_episodes=2", "eval_every=500"]
+    if many:
+        keys += many_env_keys(envs_per_seed, quick)
     timings = {"bc_s": 0.0, "eval_s": 0.0}
 
     def timed(fn, name):
@@ -231,15 +255,15 @@ def rejax_td3_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
             "settings": AGENTS["rejax_td3"]}
 
 
-def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool) -> None:
+def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool, envs_per_seed: int = MANY_ENVS) -> None:
     from td3fg_jax import program
 
     program.enable_compilation_cache()
-    steps = 2000 if quick else BUDGET[env]
+    steps = 2000 if quick else MANY_BUDGET if agent == "ours_manyenv_td3fg" else BUDGET[env]
     load_start = os.getloadavg()
     started = time.time()
     if agent.startswith("ours_"):
-        result = ours_cell(env, agent, seed, folder, steps, quick)
+        result = ours_cell(env, agent, seed, folder, steps, quick, envs_per_seed)
     elif agent == "brax_sac":
         result = brax_sac_cell(env, seed, steps, quick)
     else:
@@ -278,7 +302,7 @@ def git_commit() -> str:
 # ---- the driver and the report
 
 
-def read_cells(store: str, envs=ENVS, agents=ORDER) -> dict:
+def read_cells(store: str, envs=ENVS, agents=REPORT_ORDER) -> dict:
     cells = {}
     for env in envs:
         for agent in agents:
@@ -323,14 +347,14 @@ def report(store: str, out: str, command: str) -> None:
     import matplotlib.pyplot as plt
 
     cells = read_cells(store)
-    lines = ["# Time to a return on a CPU", "",
+    lines = ["# Time to a return", "",
              f"Command: `{command}` (cells run one after another, one seed per process). Thresholds and budgets "
              "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
              "generator's BC pretraining; evaluation is excluded and reported apart. Written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "Agents:", *[f"- `{name}`: {text}" for name, text in AGENTS.items()], ""]
     for env in ENVS:
-        rows = [(agent, cells[(env, agent)]) for agent in ORDER if (env, agent) in cells]
+        rows = [(agent, cells[(env, agent)]) for agent in REPORT_ORDER if (env, agent) in cells]
         if not rows:
             lines += [f"## {env}", "", "No cell finished yet.", ""]
             continue
@@ -366,7 +390,7 @@ def report(store: str, out: str, command: str) -> None:
         for agent, runs_of in rows:
             for i, c in enumerate(runs_of):
                 minutes = [s / 60 for _, s, _ in c["curve"]]
-                axis.plot(minutes, [v for _, _, v in c["curve"]], color=f"C{ORDER.index(agent)}", alpha=0.8,
+                axis.plot(minutes, [v for _, _, v in c["curve"]], color=f"C{REPORT_ORDER.index(agent)}", alpha=0.8,
                           label=agent if i == 0 else None)
         for t in thresholds:
             axis.axhline(t, color="grey", linestyle="--", linewidth=0.8)
@@ -392,7 +416,8 @@ def main(argv) -> int:
                         os.path.join(HERE, "time_to_return_cells"))
     if argv and argv[0] == "cell":
         folder = cell_dir(runs, options["env"], options["agent"], int(options["seed"]))
-        run_cell(options["env"], options["agent"], int(options["seed"]), folder, quick)
+        run_cell(options["env"], options["agent"], int(options["seed"]), folder, quick,
+                 int(options.get("envs_per_seed", MANY_ENVS)))
         return 0
     envs = options.get("envs", ",".join(ENVS)).split(",")
     agents = options.get("agents", ",".join(ORDER)).split(",")
@@ -407,12 +432,14 @@ def main(argv) -> int:
         from td3fg_jax.rundir import FolderLock
 
         with FolderLock(runs):  # one driver at a time: a second would restart the first's running cell
-            run_cells(runs, store, envs, agents, seeds, quick, out, command)
+            run_cells(runs, store, envs, agents, seeds, quick, out, command,
+                      int(options.get("envs_per_seed", MANY_ENVS)))
     report(store, out, command)
     return 0
 
 
-def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out: str, command: str) -> None:
+def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out: str, command: str,
+              envs_per_seed: int = MANY_ENVS) -> None:
     """Every cell not yet in the store, seeds outermost (every env and agent has a first seed before
     any has a second), each in a fresh process; the report is rewritten after each."""
     for seed in range(seeds):
@@ -425,7 +452,7 @@ def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out:
                 os.makedirs(folder)
                 print(f"[ttr] {env} {agent} seed {seed}", flush=True)
                 child = [sys.executable, os.path.abspath(__file__), "cell", f"env={env}", f"agent={agent}",
-                         f"seed={seed}", f"runs={runs}", f"quick={str(quick).lower()}"]
+                         f"seed={seed}", f"runs={runs}", f"quick={str(quick).lower()}", f"envs_per_seed={envs_per_seed}"]
                 with open(os.path.join(folder, "log.txt"), "w") as log:
                     code = subprocess.run(child, stdout=log, stderr=subprocess.STDOUT).returncode
                 if code:

@@ -2,6 +2,8 @@
 import os
 import sys
 
+import pytest
+
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from benchmarks import run as bench  # noqa: E402
@@ -158,3 +160,20 @@ def test_recipe_search_reads_its_variants_from_the_script_and_reports_minutes_fr
     lr = next(line for line in text.splitlines() if line.startswith("| norm_lr1e-3 |"))
     assert "| 25k | not reached | 4.00 (as norm) | 2.8 | - |" in lr
     assert text.endswith("## Reading\n\nkept by hand.\n") and "old table" not in text
+
+
+@pytest.mark.parametrize("envs_per_seed,quick", [(1024, False), (4096, False), (8, True)])
+def test_the_many_env_gpu_cell_resolves_to_a_valid_run(envs_per_seed, quick):
+    """benchmarks/time_to_return_gpu.sh's recipe, as the cell builds it, passes the trainer's
+    validation (envs divide the evaluation spacing, whole updates per iteration, the budget a
+    multiple of it): the GPU machine must not be the first place its keys are checked."""
+    from benchmarks import time_to_return as ttr
+    from td3fg_jax import config as C
+
+    steps = 2000 if quick else ttr.MANY_BUDGET
+    keys = ["env=halfcheetah", "method=td3fg", "recipe=fast", f"total_steps={steps}", f"checkpoint_every={steps}",
+            *ttr.many_env_keys(envs_per_seed, quick)]
+    config, _ = C.resolve(C.parse_overrides(keys))
+    assert config.num_envs == (8 if quick else envs_per_seed)
+    assert config.updates_per_iter == ttr.MANY_UPDATES_PER_ITER
+    assert config.run.total_steps % config.eval_every == 0
