@@ -45,8 +45,8 @@ class Config:
     backend: str = _field("mjx", "Brax physics backend", BACKENDS)
     episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
     recipe: str = _field("paper", "training recipe: paper (the paper's Adam 1e-4, L2 1e-4, tau 0.001, 256-512-256, "
-                                  "750k steps), fast (256-256, Adam 3e-4, tau 0.005, no L2, 100k steps, schedules "
-                                  "scaled to total_steps, generator from every demo) or quick (fast cut to 30k steps: "
+                                  "750k steps), fast (256-256, Adam 1e-3, tau 0.005, no L2, observation normalisation, "
+                                  "100k steps, schedules scaled to total_steps, generator from every demo) or quick (fast cut to 30k steps: "
                                   "a first look in minutes); see RECIPES. Explicit keys win",
                          ("paper", "fast", "quick"))
     method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
