@@ -60,6 +60,26 @@ def test_json_round_trip():
     assert C.from_json(C.to_json(config, hparams)) == (config, hparams)
 
 
+def test_run_options_are_their_own_section_and_older_flat_files_still_load():
+    config, hparams = C.resolve(C.parse_overrides(["method=td3fg", "total_steps=20000", "run_dir=runs/x",
+                                                   "checkpoint_every=10000"]))
+    blob = C.to_json(config, hparams)
+    assert "total_steps" not in blob["config"] and blob["run"]["total_steps"] == 20000
+    assert "total_steps" not in C.program_settings(config)  # what the program cache keys on
+    older = {"config": {**blob["config"], **blob["run"]}, "hparams": blob["hparams"]}  # before RunOptions
+    assert C.from_json(older) == (config, hparams)
+
+
+def test_a_resume_may_change_run_options_but_no_program_setting():
+    stored = C.resolve(C.parse_overrides(["method=td3", "total_steps=20000", "checkpoint_every=10000"]))
+    config, _ = C.resolve(C.parse_overrides(["resume=true", "run_dir=r", "total_steps=40000",
+                                             "checkpoint_every=20000", "quiet=true"]), stored)
+    assert (config.run.total_steps, config.run.checkpoint_every, config.run.quiet) == (40000, 20000, True)
+    assert C.program_settings(config) == C.program_settings(stored[0])
+    with pytest.raises(C.ConfigError, match="batch_size: stored 256, given 64"):
+        C.resolve(C.parse_overrides(["resume=true", "run_dir=r", "batch_size=64"]), stored)
+
+
 def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
     assert C.resolve(C.parse_overrides(["env=pointmass"]))[0].method == "td3"
     assert C.resolve(C.parse_overrides(["env=pointmass", f"demos={tmp_path / 'd.npz'}"]))[0].method == "td3fg"
