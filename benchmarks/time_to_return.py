@@ -261,6 +261,7 @@ def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool, envs_per
     program.enable_compilation_cache()
     steps = 2000 if quick else MANY_BUDGET if agent == "ours_manyenv_td3fg" else BUDGET[env]
     load_start = os.getloadavg()
+    commit = git_commit()  # the code that runs: a commit made while the cell runs is not it
     started = time.time()
     if agent.startswith("ours_"):
         result = ours_cell(env, agent, seed, folder, steps, quick, envs_per_seed)
@@ -273,7 +274,7 @@ def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool, envs_per
     result.update(env=env, agent=agent, seed=seed, env_steps=steps, process_s=time.time() - started,
                   load_start=load_start, load_end=os.getloadavg(), finished=time.strftime("%Y-%m-%d %H:%M UTC",
                                                                                            time.gmtime()),
-                  commit=git_commit(), machine=description(), jax=jax.__version__)
+                  commit=commit, machine=description(), jax=jax.__version__)
     write_json(result, os.path.join(folder, "cell.json"))
 
 
