@@ -401,9 +401,14 @@ def report(store: str, out: str, command: str) -> None:
         figure.tight_layout()
         figure.savefig(os.path.join(os.path.dirname(out), f"time_to_return_{env}.png"), dpi=90)
         plt.close(figure)
+    reading = ""  # a hand-written "## Reading" at the end of the file survives a rewrite
+    if os.path.exists(out):
+        text = open(out).read()
+        if "\n## Reading" in text:
+            reading = text[text.index("\n## Reading"):]
     tmp = out + ".tmp"
     with open(tmp, "w") as f:
-        f.write("\n".join(lines) + "\n")
+        f.write("\n".join(lines) + "\n" + reading)
     os.replace(tmp, out)
     print("\n".join(lines))
 

@@ -95,6 +95,9 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     assert "2.0 (1/2)" in row  # 3,000: seed 0 at 120 s, seed 1 never
     assert "1.8 [1.5, 2.0] (2/2)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
     assert (tmp_path / "time_to_return_halfcheetah.png").exists()
+    out.write_text(text + "\n## Reading\n\nhand-written\n")  # kept when the report is rewritten
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    assert out.read_text().count("## Reading\n\nhand-written") == 1 and "| ours_fast_td3fg" in out.read_text()
 
 
 def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypatch):
