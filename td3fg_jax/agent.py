@@ -239,19 +239,29 @@ class Algorithm:
         state, metrics = run_if(do_step, step, state)
         return state, {**metrics, "actor_updated": do_step.astype(jnp.float32)}
 
+    def sample(self, state: TrainState, key) -> buffer.Transition:
+        """A minibatch: online ring rows, plus demo-region rows at demo_ratio (exactly
+        round(demo_ratio * batch) of them with demo_sampling=exact)."""
+        return buffer.sample(state.buffer, key, self.config.batch_size, state.hparams.demo_ratio,
+                             self.config.demo_sampling == "exact")
+
+    def critic_step(self, state: TrainState, loss: losses.Losses, target, batch):
+        """One Adam step of every critic toward `target` -> (critic, critic_opt, metrics)."""
+        grads, metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
+        critic, critic_opt = apply_gradients(state.critic, grads, state.critic_opt, state.hparams.critic_lr,
+                                             state.hparams.weight_decay)
+        return critic, critic_opt, metrics
+
     def td3_update(self, state: TrainState, key, update_index, weights: schedules.Weights):
         """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0."""
-        config, hp, loss = self.config, state.hparams, self.losses(state, weights)
+        hp, loss = state.hparams, self.losses(state, weights)
         sample_key, smoothing_key = jax.random.split(key)
         # 1. Sample a minibatch (online ring, plus the demo region if there is one)
-        batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
-                              config.demo_sampling == "exact")
+        batch = self.sample(state, sample_key)
         # 2. Clipped double-Q target with target policy smoothing
         target = loss.td3_target(state.critic_target, state.actor_target, batch, smoothing_key)
         # 3. Critic step on both twins
-        critic_grads, critic_metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
-        critic, critic_opt = apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr,
-                                             hp.weight_decay)
+        critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
         state = state.replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1)
 
         # 4. Delayed actor step (TD3 / TD3fG / Q-filter loss), then soft target updates
@@ -271,17 +281,14 @@ class Algorithm:
         """One SAC critic step (as RLPD: the target critic follows every critic step); every
         policy_delay-th call also one actor and one temperature step. RLPD's UTD 20 = 20 calls per env
         step with policy_delay 20: one actor step per env step, after the 20 critic steps."""
-        config, hp, loss = self.config, state.hparams, self.losses(state, weights)
+        hp, loss = state.hparams, self.losses(state, weights)
         sample_key, target_key, actor_key = jax.random.split(key, 3)
         # 1. Sample a minibatch (half from the demo region with demo_sampling=exact, demo_ratio=0.5)
-        batch = buffer.sample(state.buffer, sample_key, config.batch_size, hp.demo_ratio,
-                              config.demo_sampling == "exact")
+        batch = self.sample(state, sample_key)
         # 2. Soft target: min over a random subset of target critics, minus the entropy term
         target = loss.sac_target(state.critic_target, state.actor, batch, target_key)
         # 3. Critic step on every member, then the target critic's soft update
-        critic_grads, critic_metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
-        critic, critic_opt = apply_gradients(state.critic, critic_grads, state.critic_opt, hp.critic_lr,
-                                             hp.weight_decay)
+        critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
         state = state.replace(critic=critic, critic_opt=critic_opt,
                               critic_target=soft_update(state.critic_target, critic, hp.tau),
                               updates=state.updates + 1)
