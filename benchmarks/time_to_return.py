@@ -16,7 +16,7 @@ one, and every training chunk; evaluation time is measured apart and excluded. T
 cache stays on, as it is for a user's later runs; each cell records its first-chunk seconds. A cell
 cut off before it finished is run again from the start (its timing would not be one run's). The
 machine's load average at the start and end of each cell is recorded, since timing needs a quiet
-machine. Results: benchmarks/TIME_TO_RETURN.md and benchmarks/time_to_return_<env>.png.
+machine (`touch RUNS/PAUSE` holds the driver after the running cell; removing it goes on). Results: benchmarks/TIME_TO_RETURN.md and benchmarks/time_to_return_<env>.png.
 
 Thresholds are fixed here, before the runs: the generator's return in the first study
 (experiments/results/reproduction.md: halfcheetah 1,908, walker2d 255, ant 1,830) and the targets
@@ -444,6 +444,16 @@ def main(argv) -> int:
     return 0
 
 
+def wait_while_paused(runs: str) -> None:
+    """Hold the next cell while RUNS/PAUSE exists: `touch runs/time_to_return/PAUSE` lets the running
+    cell finish and frees the machine for other timing work; removing the file resumes the driver."""
+    pause = os.path.join(runs, "PAUSE")
+    if os.path.exists(pause):
+        print(f"[ttr] paused: remove {pause} to go on", flush=True)
+    while os.path.exists(pause):
+        time.sleep(10)
+
+
 def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out: str, command: str,
               envs_per_seed: int = MANY_ENVS) -> None:
     """Every cell not yet in the store, seeds outermost (every env and agent has a first seed before
@@ -454,6 +464,7 @@ def run_cells(runs: str, store: str, envs, agents, seeds: int, quick: bool, out:
                 folder = cell_dir(runs, env, agent, seed)
                 if os.path.exists(stored_cell(store, env, agent, seed)):
                     continue
+                wait_while_paused(runs)
                 shutil.rmtree(folder, ignore_errors=True)  # a cut-off cell starts again
                 os.makedirs(folder)
                 print(f"[ttr] {env} {agent} seed {seed}", flush=True)
