@@ -4,6 +4,7 @@
     python experiments/reproduce.py --only halfcheetah   # only the cells of one env (several: repeat)
     python experiments/reproduce.py --report-only        # rewrite reproduction.md from what has run
     python experiments/reproduce.py --list               # the cells, their status and their commands
+    python experiments/reproduce.py --recipe fast        # the comparison again at a named recipe
 
 Each cell (env, method or control) is one `python -m td3fg_jax.sweep` with `seeds=5`, whose
 folder is runs/reproduction/<env>/<cell>. A cell whose sweep has finished is skipped; one that was
@@ -18,6 +19,13 @@ schedules scale with the budget as the issue asks: T1 = 0.8 and T2 = T3 = 0.4 of
 paper's 6e5 and 3e5 of 750k would be T1 = 0.8, T2 = T3 = 0.4). Every method gets the same OU
 schedule (T1), OU time step and warm-up, so no difference between methods is a difference in
 exploration. `PAPER_SCALE` holds the paper's own settings (750k steps, 256-512-256), for a GPU.
+
+`--recipe NAME` runs the comparison at one of the package's recipes (`td3fg_jax.config.RECIPES`,
+for example `fast`: 256-256, Adam 1e-3, tau 0.005, observation normalisation) instead of the first
+study's 64-64 networks at the paper's rates: the six methods of RECIPE_METHODS on every env and the
+two halfcheetah controls that decide whether a gain is the generator's, at RECIPE_BUDGET's env
+steps, into runs/reproduction_<NAME> and experiments/results/reproduction_<NAME>.md. The recipe's
+own warm-up, exploration and generator input hold for every method alike.
 """
 from __future__ import annotations
 
@@ -72,6 +80,14 @@ PAPER = {"td3": (2375.99, 5102.00, 2319.36), "bc_finetune": (3960.82, 5274.89, 1
          "generator_noise": (1824.43, 5527.34, 2411.00), "td3fg_noise": (4494.95, 6913.96, 3662.40)}
 PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
 
+# --recipe: the methods the comparison at a learning recipe is about, and the controls kept on
+# halfcheetah. The budgets are per env, sized from benchmarks/TIME_TO_RETURN.md's curves at that
+# recipe so that TD3 itself learns and the BC hand-over (T3 = 0.4 of the budget) is not the end.
+RECIPE_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "td3fg_noise", "ibrl")
+RECIPE_CONTROLS = ("td3fg_untrained_generator", "td3fg_delta_only")
+RECIPE_BUDGET = {"halfcheetah": 60_000, "walker2d": 100_000, "ant": 100_000}
+RECIPE = ""  # the recipe of --recipe; "" for the first study's settings
+
 
 def use_paper_scale() -> None:
     global RUNS, OUT, SHARED, HIDDEN, PAPER_MODE
@@ -83,6 +99,20 @@ def use_paper_scale() -> None:
 
 
 PAPER_MODE = False
+
+
+def use_recipe(name: str) -> None:
+    global RUNS, OUT, SHARED, RECIPE
+    RUNS = os.path.join(ROOT, "runs", f"reproduction_{name}")
+    OUT = os.path.join(RESULTS, f"reproduction_{name}.md")
+    SHARED = [f"seeds={SEEDS}", f"recipe={name}", "eval_every=5000", "eval_episodes=5", "checkpoint_every=10000",
+              "quiet=true"]
+    RECIPE = name
+    BUDGET.update(RECIPE_BUDGET)
+
+
+def main_methods() -> tuple[str, ...]:
+    return RECIPE_METHODS if RECIPE else MAIN_METHODS
 
 
 def schedule(env: str) -> list[str]:
@@ -107,11 +137,14 @@ def cells() -> list[dict]:
                       "dir": os.path.join(RUNS, env, name)})
 
     for env in ("halfcheetah", "walker2d", "ant"):
-        for method in MAIN_METHODS:
+        for method in main_methods():
             add(1, env, method, method)
         if env == "halfcheetah":
             for name, (method, extra) in CONTROLS.items():
-                add(1, env, name, method, extra)
+                if not RECIPE or name in RECIPE_CONTROLS:
+                    add(1, env, name, method, extra)
+    if RECIPE:
+        return found
     for env in ("halfcheetah", "walker2d", "ant"):
         for method in ABLATIONS:
             add(2, env, method, method)
@@ -232,27 +265,15 @@ def write_results() -> None:
             stats, _ = report.interval_estimates(np.array([s for s, _ in hits])[:, None], 2000)
             reach = (stats, sum(h for _, h in hits), len(hits))
         generator = np.array(list(run["generator"].values())) if run["generator"] else None
+        minutes = minutes_to(run["folder"], thresholds[cell["env"]]) if RECIPE and cell["env"] in thresholds else None
         rows.append({"cell": cell, "run": run, "final": final, "auc": auc, "reach": reach, "engine": engine,
+                     "minutes": minutes,
                      "generator": generator, "steps": min(c[0][-1] for c in curves), "seeds": len(curves),
                      "wall": wall_seconds(cell), "code": code_versions(cell)})
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
              f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine.description()}. "
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
-             "## Settings", "",
-             f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`).",
-             (f"- **Budget:** the paper's: 750,000 env steps per seed, T1 6e5, T2 = T3 3e5, 256-512-256 networks "
-              f"(`--paper-scale`)." if PAPER_MODE else
-              f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed: what this "
-              f"2-core CPU finishes for all cells in a few hours (10-19 minutes per cell of five seeds, "
-              f"measured, with two cells running at once). The paper's 750k steps at 256-512-256 take hours per "
-              f"seed here."),
-             f"- **Schedules, scaled with the budget:** T1 = 0.8, T2 = T3 = 0.4 of it; c_bc 3, theta 0.2. The same "
-             f"OU noise (theta 0.15, sigma 0.2, dt 0.01), clip 0.6, and 1,000 uniform warm-up steps for every "
-             f"method.",
-             f"- **Networks:** {HIDDEN.replace(',', '-')} for actor, critics and generator, every method alike "
-             f"(the paper's 256-512-256 is cell `td3*_256-512-256`, stage 3). Other settings are the package "
-             f"defaults (Adam 1e-4, L2 1e-4, tau 0.001, batch 256, 50k replay, BC 50k steps at batch 640).",
-             f"- **Generator input:** {GENERATOR_INPUT}",
+             "## Settings", "", *settings_lines(),
              "- **Evaluation:** deterministic, 5 episodes per seed every 5,000 env steps, and at step 0.",
              "- **Statistics:** IQM and mean over seeds with 95% stratified-bootstrap CIs "
              f"({rows[0]['engine'] if rows else 'rliable'}, 2,000 resamples). AUC: the evaluation curve's mean "
@@ -268,8 +289,8 @@ def write_results() -> None:
             continue
         lines += [f"## {env}", "",
                   "| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-                  "steps to threshold, IQM | reached | wall | code |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if RECIPE else "") + "---|"]
         for r in env_rows:
             cell = r["cell"]
             progress = "" if status(cell) == "done" else " (running)"
@@ -280,7 +301,9 @@ def write_results() -> None:
             lines.append(f"| {cell['name']} | {cell['method']} | {cell['stage']} | {r['seeds']} | "
                          f"{r['steps']:,.0f}{progress} | {gen} | {interval(r['final']['iqm'])} | "
                          f"{interval(r['final']['mean'])} | {interval(r['auc']['iqm'])} | {reach[0]} | "
-                         f"{reach[1]} | {r['wall'] / 60:.0f} min | {r['code']} |")
+                         f"{reach[1]} | " + ("" if not RECIPE else "- | " if r["minutes"] is None else
+                                             f"{r['minutes'][0]:.1f}{'' if r['minutes'][1] else ' (not reached)'} | ")
+                         + f"{r['wall'] / 60:.0f} min | {r['code']} |")
         waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows)]
         if waiting:
             lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]
@@ -290,9 +313,9 @@ def write_results() -> None:
                       else (float(r["generator"].mean()), 0.0)}
                      for r in env_rows if r["cell"]["stage"] in (1, 3) or r["cell"]["name"] == "td3fg"]
         if plot_rows:
-            main = [p for p in plot_rows if p["name"] in MAIN_METHODS]
+            main = [p for p in plot_rows if p["name"] in main_methods()]
             for stem, chosen in (("reproduction", main), ("reproduction_controls",
-                                                          [p for p in plot_rows if p["name"] not in MAIN_METHODS
+                                                          [p for p in plot_rows if p["name"] not in main_methods()
                                                            or p["name"] in ("td3", "td3fg")])):
                 if chosen and (stem == "reproduction" or len(chosen) > 2):
                     for path in report.plot_curves(RESULTS, stem, chosen):
@@ -314,7 +337,7 @@ def write_results() -> None:
     lines += ["", "Orderings, by final-return IQM (here) and final return (paper):", ""]
     for env in PAPER_ENVS:
         mine = {r["cell"]["name"]: r["final"]["iqm"][0] for r in rows
-                if r["cell"]["env"] == env and r["cell"]["name"] in MAIN_METHODS and status(r["cell"]) == "done"}
+                if r["cell"]["env"] == env and r["cell"]["name"] in main_methods() and status(r["cell"]) == "done"}
         paper = {m: PAPER[m][PAPER_ENVS.index(env)] for m in mine if m in PAPER}
         if len(mine) > 1:
             lines.append(f"- {env}: here " + " > ".join(sorted(mine, key=mine.get, reverse=True)) + "; paper "
@@ -324,6 +347,58 @@ def write_results() -> None:
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
     os.replace(tmp, OUT)
+
+
+def settings_lines() -> list[str]:
+    """The Settings section's bullets for this mode: the first study, --paper-scale or --recipe."""
+    seeds = f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`)."
+    if RECIPE:
+        from td3fg_jax import config as C
+
+        keys = ", ".join(f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+                         for k, v in C.RECIPES[RECIPE].items() if k != "total_steps")
+        return [seeds,
+                f"- **Recipe:** `recipe={RECIPE}` for every method alike: {keys}. Other settings are the package "
+                f"defaults (batch 256, OU noise theta 0.15, sigma 0.2, dt 0.01, c_bc 3, theta 0.2).",
+                f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed "
+                f"(RECIPE_BUDGET: sized from `benchmarks/TIME_TO_RETURN.md`'s curves at this recipe), schedules "
+                f"T1 = 0.8, T2 = T3 = 0.4 of it.",
+                "- **Methods:** " + ", ".join(f"`{m}`" for m in RECIPE_METHODS) + "; on halfcheetah the controls "
+                + ", ".join(f"`{c}`" for c in RECIPE_CONTROLS) + " (an untrained generator; the delta schedule "
+                "without the BC term).",
+                "- **Minutes to threshold:** the cell's training wall-clock (its five seeds in one program; "
+                "chunks, compilation included, evaluation and BC pretraining excluded) at the first "
+                "evaluation of the median seed at or above the threshold."]
+    budget = ("- **Budget:** the paper's: 750,000 env steps per seed, T1 6e5, T2 = T3 3e5, 256-512-256 networks "
+              "(`--paper-scale`)." if PAPER_MODE else
+              f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed: what this "
+              f"2-core CPU finishes for all cells in a few hours (10-19 minutes per cell of five seeds, "
+              f"measured, with two cells running at once). The paper's 750k steps at 256-512-256 take hours per "
+              f"seed here.")
+    return [seeds, budget,
+            "- **Schedules, scaled with the budget:** T1 = 0.8, T2 = T3 = 0.4 of it; c_bc 3, theta 0.2. The same "
+            "OU noise (theta 0.15, sigma 0.2, dt 0.01), clip 0.6, and 1,000 uniform warm-up steps for every "
+            "method.",
+            f"- **Networks:** {HIDDEN.replace(',', '-')} for actor, critics and generator, every method alike "
+            f"(the paper's 256-512-256 is cell `td3*_256-512-256`, stage 3). Other settings are the package "
+            f"defaults (Adam 1e-4, L2 1e-4, tau 0.001, batch 256, 50k replay, BC 50k steps at batch 640).",
+            f"- **Generator input:** {GENERATOR_INPUT}"]
+
+
+def minutes_to(folder: str, threshold: float) -> tuple[float, bool]:
+    """Training minutes of a cell (its seeds share one program, so one clock) until its median seed's
+    first evaluation at or above `threshold`; censored at the end when the median never gets there."""
+    import numpy as np
+
+    from td3fg_jax import layout
+
+    tables = [layout.read_metrics(csv, required=("env_steps", "eval_return", "wall_s"))
+              for csv in layout.metric_csvs(folder).values()]
+    rows = min(len(t) for t in tables)
+    returns = np.median(np.stack([t["eval_return"][:rows] for t in tables]), axis=0)
+    minutes = np.cumsum(np.nan_to_num(tables[0]["wall_s"][:rows])) / 60
+    hits = np.nonzero(returns >= threshold)[0]
+    return (float(minutes[hits[0]]), True) if len(hits) else (float(minutes[-1]), False)
 
 
 def interval(stat) -> str:
@@ -351,12 +426,20 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--list", action="store_true", help="print the cells, their status and commands")
     parser.add_argument("--commit", action="store_true", help="git-commit the results after each cell")
     parser.add_argument("--paper-scale", action="store_true", help="the paper's 750k steps and 256-512-256 (GPU)")
+    parser.add_argument("--recipe", default="", help="run the comparison at this recipe (td3fg_jax.config.RECIPES, "
+                        "for example fast) into reproduction_<recipe>.md")
     parser.add_argument("--cells", default="", help="comma-separated cell names to run (default: all)")
     parser.add_argument("--time-limit", type=float, default=0.0,
                         help="seconds after which the running cell is stopped cleanly (rerun to continue)")
     args = parser.parse_args(argv)
+    if args.paper_scale and args.recipe:
+        parser.error("--paper-scale and --recipe are two different studies: choose one")
     if args.paper_scale:
         use_paper_scale()
+    if args.recipe:
+        if args.recipe not in ("fast", "quick", "paper"):  # td3fg_jax.config.RECIPES, without importing jax here
+            parser.error(f"unknown recipe {args.recipe!r}: choose fast, quick or paper")
+        use_recipe(args.recipe)
     started = time.time()
     names = set(filter(None, args.cells.split(",")))
     chosen = [c for c in cells() if (not args.only or c["env"] in args.only) and (not args.stage or

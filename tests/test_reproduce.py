@@ -1,0 +1,71 @@
+"""The study driver (experiments/reproduce.py) builds cells the trainer accepts: at --recipe every
+method gets the same recipe, warm-up and exploration, and the minutes-to-threshold column reads the
+cell's own clock. No training runs here."""
+import dataclasses
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+
+from td3fg_jax import config as C
+from td3fg_jax import sweep
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+@pytest.fixture()
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce_driver", os.path.join(ROOT, "experiments", "reproduce.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # a fresh module each time: use_recipe changes its globals
+    return module
+
+
+def resolved(cell):
+    fixed, axes, _ = sweep.parse(cell["args"])
+    assert not axes
+    fixed.pop("seeds", None)
+    return C.resolve(fixed)
+
+
+def test_recipe_cells_share_recipe_warmup_and_exploration(reproduce):
+    reproduce.use_recipe("fast")
+    cells = reproduce.cells()
+    names = {(c["env"], c["name"]) for c in cells}
+    assert names == ({(e, m) for e in ("halfcheetah", "walker2d", "ant") for m in reproduce.RECIPE_METHODS}
+                     | {("halfcheetah", c) for c in reproduce.RECIPE_CONTROLS})
+    assert all("reproduction_fast" in c["dir"] for c in cells)
+    shared = ("warmup_steps", "explore_noise_clip", "ou_theta", "ou_sigma", "ou_dt", "actor_hidden", "critic_hidden",
+              "normalize_obs", "recipe", "batch_size")
+    seen = {}
+    for cell in cells:
+        config, hparams = resolved(cell)
+        assert config.method == cell["method"] and config.recipe == "fast"
+        assert config.run.total_steps == reproduce.RECIPE_BUDGET[cell["env"]]
+        assert hparams.T3 < config.run.total_steps  # the BC hand-over is not the end of the curve
+        values = {**dataclasses.asdict(config), **dataclasses.asdict(hparams)}
+        for key in shared:
+            seen.setdefault((cell["env"], key), set()).add(repr(values[key]))
+    assert all(len(v) == 1 for v in seen.values()), seen
+    controls = {c["name"]: resolved(c) for c in cells if c["name"] in reproduce.RECIPE_CONTROLS}
+    assert controls["td3fg_untrained_generator"][0].bc_steps == 0
+    assert controls["td3fg_delta_only"][1].c_bc == 0
+
+
+def test_first_study_cells_are_unchanged_by_the_recipe_mode(reproduce):
+    cells = reproduce.cells()
+    assert len(cells) == 5 * 3 + 3 + 4 * 3 + 2 and all("reproduction/" in c["dir"] for c in cells)
+    assert all("actor_hidden=64,64" in c["args"] or c["stage"] == 3 for c in cells)
+
+
+def test_minutes_to_threshold_reads_the_cells_clock(reproduce, tmp_path):
+    folder = tmp_path / "run"
+    (folder / "metrics").mkdir(parents=True)
+    for seed, returns in enumerate(([0, 50, 120, 300], [0, 80, 90, 310], [0, 10, 200, 250])):
+        rows = ["env_steps,eval_return,wall_s"] + [f"{s},{r},{w}" for s, r, w in
+                                                    zip((0, 5000, 10000, 15000), returns, (0, 60, 30, 30))]
+        (folder / "metrics" / f"seed_{seed}.csv").write_text("\n".join(rows) + "\n")
+    # median returns 0, 50, 120, 300: 100 is first met at the third row, after 90 s
+    assert reproduce.minutes_to(str(folder), 100.0) == (pytest.approx(1.5), True)
+    assert reproduce.minutes_to(str(folder), 1000.0) == (pytest.approx(2.0), False)
