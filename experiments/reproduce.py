@@ -71,7 +71,9 @@ CONTROLS = {
     "td3fg_delta_only": ("td3fg", ["c_bc=0"]),
     "td3fg_paper_input": ("td3fg", ["gen_trajectories=10", "gen_transitions=640"]),
 }
-PAPER_SIZE = {"td3_256-512-256": "td3", "td3fg_256-512-256": "td3fg"}
+# TD3fG's cell at this size was dropped on 2026-12-18 (the study's Reading says why); the paper-scale
+# pair runs on a GPU with --paper-scale (experiments/reproduce_gpu.sh).
+PAPER_SIZE = {"td3_256-512-256": "td3"}
 
 # Paper's Table I (MuJoCo v2, 750k steps): method -> (ant, halfcheetah, walker2d)
 PAPER = {"td3": (2375.99, 5102.00, 2319.36), "bc_finetune": (3960.82, 5274.89, 1943.60),

@@ -55,7 +55,7 @@ def test_recipe_cells_share_recipe_warmup_and_exploration(reproduce):
 
 def test_first_study_cells_are_unchanged_by_the_recipe_mode(reproduce):
     cells = reproduce.cells()
-    assert len(cells) == 5 * 3 + 3 + 4 * 3 + 2 and all("reproduction/" in c["dir"] for c in cells)
+    assert len(cells) == 5 * 3 + 3 + 4 * 3 + 1 and all("reproduction/" in c["dir"] for c in cells)
     assert all("actor_hidden=64,64" in c["args"] or c["stage"] == 3 for c in cells)
 
 
