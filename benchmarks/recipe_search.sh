@@ -42,11 +42,13 @@ declare -A variant=(
   # ant, where recipe=fast at the paper's c_bc=3 ends far below its generator
   # (experiments/results/main_command_ant_fast.md): recipe=fast as it is now, c_bc 3 against 30
   [ant_fast_c_bc_sweep]="SWEEP env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=3,30"
-  # the same at Adam 3e-4 (recipe=fast's rate before 0580643): whether the rate, which wins on
-  # halfcheetah, is what takes ant's actor away from its generator
-  [ant_lr3e-4_c_bc_sweep]="SWEEP env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=3,30"
+  # two questions about that run, one row each: does a BC weight ten times larger again (c_bc=300,
+  # BC all but alone until the weight decays) hold the actor on its generator's return, and is it
+  # the rate (Adam 3e-4, recipe=fast's before 0580643) that takes ant's actor away from it
+  [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=300"
+  [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=30"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc_sweep)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_fast_c_bc300 ant_lr3e-4_c_bc30)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
