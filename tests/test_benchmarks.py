@@ -126,6 +126,35 @@ def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypa
     assert stored["curve"] == [[0, 0.0, 2.0]]
 
 
+def test_time_to_return_driver_holds_the_next_cell_while_paused(tmp_path, monkeypatch):
+    """RUNS/PAUSE holds the driver before its next cell (the running one is never cut), and
+    removing the file lets it go on."""
+    import subprocess
+
+    from benchmarks import time_to_return as ttr
+
+    runs, store = tmp_path / "runs", tmp_path / "store"
+    runs.mkdir()
+    (runs / "PAUSE").touch()
+    naps, started = [], []
+
+    def nap(seconds):
+        naps.append(seconds)
+        if len(naps) == 3:
+            (runs / "PAUSE").unlink()
+
+    def fake_run(child, stdout, stderr):
+        started.append(len(naps))
+        ttr.write_json({"curve": [(0, 0.0, 1.0)]}, f"{ttr.cell_dir(str(runs), 'halfcheetah', 'brax_sac', 0)}/cell.json")
+        return subprocess.CompletedProcess(child, 0)
+
+    monkeypatch.setattr(ttr.time, "sleep", nap)
+    monkeypatch.setattr(ttr.subprocess, "run", fake_run)
+    monkeypatch.setattr(ttr, "report", lambda *args: None)
+    ttr.run_cells(str(runs), str(store), ["halfcheetah"], ["brax_sac"], 1, False, "", "")
+    assert started == [3]  # the cell started only once the file was gone
+
+
 def test_recipe_search_reads_its_variants_from_the_script_and_reports_minutes_from_timed_parts(tmp_path,
                                                                                               monkeypatch):
     """The variants come from recipe_search.sh alone (one source); a variant reaches a threshold only
