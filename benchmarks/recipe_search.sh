@@ -47,8 +47,11 @@ declare -A variant=(
   # the rate (Adam 3e-4, recipe=fast's before 0580643) that takes ant's actor away from it
   [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=300"
   [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=30"
+  # walker2d, where recipe=fast ends near its generator (272) and Brax's SAC passes 3,000 in the same
+  # 100k steps (TIME_TO_RETURN.md): the same rate question there, at the paper's c_bc
+  [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_fast_c_bc300 ant_lr3e-4_c_bc30)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
