@@ -439,8 +439,10 @@ def main(argv: list[str]) -> int:
     if args.paper_scale:
         use_paper_scale()
     if args.recipe:
-        if args.recipe not in ("fast", "quick", "paper"):  # td3fg_jax.config.RECIPES, without importing jax here
-            parser.error(f"unknown recipe {args.recipe!r}: choose fast, quick or paper")
+        from td3fg_jax.config import RECIPES  # the package's own list; imported only for --recipe
+
+        if args.recipe not in RECIPES:
+            parser.error(f"unknown recipe {args.recipe!r}: choose {', '.join(RECIPES)}")
         use_recipe(args.recipe)
     started = time.time()
     names = set(filter(None, args.cells.split(",")))
