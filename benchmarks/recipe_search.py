@@ -35,6 +35,7 @@ STORE = os.path.join(HERE, "recipe_search")
 SCRIPT = os.path.join(HERE, "recipe_search.sh")
 TIMING = os.path.join(STORE, "timing.json")
 THRESHOLDS = (1908.0, 3000.0)  # halfcheetah: the first study's generator, and the project's target
+TARGETS = {"walker2d": 1000.0, "ant": 1830.0}  # issue #25's: walker2d's 1,000 and ant's generator (1,830)
 TIMED_CHUNK = 2500  # env steps per timed chunk
 # Variants that differ from another only in traced settings (rates, c_bc) run the same compiled
 # program at the same cost: they take that variant's timing instead of one of their own.
@@ -234,16 +235,27 @@ def report(out: str) -> None:
         lines += ["## The levers on other envs", "",
                   "The same runner and seeds, at the env's own recipe=fast (the variant's keys say which levers); "
                   "returns are means of the two seeds; the generator's is its step-0 evaluation (30 episodes).", "",
-                  "| variant | keys | generator | return at 25k | at 50k | final | best | steps to the generator's return |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "A TD3 row has no generator (`-`). The targets are those of `benchmarks/TIME_TO_RETURN.md`: "
+                  + ", ".join(f"{env} {target:,.0f}" for env, target in TARGETS.items()) + ".", "",
+                  "| variant | keys | generator | return at 25k | at 50k | final | best | steps to the generator's return "
+                  "| steps to the target |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+
+        def reached(curves, thresholds):
+            if not all(np.isfinite(thresholds)):
+                return "-"
+            hits = [steps_to(c, t) for c, t in zip(curves, thresholds)]
+            return f"{max(hits) / 1000:.0f}k" if hits and all(h is not None for h in hits) else "not reached"
+
         for label, variant, curves, generator in others:
             at = lambda s: np.mean([c[c[:, 0] == s][0, 1] for c in curves]) \
                 if all((c[:, 0] == s).any() for c in curves) else float("nan")
-            hits = [steps_to(c, g) for c, g in zip(curves, generator)]
-            reached = f"{max(hits) / 1000:.0f}k" if hits and all(h is not None for h in hits) else "not reached"
-            lines.append(f"| {label} | `{variant.replace('SWEEP ', '')}` | {np.mean(generator):.0f} | {at(25000):.0f} | "
+            target = TARGETS.get(env_of(variant), float("nan"))
+            shown = f"{np.mean(generator):.0f}" if all(np.isfinite(generator)) else "-"
+            lines.append(f"| {label} | `{variant.replace('SWEEP ', '')}` | {shown} | {at(25000):.0f} | "
                          f"{at(50000):.0f} | {np.mean([c[-1, 1] for c in curves]):.0f} | "
-                         f"{np.mean([c[:, 1].max() for c in curves]):.0f} | {reached} |")
+                         f"{np.mean([c[:, 1].max() for c in curves]):.0f} | {reached(curves, generator)} | "
+                         f"{reached(curves, [target] * len(curves))} |")
         lines.append("")
     figure, (axis, by_time) = plt.subplots(1, 2, figsize=(12, 4.5))
     variant_of = {label: name for label, name, _, _ in rows}

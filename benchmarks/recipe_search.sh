@@ -50,8 +50,22 @@ declare -A variant=(
   # walker2d, where recipe=fast ends near its generator (272) and Brax's SAC passes 3,000 in the same
   # 100k steps (TIME_TO_RETURN.md): the same rate question there, at the paper's c_bc
   [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000"
+  # Recipe gap or defect? On walker2d and ant rejax's TD3 learns where ours at recipe=fast does not
+  # (TIME_TO_RETURN.md, seed 0: 1,372 and 803 against 260 and 168). Our TD3 at rejax's settings
+  # (Adam 3e-4, no normalisation, i.i.d. Gaussian exploration 0.3 kept for the whole run: OU with
+  # theta = dt = 1 is n = sigma N(0,1); target noise 0.2 clipped at 0.5), then recipe=fast with only
+  # the exploration and target noise changed to those.
+  [walker2d_td3_rejax]="env=walker2d method=td3 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [walker2d_td3_fast_gauss]="env=walker2d method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [ant_td3_rejax]="env=ant method=td3 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  # TD3fG at rejax's settings (the TD3 rows above): on walker2d and ant at 100k steps, and on
+  # halfcheetah at the search's 50k (against base, norm and norm_lr1e-3)
+  [ant_td3fg_rejax]="env=ant normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [walker2d_td3fg_rejax]="env=walker2d normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [halfcheetah_td3fg_rejax]="normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5"
+  [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
