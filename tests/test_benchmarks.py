@@ -194,6 +194,31 @@ def test_recipe_search_reads_its_variants_from_the_script_and_reports_minutes_fr
     assert text.endswith("## Reading\n\nkept by hand.\n") and "old table" not in text
 
 
+def test_recipe_search_other_envs_table_shows_a_td3_rows_missing_generator_and_the_envs_target(tmp_path,
+                                                                                                monkeypatch):
+    """A row on another env: a TD3 row has no generator (its CSV holds nan), so its generator and
+    steps-to-generator cells are '-', not 'nan' or 'not reached'; the target column counts a row only
+    when both seeds pass the env's target (walker2d 1,000), at the slower seed's step."""
+    from benchmarks import recipe_search as rs
+
+    name = "walker2d_td3_rejax"
+    assert rs.env_of(rs.variant_keys()[name]) == "walker2d"
+    monkeypatch.setattr(rs, "STORE", str(tmp_path))
+    monkeypatch.setattr(rs, "TIMING", str(tmp_path / "timing.json"))
+    monkeypatch.setattr(rs, "HERE", str(tmp_path))
+    (tmp_path / name / "metrics").mkdir(parents=True)
+    (tmp_path / name / "done").write_text("x")
+    for seed, rows in enumerate([[(0, -10), (25000, 300), (50000, 1200)], [(0, -5), (25000, 1100), (50000, 900)]]):
+        (tmp_path / name / "metrics" / f"seed_{seed}.csv").write_text(
+            "env_steps,eval_return,generator_return\n" + "".join(f"{s},{r},nan\n" for s, r in rows))
+    out = tmp_path / "RECIPE_SEARCH.md"
+    rs.report(str(out))
+    line = next(line for line in out.read_text().splitlines() if line.startswith(f"| {name} |"))
+    # generator, at 25k, at 50k, final, best, steps to the generator, steps to 1,000: seed 0 first passes
+    # it at 50k, seed 1 at 25k (its later fall does not undo that), so the slower seed's 50k
+    assert line.endswith("| - | 700 | 1050 | 1050 | 1150 | - | 50k |")
+
+
 @pytest.mark.parametrize("envs_per_seed,quick", [(1024, False), (4096, False), (8, True)])
 def test_the_many_env_gpu_cell_resolves_to_a_valid_run(envs_per_seed, quick):
     """benchmarks/time_to_return_gpu.sh's recipe, as the cell builds it, passes the trainer's
