@@ -1,11 +1,12 @@
 """What the command-line entry points (run, sweep, render) share: SIGTERM stops a job the way
 Ctrl-C does, and a known failure (bad input, a damaged file, divergence, an OS error) ends it
-with one line on stderr and exit status 2; an interruption exits with 130."""
+with one line on stderr and exit status 2; an interruption exits with 130, at once."""
 from __future__ import annotations
 
+import os
 import signal
 import sys
-from typing import Callable
+from typing import Callable, NoReturn
 
 from td3fg_jax.checkpoint import CheckpointError
 from td3fg_jax.config import ConfigError
@@ -40,3 +41,16 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
                                                                  "was written; run the same command again to start")
         print(f"\n{message}", file=sys.stderr)
         return 130, None
+
+
+def exit_with(status: int) -> NoReturn:
+    """A command's last step (`exit_with(main(argv))` under `__main__`). After an interruption
+    (130) the process leaves at once: the job has unwound by then (its checkpoint finished, its
+    files and logging writers closed, its folder unlocked), and a normal interpreter exit would
+    first wait for the training chunk still running inside XLA, minutes on a CPU, while the
+    terminal already says "interrupted"."""
+    if status == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    raise SystemExit(status)

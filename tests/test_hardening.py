@@ -281,6 +281,29 @@ def test_sigterm_stops_with_one_line_that_says_how_to_resume(tmp_path, module):
         assert "The last checkpoint is env step" in line
 
 
+def test_ctrl_c_inside_a_long_chunk_exits_at_once_not_when_the_chunk_ends(tmp_path):
+    """Ctrl-C while a chunk runs in XLA: the process is gone within seconds of the signal, not when the
+    chunk would have finished (a normal interpreter exit waits for it: 104 s for a 100k-step pointmass
+    chunk on the project's 2-core machine, with the message already printed after 1 s)."""
+    # a chunk that takes minutes: 200,000 env steps, each with an update of 64-64 networks at batch 64
+    long_chunk = {"eval_every": "200000", "actor_hidden": "64,64", "critic_hidden": "64,64", "batch_size": "64"}
+    args = [sys.executable, "-m", "td3fg_jax.run", *[arg for arg in CLI_SMALL if arg.split("=")[0] not in long_chunk],
+            *[f"{key}={value}" for key, value in long_chunk.items()], "total_steps=400000", "checkpoint_every=200000",
+            f"run_dir={tmp_path / 'run'}"]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    log = tmp_path / "run" / "log.txt"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (log.exists() and "compiling the training program" in log.read_text()):
+        time.sleep(0.5)
+    time.sleep(5)  # into the chunk: compiled, or nearly, and running its 200,000 steps
+    process.send_signal(signal.SIGINT)
+    sent = time.time()
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
+    assert [x for x in stderr.splitlines() if x.strip()][-1].startswith("interrupted")
+    assert time.time() - sent < 20
+
+
 def test_a_run_dir_under_a_file_is_one_line(tmp_path):
     (tmp_path / "file").write_text("x")
     done = cli("td3fg_jax.run", *CLI_SMALL, "total_steps=400", f"run_dir={tmp_path / 'file' / 'run'}")
