@@ -63,9 +63,12 @@ declare -A variant=(
   [ant_td3fg_rejax]="env=ant normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
   [walker2d_td3fg_rejax]="env=walker2d normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
   [halfcheetah_td3fg_rejax]="normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5"
+  # the TD3 paper's exploration noise, 0.1, instead of rejax's 0.3 (with 0.3 the ant row's training
+  # episodes are under 100 steps at 20k: the replay holds mostly falls)
+  [ant_td3fg_rejax_noise0.1]="env=ant normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
   [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
