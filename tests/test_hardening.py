@@ -261,18 +261,27 @@ def test_ctrl_c_during_a_checkpoint_write_waits_for_the_write():
     assert finished == [True]
 
 
+def signal_when_logged(args, log, text, signal_number, pause=0.0, timeout=120):
+    """Start a command, wait (up to 240 s) until its log holds `text`, then `pause` seconds, send it the
+    signal; returns (process, its stderr, seconds from the signal to its exit)."""
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (log.exists() and text in log.read_text()):
+        time.sleep(0.5)
+    time.sleep(pause)
+    process.send_signal(signal_number)
+    sent = time.time()
+    _, stderr = process.communicate(timeout=timeout)
+    return process, stderr, time.time() - sent
+
+
 @pytest.mark.parametrize("module", ["td3fg_jax.run", "td3fg_jax.sweep"])
 def test_sigterm_stops_with_one_line_that_says_how_to_resume(tmp_path, module):
     folder = "run_dir" if module.endswith("run") else "sweep_dir"
     args = [sys.executable, "-m", module, *CLI_SMALL, "total_steps=200000", "checkpoint_every=200",
             f"{folder}={tmp_path / 'run'}"]
-    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    log = tmp_path / "run" / "log.txt"
-    deadline = time.time() + 240
-    while time.time() < deadline and not (log.exists() and "step 400/" in log.read_text()):
-        time.sleep(0.5)
-    process.send_signal(signal.SIGTERM)
-    _, stderr = process.communicate(timeout=120)
+    process, stderr, _ = signal_when_logged(args, tmp_path / "run" / "log.txt", "step 400/", signal.SIGTERM,
+                                            timeout=120)
     assert process.returncode == 130, stderr[-2000:]
     assert "Traceback" not in stderr
     line = [x for x in stderr.splitlines() if x.strip()][-1]
@@ -290,18 +299,12 @@ def test_ctrl_c_inside_a_long_chunk_exits_at_once_not_when_the_chunk_ends(tmp_pa
     args = [sys.executable, "-m", "td3fg_jax.run", *[arg for arg in CLI_SMALL if arg.split("=")[0] not in long_chunk],
             *[f"{key}={value}" for key, value in long_chunk.items()], "total_steps=400000", "checkpoint_every=200000",
             f"run_dir={tmp_path / 'run'}"]
-    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    log = tmp_path / "run" / "log.txt"
-    deadline = time.time() + 240
-    while time.time() < deadline and not (log.exists() and "compiling the training program" in log.read_text()):
-        time.sleep(0.5)
-    time.sleep(5)  # into the chunk: compiled, or nearly, and running its 200,000 steps
-    process.send_signal(signal.SIGINT)
-    sent = time.time()
-    _, stderr = process.communicate(timeout=300)
+    # the pause takes it into the chunk: compiled, or nearly, and running its 200,000 steps
+    process, stderr, exit_s = signal_when_logged(args, tmp_path / "run" / "log.txt", "compiling the training program",
+                                                 signal.SIGINT, pause=5, timeout=300)
     assert process.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
     assert [x for x in stderr.splitlines() if x.strip()][-1].startswith("interrupted")
-    assert time.time() - sent < 20
+    assert exit_s < 20
 
 
 def test_a_run_dir_under_a_file_is_one_line(tmp_path):
