@@ -87,6 +87,10 @@ def test_no_module_uses_another_modules_private_names():
                 assert not private, f"{name} uses private {node.value.id}.{node.attr}"
 
 
+# Documented public API despite the underscore (os._exit: leave without running exit handlers).
+PUBLIC_STDLIB_NAMES_WITH_AN_UNDERSCORE = {"os._exit"}
+
+
 def test_no_module_reaches_into_another_objects_private_attributes():
     """`env._env` and the like: an object's private attributes are read by its own methods only
     (self/cls); what others need gets a public name (envs' physics_env)."""
@@ -94,6 +98,8 @@ def test_no_module_reaches_into_another_objects_private_attributes():
         for node in ast.walk(tree):
             if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
                 owner = node.value.id if isinstance(node.value, ast.Name) else None
+                if ast.unparse(node) in PUBLIC_STDLIB_NAMES_WITH_AN_UNDERSCORE:
+                    continue
                 assert owner in ("self", "cls"), f"{name}:{node.lineno} reads {ast.unparse(node)}"
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and \
                     node.func.id in ("hasattr", "getattr", "setattr") and len(node.args) > 1:
