@@ -54,7 +54,9 @@ HIDDEN, LR, TAU, BATCH, WARMUP, REPLAY = (256, 256), 3e-4, 0.005, 256, 5000, 200
 
 AGENTS = {
     "ours_fast_td3fg": "ours, recipe=fast method=td3fg (shipped demos, generator on every demo; since "
-                       "2026-12-17, after benchmarks/RECIPE_SEARCH.md, with observation normalisation and Adam 1e-3)",
+                       "2026-12-17, after benchmarks/RECIPE_SEARCH.md, with observation normalisation and Adam 1e-3; "
+                       "since 2026-12-18 on walker2d and ant its per-env values instead: Adam 3e-4, raw observations, "
+                       "Gaussian exploration 0.3 (walker2d) or 0.1 (ant) kept all run, target noise 0.2 clipped at 0.5)",
     "ours_fast_td3": "ours, recipe=fast method=td3",
     "ours_paper_td3fg": "ours, recipe=paper method=td3fg (paper's 256-512-256, Adam 1e-4, L2 1e-4, tau 0.001, "
                         "generator on the paper's 640 transitions of 10 trajectories; schedules T1/T2/T3 at "
@@ -96,25 +98,33 @@ def many_env_keys(envs_per_seed: int, quick: bool) -> list[str]:
             f"buffer_size={1000 if quick else 2_000_000}"]
 
 
-def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
-              ) -> dict:
-    """Our trainer in this process, timed around its BC pretraining and its evaluations."""
-    from td3fg_jax import config as C, generator, rundir, trainer as train
-
+def ours_keys(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
+              ) -> list[str]:
+    """Our cell's command-line keys. At recipe=fast they are the main command's
+    (`python -m td3fg_jax.run env=<env>`) but for the seed, folder, evaluation and checkpoint spacing."""
     _, recipe, method = agent.split("_")
     many = recipe == "manyenv"
     recipe = "fast" if many else recipe
     keys = [f"env={env}", f"method={method}", f"recipe={recipe}", f"seed={seed}", f"total_steps={steps}",
             f"eval_every={EVAL_EVERY}", f"eval_episodes={EVAL_EPISODES}", f"checkpoint_every={steps}",
-            f"run_dir={os.path.join(folder, 'run')}", "quiet=true", f"T1={0.8 * steps:g}", f"T2={0.4 * steps:g}",
-            f"T3={0.4 * steps:g}"]
-    if recipe == "paper":
+            f"run_dir={os.path.join(folder, 'run')}", "quiet=true"]
+    if recipe == "paper":  # the paper's schedules at this budget's fractions (fast places its own, per env)
+        keys += [f"T1={0.8 * steps:g}", f"T2={0.4 * steps:g}", f"T3={0.4 * steps:g}"]
         keys.append(f"warmup_steps={WARMUP}")  # the same warm-up for every agent
     if quick:
         keys += ["actor_hidden=16,16", "critic_hidden=16,16", "generator_hidden=16,16", "bc_steps=1000",
                  "batch_size=32", "warmup_steps=100", "episode_length=50", "eval_episodes=2", "eval_every=500"]
     if many:
         keys += many_env_keys(envs_per_seed, quick)
+    return keys
+
+
+def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
+              ) -> dict:
+    """Our trainer in this process, timed around its BC pretraining and its evaluations."""
+    from td3fg_jax import config as C, generator, rundir, trainer as train
+
+    keys = ours_keys(env, agent, seed, folder, steps, quick, envs_per_seed)
     timings = {"bc_s": 0.0, "eval_s": 0.0}
 
     def timed(fn, name):

@@ -46,7 +46,7 @@ OUT = os.path.join(RESULTS, "reproduction.md")
 SEEDS = 5
 BUDGET = {"halfcheetah": 50_000, "walker2d": 50_000, "ant": 50_000}
 HIDDEN = "64,64"
-SHARED = [f"seeds={SEEDS}", f"actor_hidden={HIDDEN}", f"critic_hidden={HIDDEN}", f"generator_hidden={HIDDEN}",
+SHARED = [f"seeds={SEEDS}", "recipe=paper", f"actor_hidden={HIDDEN}", f"critic_hidden={HIDDEN}", f"generator_hidden={HIDDEN}",
           "eval_every=5000", "eval_episodes=5", "checkpoint_every=10000", "quiet=true",
           # the generator's input for the main comparison: every demo (see GENERATOR_INPUT below)
           "gen_trajectories=0", "gen_transitions=0"]
@@ -58,7 +58,7 @@ GENERATOR_INPUT = ("all 100 shipped trajectories (`gen_trajectories=0 gen_transi
 # into runs/reproduction_paper and experiments/results/reproduction_paper.md; for a GPU, where a
 # device call has a time limit: --time-limit stops a cell cleanly (SIGTERM: the sweep finishes its
 # checkpoint write) and the same command continues it.
-PAPER_SCALE = [f"seeds={SEEDS}", "eval_every=25000", "eval_episodes=10", "checkpoint_every=25000", "quiet=true",
+PAPER_SCALE = [f"seeds={SEEDS}", "recipe=paper", "eval_every=25000", "eval_episodes=10", "checkpoint_every=25000", "quiet=true",
                "gen_trajectories=0", "gen_transitions=0"]
 PAPER_BUDGET = 750_000
 
@@ -121,6 +121,8 @@ def schedule(env: str) -> list[str]:
     if PAPER_MODE:  # the paper's own T1 = 6e5, T2 = T3 = 3e5 of 750k (the same ratios, 0.8 and 0.4)
         return [f"total_steps={PAPER_BUDGET}", "T1=600000", "T2=300000", "T3=300000"]
     steps = BUDGET[env]
+    if RECIPE:  # the recipe places its schedules itself (its fractions, or its per-env values)
+        return [f"total_steps={steps}"]
     return [f"total_steps={steps}", f"T1={int(0.8 * steps)}", f"T2={int(0.4 * steps)}", f"T3={int(0.4 * steps)}"]
 
 
@@ -357,14 +359,19 @@ def settings_lines() -> list[str]:
     if RECIPE:
         from td3fg_jax import config as C
 
-        keys = ", ".join(f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
-                         for k, v in C.RECIPES[RECIPE].items() if k != "total_steps")
+        def listed(values):
+            return ", ".join(f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+                             for k, v in values.items() if k != "total_steps")
+
+        per_env = C.RECIPE_ENV_VALUES.get(RECIPE, {})
+        env_lines = [f"  - on {env}, for every method alike: {listed(values)}" for env, values in per_env.items()]
         return [seeds,
-                f"- **Recipe:** `recipe={RECIPE}` for every method alike: {keys}. Other settings are the package "
-                f"defaults (batch 256, OU noise theta 0.15, sigma 0.2, dt 0.01, c_bc 3, theta 0.2).",
+                f"- **Recipe:** `recipe={RECIPE}` for every method alike: {listed(C.RECIPES[RECIPE])}; other settings "
+                f"are the package defaults (batch 256, OU noise theta 0.15, sigma 0.2, dt 0.01, c_bc 3, theta 0.2)"
+                + (", except its per-env values (`RECIPE_ENV_VALUES`):" if env_lines else "."), *env_lines,
                 f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed "
                 f"(RECIPE_BUDGET: sized from `benchmarks/TIME_TO_RETURN.md`'s curves at this recipe), schedules "
-                f"T1 = 0.8, T2 = T3 = 0.4 of it.",
+                f"T1 = 0.8, T2 = T3 = 0.4 of it unless a per-env value sets one.",
                 "- **Methods:** " + ", ".join(f"`{m}`" for m in RECIPE_METHODS) + "; on halfcheetah the controls "
                 + ", ".join(f"`{c}`" for c in RECIPE_CONTROLS) + " (an untrained generator; the delta schedule "
                 "without the BC term).",

@@ -44,10 +44,12 @@ class Config:
     env: str = _field("ant", "environment", ENV_NAMES)
     backend: str = _field("mjx", "Brax physics backend", BACKENDS)
     episode_length: int = _field(1000, "time limit in env steps; reaching it truncates (not terminates)")
-    recipe: str = _field("paper", "training recipe: paper (the paper's Adam 1e-4, L2 1e-4, tau 0.001, 256-512-256, "
-                                  "750k steps), fast (256-256, Adam 1e-3, tau 0.005, no L2, observation normalisation, "
-                                  "100k steps, schedules scaled to total_steps, generator from every demo) or quick (fast cut to 30k steps: "
-                                  "a first look in minutes); see RECIPES. Explicit keys win",
+    recipe: str = _field("fast", "training recipe: fast (the default: 256-256, tau 0.005, no L2, 100k steps, "
+                                 "schedules scaled to total_steps, generator from every demo; Adam 1e-3 and observation "
+                                 "normalisation on halfcheetah and other envs, Adam 3e-4 on raw observations with "
+                                 "Gaussian exploration on walker2d and ant), paper (the paper's Adam 1e-4, L2 1e-4, "
+                                 "tau 0.001, 256-512-256, 750k steps) or quick (fast cut to 30k steps: a first look "
+                                 "in minutes); see RECIPES and RECIPE_ENV_VALUES. Explicit keys win",
                          ("paper", "fast", "quick"))
     method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
                                  "when demos are available (demos= or shipped for env), else td3")
@@ -238,6 +240,23 @@ RECIPES: dict[str, dict[str, Any]] = {
 RECIPES["quick"] = {**RECIPES["fast"], "total_steps": 30_000, "eval_every": 3000, "eval_episodes": 5,
                     "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000, "generator_eval_episodes": 10}
 RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
+# A recipe's per-env values, over its common ones (as tuned zoos keep them), each measured on its env
+# in benchmarks/RECIPE_SEARCH.md (2 seeds, 100k steps). The common `fast` values were found on
+# halfcheetah; on walker2d and ant they lose to rejax's TD3 settings, which our TD3 and TD3fG learn at:
+# Adam 3e-4 on raw observations, i.i.d. Gaussian exploration kept for the whole run (OU with
+# theta = dt = 1 is sigma N(0,1); T1 = 1e9 keeps its weight at 1) and target noise 0.2 clipped at 0.5.
+# walker2d: TD3 ends at 865 (2 seeds) against 260 at the common values (one seed). ant: TD3fG ends
+# near 700 against 71, with exploration 0.1 (the TD3 paper's; fewer falls in training than at 0.3).
+_TD3_GAUSSIAN = dict(normalize_obs=False, actor_lr=3e-4, critic_lr=3e-4, ou_theta=1.0, ou_dt=1.0,
+                     explore_noise_clip=2.0, T1=1e9, target_noise=0.2, target_noise_clip=0.5)
+RECIPE_ENV_VALUES: dict[str, dict[str, dict[str, Any]]] = {
+    "fast": {"walker2d": {**_TD3_GAUSSIAN, "ou_sigma": 0.3}, "ant": {**_TD3_GAUSSIAN, "ou_sigma": 0.1}}}
+RECIPE_ENV_VALUES["quick"] = RECIPE_ENV_VALUES["fast"]
+
+
+def recipe_values(recipe: str, env: str) -> dict[str, Any]:
+    """The settings `recipe` gives on `env`: its common values, then its values for that env."""
+    return {**RECIPES[recipe], **RECIPE_ENV_VALUES.get(recipe, {}).get(env, {})}
 
 _PROGRAM_FIELDS = {f.name: f for f in dataclasses.fields(Config) if f.name != "run"}
 _RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunOptions)}
@@ -383,7 +402,7 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
     # defaults < recipe < method preset < explicit keys
-    recipe = RECIPES[config_kwargs.get("recipe", Config.recipe)]
+    recipe = recipe_values(config_kwargs.get("recipe", Config.recipe), config_kwargs.get("env", Config.env))
     preset = {**recipe, **PRESETS[method]}
     merged = {**{k: v for k, v in preset.items() if k in _CONFIG_FIELDS}, **config_kwargs}
     merged_hparams = {**{k: v for k, v in preset.items() if k in _HPARAM_FIELDS}, **hparam_kwargs}

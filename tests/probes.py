@@ -65,7 +65,7 @@ class Counter:
         return t, jnp.reshape(t, (1,)), jnp.zeros(()), jnp.zeros(())
 
 
-SMALL = ("env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=16,16 batch_size=32 "
+SMALL = ("recipe=paper env=pointmass actor_hidden=16,16 critic_hidden=16,16 generator_hidden=16,16 batch_size=32 "
          "episode_length=50 eval_every=200 total_steps=600 checkpoint_every=200 warmup_steps=100 eval_episodes=2 "
          "buffer_size=1000 bc_steps=200 bc_chunk=100 quiet=true").split()
 

@@ -234,3 +234,25 @@ def test_the_many_env_gpu_cell_resolves_to_a_valid_run(envs_per_seed, quick):
     assert config.num_envs == (8 if quick else envs_per_seed)
     assert config.updates_per_iter == ttr.MANY_UPDATES_PER_ITER
     assert config.run.total_steps % config.eval_every == 0
+
+
+@pytest.mark.parametrize("env", ["ant", "walker2d", "halfcheetah"])
+def test_our_fast_cell_trains_what_the_main_command_trains(env, tmp_path):
+    """The benchmark's ours_fast_td3fg cell is `python -m td3fg_jax.run env=<env>` at its defaults
+    (the README states the main command's outcome from it): the same program settings and traced
+    values but for its folder and checkpoint spacing; in particular the
+    recipe's per-env schedule (T1 = 1e9 on walker2d and ant) is not overridden by the cell."""
+    import dataclasses
+
+    from benchmarks import time_to_return as ttr
+    from td3fg_jax import config as C
+
+    keys = ttr.ours_keys(env, "ours_fast_td3fg", 0, str(tmp_path), ttr.BUDGET[env], quick=False)
+    cell, cell_hparams = C.resolve(C.parse_overrides(keys))
+    main, main_hparams = C.resolve(C.parse_overrides([f"env={env}", "quiet=true"]))
+    assert cell_hparams == main_hparams
+    differ = {k for k, v in C.flat_settings(cell).items() if C.flat_settings(main)[k] != v}
+    assert differ <= {"run_dir", "checkpoint_every"}  # where it writes, and how often it saves
+    assert dataclasses.replace(cell, run=main.run) == main
+    assert (main.method, main.recipe, main.run.total_steps) == ("td3fg", "fast", ttr.BUDGET[env])
+    assert (main_hparams.T1 == 1e9) == (env != "halfcheetah")

@@ -13,18 +13,43 @@ def resolve(*args):
 
 
 def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
-    config, hparams = resolve("recipe=fast", "total_steps=50000")
+    config, hparams = resolve("recipe=fast", "env=halfcheetah", "total_steps=50000")
     assert (config.actor_hidden, config.critic_hidden, hparams.actor_lr, hparams.critic_lr, hparams.tau,
             hparams.weight_decay, config.normalize_obs) == ((256, 256), (256, 256), 1e-3, 1e-3, 0.005, 0.0, True)
     assert (hparams.T1, hparams.T2, hparams.T3) == (40_000, 20_000, 20_000)
-    _, given = resolve("recipe=fast", "T3=1e4", "actor_lr=3e-4")
-    assert (given.T3, given.actor_lr, given.T1) == (1e4, 3e-4, 80_000)  # explicit keys win
+    _, given = resolve("recipe=fast", "env=halfcheetah", "T3=1e4", "actor_lr=5e-4")
+    assert (given.T3, given.actor_lr, given.T1) == (1e4, 5e-4, 80_000)  # explicit keys win
     paper, paper_hparams = resolve("recipe=paper")
     assert (paper.actor_hidden, paper_hparams.actor_lr, paper_hparams.T1) == ((256, 512, 256), 1e-4, 6e5)
     quick, quick_hparams = resolve("recipe=quick")
     assert (quick.run.total_steps, quick.eval_every, quick.actor_hidden, quick_hparams.T3) == (30_000, 3000, (256, 256), 12_000)
     rlpd, rlpd_hparams = resolve("recipe=fast", "method=rlpd_cpu")
     assert rlpd.warmup_steps == 5000 and rlpd_hparams.tau == 0.005  # the method's own settings win over the recipe
+
+
+def test_fast_is_the_default_and_takes_its_per_env_values_on_walker2d_and_ant():
+    """recipe=fast's common values came from halfcheetah; on walker2d and ant it uses the values
+    measured there (RECIPE_ENV_VALUES: Adam 3e-4, raw observations, Gaussian exploration kept all
+    run). Explicit keys still win, and the paper recipe is the same on every env."""
+    default, _ = resolve("env=walker2d")
+    assert default.recipe == "fast" and default.run.total_steps == 100_000
+    for env, sigma in (("walker2d", 0.3), ("ant", 0.1)):
+        config, hparams = resolve(f"env={env}", "total_steps=50000")
+        assert (hparams.actor_lr, hparams.critic_lr, config.normalize_obs, hparams.ou_theta, hparams.ou_dt,
+                hparams.ou_sigma, hparams.target_noise, hparams.target_noise_clip) == \
+            (3e-4, 3e-4, False, 1.0, 1.0, sigma, 0.2, 0.5)
+        # the exploration weight never decays; the generator and BC schedules still scale to the run
+        assert (hparams.T1, hparams.T2, hparams.T3) == (1e9, 20_000, 20_000)
+        assert config.actor_hidden == (256, 256) and hparams.tau == 0.005  # the common values stay
+        config, hparams = resolve(f"env={env}", "recipe=quick")
+        assert hparams.actor_lr == 3e-4 and config.run.total_steps == 30_000
+        config, hparams = resolve(f"env={env}", "actor_lr=1e-3", "normalize_obs=true", "T1=5000")
+        assert (hparams.actor_lr, config.normalize_obs, hparams.T1) == (1e-3, True, 5000)
+    paper = [resolve(f"env={env}", "recipe=paper") for env in ("halfcheetah", "walker2d", "ant")]
+    assert all(c.normalize_obs is False and h.actor_lr == 1e-4 and h.ou_theta == 0.15 and h.T1 == 6e5
+               for c, h in paper)
+    cheetah, cheetah_hparams = resolve("env=halfcheetah")
+    assert cheetah.normalize_obs and cheetah_hparams.actor_lr == 1e-3 and cheetah_hparams.ou_theta == 0.15
 
 
 def test_a_small_run_derives_its_coupled_keys_with_one_notice(capsys):
