@@ -245,8 +245,9 @@ RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick":
 # halfcheetah; on walker2d and ant they lose to rejax's TD3 settings, which our TD3 and TD3fG learn at:
 # Adam 3e-4 on raw observations, i.i.d. Gaussian exploration kept for the whole run (OU with
 # theta = dt = 1 is sigma N(0,1); T1 = 1e9 keeps its weight at 1) and target noise 0.2 clipped at 0.5.
-# walker2d: TD3 ends at 865 (2 seeds) against 260 at the common values (one seed). ant: TD3fG ends
-# near 700 against 71, with exploration 0.1 (the TD3 paper's; fewer falls in training than at 0.3).
+# walker2d: TD3 ends at 865 (mean of 2 seeds) against 260 at the common values (one seed). ant: TD3fG
+# ends at 641 against 71, with exploration 0.1 (the TD3 paper's: fewer falls in training, and a higher
+# second half, than 0.3).
 _TD3_GAUSSIAN = dict(normalize_obs=False, actor_lr=3e-4, critic_lr=3e-4, ou_theta=1.0, ou_dt=1.0,
                      explore_noise_clip=2.0, T1=1e9, target_noise=0.2, target_noise_clip=0.5)
 RECIPE_ENV_VALUES: dict[str, dict[str, dict[str, Any]]] = {
