@@ -23,7 +23,7 @@ started = time.perf_counter()
 import jax.numpy as jnp
 from td3fg_jax import config as C, program, trainer as train
 program.enable_compilation_cache({xla!r})
-cfg, hp = C.resolve(C.parse_overrides(["env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
+cfg, hp = C.resolve(C.parse_overrides(["recipe=paper", "env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
     "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *{extra!r}], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 if {cached!r}:
@@ -46,7 +46,7 @@ import sys, time, tempfile
 import jax, jax.numpy as jnp
 from td3fg_jax import config as C, program, trainer as train
 program.enable_compilation_cache(tempfile.mkdtemp())
-cfg, hp = C.resolve(C.parse_overrides(["method=td3", "eval_every=1000", "total_steps=1000",
+cfg, hp = C.resolve(C.parse_overrides(["recipe=paper", "method=td3", "eval_every=1000", "total_steps=1000",
     "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 start = time.perf_counter()

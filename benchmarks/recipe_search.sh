@@ -39,17 +39,21 @@ declare -A variant=(
   [norm_lr1e-3_td3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 method=td3"
   # run on 2026-12-17 as "norm_c_bc30" after recipe=fast had taken Adam 1e-3, so at 1e-3: named for what it ran
   [norm_lr1e-3_c_bc30]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 c_bc=30"
+  # The rows on walker2d and ant up to walker2d_lr3e-4 ran at recipe=fast's common values, before fast
+  # took per-env values there (2026-12-18): the unfinished ones name fast's common exploration and
+  # target noise (the paper's OU, T1 = 0.8 of the run) so that they still run what they say;
+  # ant_fast_c_bc_sweep ran before, and its stored config.json records what it ran.
   # ant, where recipe=fast at the paper's c_bc=3 ends far below its generator
   # (experiments/results/main_command_ant_fast.md): recipe=fast as it is now, c_bc 3 against 30
   [ant_fast_c_bc_sweep]="SWEEP env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=3,30"
   # two questions about that run, one row each: does a BC weight ten times larger again (c_bc=300,
   # BC all but alone until the weight decays) hold the actor on its generator's return, and is it
   # the rate (Adam 3e-4, recipe=fast's before 0580643) that takes ant's actor away from it
-  [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=300"
-  [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=30"
+  [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=300 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
+  [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=30 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
   # walker2d, where recipe=fast ends near its generator (272) and Brax's SAC passes 3,000 in the same
   # 100k steps (TIME_TO_RETURN.md): the same rate question there, at the paper's c_bc
-  [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000"
+  [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
   # Recipe gap or defect? On walker2d and ant rejax's TD3 learns where ours at recipe=fast does not
   # (TIME_TO_RETURN.md, seed 0: 1,372 and 803 against 260 and 168). Our TD3 at rejax's settings
   # (Adam 3e-4, no normalisation, i.i.d. Gaussian exploration 0.3 kept for the whole run: OU with

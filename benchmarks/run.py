@@ -171,7 +171,7 @@ def method_config(env_name: str, method: str, steps: int, chunks: int, quick: bo
     chunks of `steps` env steps, no warm-up, a 20k-row ring and 800 demo transitions; then `overrides`."""
     tiny = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
     return C.resolve(C.parse_overrides([
-        f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * chunks}",
+        "recipe=paper", f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * chunks}",
         f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
         "buffer_size=20000", "replay_demo_transitions=800", *tiny, *overrides], later_wins=True))
 
@@ -207,7 +207,7 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
     """A jitted scan of `updates` TD3fG updates on a filled buffer, its input state, and the
     analytic FLOPs of one update. `patch_nets(nets) -> nets` swaps in alternative networks."""
     config, hparams = C.resolve(C.parse_overrides([
-        "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
+        "recipe=paper", "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
         f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
         f"batch_size={batch}", "buffer_size=10000", *overrides], later_wins=True))
     algorithm = agent.Algorithm.from_config(config, obs, act)
@@ -326,7 +326,7 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
     with an update each."""
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
-        f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
+        "recipe=paper", f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"], later_wins=True))
     demos = synthetic_demos(env_name) if demos is None else demos
@@ -349,7 +349,7 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
         return {"skipped": f"rejax is not importable ({missing}); install the benchmark extra"}
     h = ",".join(map(str, hidden))
     config, hparams = C.resolve(C.parse_overrides([
-        f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 3)}",
+        "recipe=paper", f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 3)}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"batch_size={batch}", f"buffer_size={buffer_size}", "quiet=true", f"seeds={seeds}"], later_wins=True))
     trainer = train.Trainer.build(config, hparams, log=lambda m: None)

@@ -16,7 +16,7 @@ shift 3
 out=${OUT_DIR:-runs/$name}
 steps=${STEPS:-20000}
 results=experiments/results/$name.md
-common="env=halfcheetah method=td3 seeds=4 total_steps=$steps eval_every=5000 eval_episodes=5 checkpoint_every=5000 actor_hidden=256,256 critic_hidden=256,256 quiet=true"
+common="recipe=paper env=halfcheetah method=td3 seeds=4 total_steps=$steps eval_every=5000 eval_episodes=5 checkpoint_every=5000 actor_hidden=256,256 critic_hidden=256,256 quiet=true"
 for value in "$@"; do
   dir="$out/$prefix$value"
   if [ -f "$dir/config.json" ]; then resume="resume=true"; else resume=""; fi

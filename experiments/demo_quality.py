@@ -37,7 +37,7 @@ def returns_of(env, policy, params, episodes: int, episode_length: int, seed: in
 
 
 def generator_returns(env, data, env_name, bc_steps, episodes, selection, episode_length):
-    config, hparams = C.resolve(C.parse_overrides([f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
+    config, hparams = C.resolve(C.parse_overrides(["recipe=paper", f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
                                                    "bc_chunk=1000", *selection], later_wins=True))
     rows = Rows.for_run(config, hparams)
     params, info = generator.pretrain_generators(config, rows, env, data, rows.keys(), log=lambda m: None)

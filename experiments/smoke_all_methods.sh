@@ -50,7 +50,7 @@ for env in $envs; do
     run="$out/${env}_${method}"
     rm -rf "$run"
     start=$(date +%s)
-    python -m td3fg_jax.run env=$env method=$method demos="$demos" seeds=2 total_steps=2000 eval_every=1000 \
+    python -m td3fg_jax.run recipe=paper env=$env method=$method demos="$demos" seeds=2 total_steps=2000 eval_every=1000 \
       checkpoint_every=2000 warmup_steps=1000 actor_hidden=64,64 critic_hidden=64,64 generator_hidden=64,64 \
       eval_episodes=2 bc_steps=500 bc_chunk=500 replay_demo_transitions=2000 run_dir="$run" quiet=true \
       > "$run.log" 2>&1

@@ -108,7 +108,10 @@ def noise_levels(config: DemoConfig) -> list[float]:
 
 def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume: bool) -> list[str]:
     hidden = ",".join(map(str, config.expert_hidden))
-    return [f"env={config.env}", f"backend={config.backend}", "method=td3", f"learner={config.expert_learner}",
+    # recipe=paper: the expert settings the shipped demos were made with (expert_args on top), whatever
+    # the trainer's default recipe; its snapshots are plain actors on raw observations.
+    return ["recipe=paper", f"env={config.env}", f"backend={config.backend}", "method=td3",
+            f"learner={config.expert_learner}",
             f"seed={config.seed}",
             f"episode_length={config.episode_length}", f"actor_hidden={hidden}", f"critic_hidden={hidden}",
             f"total_steps={total_steps}", f"checkpoint_every={config.snapshot_every}",
