@@ -88,13 +88,16 @@ def measure(env_name: str, xla_dir: str, program_dir: str, cached: bool, extra: 
             "source": values["SOURCE"][0] if "SOURCE" in values else None}
 
 
-def compile_times(env_name: str = "ant", repeats: int = 3, variants: tuple = ((),)) -> dict:
+PATHS = ("plain jit", "program cache")
+
+
+def compile_times(env_name: str = "ant", repeats: int = 3, variants: tuple = ((),), paths: tuple = PATHS) -> dict:
     """Per path (plain jit, program cache): `repeats` pairs of fresh processes, the first with
     empty caches (cold), the second with the caches the first filled (warm). The variants (tuples
     of trainer overrides) take turns within each repeat, so drift in the machine hits them alike."""
     results = {}
-    for cached in (False, True):
-        path = "program cache" if cached else "plain jit"
+    for path in paths:
+        cached = path == "program cache"
         for _ in range(repeats):
             for extra in variants:
                 xla_dir = tempfile.mkdtemp(prefix="td3fg_bench_xla_")

@@ -351,6 +351,11 @@ def fmt_interval(values, scale=1.0, digits=0) -> str:
     return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
+def short_machine(machine: str) -> str:
+    """The processor part of a cell's machine description ("AMD EPYC", "Intel(R) Xeon(R) ... @ 2.00GHz")."""
+    return machine.split(",")[0]
+
+
 def report(store: str, out: str, command: str) -> None:
     import matplotlib
 
@@ -365,7 +370,10 @@ def report(store: str, out: str, command: str) -> None:
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "Agents:", *[f"- `{name}`: {text}" for name, text in AGENTS.items()], ""]
     for env in ENVS:
-        rows = [(agent, cells[(env, agent)]) for agent in REPORT_ORDER if (env, agent) in cells]
+        # one row per agent and machine: minutes are compared within a machine, never across
+        rows = [(agent, [c for c in cells[(env, agent)] if c["machine"] == machine])
+                for agent in REPORT_ORDER if (env, agent) in cells
+                for machine in sorted({c["machine"] for c in cells[(env, agent)]})]
         if not rows:
             lines += [f"## {env}", "", "No cell finished yet.", ""]
             continue
@@ -374,8 +382,8 @@ def report(store: str, out: str, command: str) -> None:
         lines += [f"## {env} ({budgets} env steps per cell)", "",
                   "| agent | seeds | final return | best return | " +
                   " | ".join(f"minutes to {t:,.0f} (reached)" for t in thresholds) +
-                  " | training min | eval min | first chunk s | load at start/end | code |",
-                  "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|"]
+                  " | training min | eval min | first chunk s | load at start/end | code | machine |",
+                  "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|---|"]
         for agent, runs_of in rows:
             finals = [c["curve"][-1][2] for c in runs_of]
             bests = [max(v for _, _, v in c["curve"]) for c in runs_of]
@@ -391,18 +399,22 @@ def report(store: str, out: str, command: str) -> None:
             lines.append(f"| {agent} | {len(runs_of)} | {fmt_interval(finals)} | {fmt_interval(bests)} | "
                          + " | ".join(cells_text) + f" | {fmt_interval(train_min, digits=1)} | "
                          f"{fmt_interval([c['eval_s'] / 60 for c in runs_of], digits=1)} | "
-                         f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} |")
+                         f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} | "
+                         f"{short_machine(runs_of[0]['machine'])} |")
         generators = [c["generator_return"] for _, rs in rows for c in rs if c.get("generator_return") is not None]
         if generators:
             lines += ["", f"Generator return (step 0, TD3fG cells): {fmt_interval(generators)}."]
         machines = sorted({c["machine"] for _, rs in rows for c in rs})
-        lines += ["", f"Machine: {'; '.join(machines)}.", "", f"![{env}](time_to_return_{env}.png)", ""]
+        lines += ["", f"Machine{'s (rows on different machines are not comparable in minutes)' if len(machines) > 1 else ''}: "
+                  f"{'; '.join(machines)}.", "", f"![{env}](time_to_return_{env}.png)", ""]
         figure, axis = plt.subplots(figsize=(7, 4.2))
         for agent, runs_of in rows:
+            style = ("-", "--", ":")[machines.index(runs_of[0]["machine"]) % 3]
             for i, c in enumerate(runs_of):
                 minutes = [s / 60 for _, s, _ in c["curve"]]
+                label = agent + (f" ({short_machine(c['machine'])})" if len(machines) > 1 else "")
                 axis.plot(minutes, [v for _, _, v in c["curve"]], color=f"C{REPORT_ORDER.index(agent)}", alpha=0.8,
-                          label=agent if i == 0 else None)
+                          linestyle=style, label=label if i == 0 else None)
         for t in thresholds:
             axis.axhline(t, color="grey", linestyle="--", linewidth=0.8)
         axis.set(xlabel="training wall-clock (minutes, evaluation excluded)", ylabel="deterministic return",

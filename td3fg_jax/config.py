@@ -220,7 +220,7 @@ PRESETS["rlpd_cpu"] = {**RLPD, "critic_ensemble": 2, "critic_target_subset": 2, 
                        "policy_delay": 2, "buffer_size": 300_000}
 
 # Recipes: the settings around a method. `paper` is the dataclass defaults (the paper's values, or
-# its authors' code's where the paper is silent). `fast` is the recipe that learns in minutes on a CPU
+# its authors' code's where the paper is silent). `fast`, the default, is the recipe that learns in minutes on a CPU
 # (benchmarks/TIME_TO_RETURN.md): 256-256 networks, Adam 1e-3 (the TD3 paper's rate), tau 0.005, no
 # L2, observation normalisation (benchmarks/RECIPE_SEARCH.md, halfcheetah, 2 seeds, 50k steps:
 # normalisation raised TD3fG's final return from 2,080 to 3,281, and Adam 1e-3 on top of it to 5,162,
@@ -402,7 +402,7 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
         config_kwargs["method"] = method
     if method not in PRESETS:
         raise ConfigError(f"unknown method {method!r}: choose one of {', '.join(PRESETS)}.{_suggest(method, PRESETS)}")
-    # defaults < recipe < method preset < explicit keys
+    # defaults < recipe (its common values, then its values for this env) < method preset < explicit keys
     recipe = recipe_values(config_kwargs.get("recipe", Config.recipe), config_kwargs.get("env", Config.env))
     preset = {**recipe, **PRESETS[method]}
     merged = {**{k: v for k, v in preset.items() if k in _CONFIG_FIELDS}, **config_kwargs}

@@ -22,18 +22,21 @@ def test_quick_suite_runs(tmp_path):
     assert results["updates"]["32-32"]["updates_per_s"] > 0
 
 
-def test_compile_time_measures_both_paths_in_fresh_processes():
-    """One cold/warm pair per path on the cheap env: the warm program-cache process loads the
-    stored program, and the Markdown table (RESULTS.md and COMPILE.md print it) names each path."""
+def test_compile_time_measures_the_program_cache_path_in_fresh_processes():
+    """One cold/warm pair of fresh processes on the cheap env through the program cache (the path
+    with logic of its own: the warm process loads the stored program), and the Markdown table
+    (RESULTS.md and COMPILE.md print it) names each path. The plain-jit path is the same script
+    without the cache; it is measured by the benchmark, not here (two fresh cold compiles)."""
     from benchmarks import compile_time
 
-    results = compile_time.compile_times("pointmass", repeats=1)
+    results = compile_time.compile_times("pointmass", repeats=1, paths=("program cache",))
     assert [r["source"] for r in results[("program cache", "", "cold")]] == ["exported"]
     assert [r["source"] for r in results[("program cache", "", "warm")]] == ["disk"]
     assert all(r["compile"] > 0 and r["ready"] >= r["compile"] for runs in results.values() for r in runs)
-    text = "\n".join(compile_time.table(results, "pointmass"))
+    plain = {("plain jit", "", kind): [{"compile": 2.0, "ready": 9.0, "source": None}] for kind in ("cold", "warm")}
+    text = "\n".join(compile_time.table({**plain, **results}, "pointmass"))
     assert "| program cache | (defaults) | warm: XLA cache and stored program filled |" in text
-    assert "| plain jit | (defaults) | cold" in text
+    assert "| plain jit | (defaults) | cold: empty | 2.0 [2.0-2.0] | 9.0 [9.0-9.0] | - |" in text
 
 
 def test_ceiling_chain_keeps_its_scale_and_counts_two_dots_per_iteration():
@@ -95,6 +98,18 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     assert "2.0 (1/2)" in row  # 3,000: seed 0 at 120 s, seed 1 never
     assert "1.8 [1.5, 2.0] (2/2)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
     assert (tmp_path / "time_to_return_halfcheetah.png").exists()
+    assert row.endswith("| abc1234 | test machine |") and "not comparable" not in text
+    # a seed timed on another machine is a row of its own: minutes are never pooled across machines
+    other = json.loads((folder / "seed_1.json").read_text())
+    (folder / "seed_2.json").write_text(json.dumps({**other, "machine": "other machine, 4 cores"}))
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")]
+    assert len(rows) == 2 and row in rows and "not comparable in minutes" in out.read_text()
+    assert [r for r in rows if r != row][0].startswith("| ours_fast_td3fg | 1 | 2500 | 2500 | 1.5 (1/1) |")
+    assert [r for r in rows if r != row][0].endswith("| other machine |")
+    (folder / "seed_2.json").unlink()
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    text = out.read_text()
     out.write_text(text + "\n## Reading\n\nhand-written\n")  # kept when the report is rewritten
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
     assert out.read_text().count("## Reading\n\nhand-written") == 1 and "| ours_fast_td3fg" in out.read_text()
