@@ -636,8 +636,21 @@ BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": Fal
                            "wandb": False, "wandb_mode": "offline", "wandb_project": "td3fg_jax"}
 
 
+def _listed(values: dict) -> str:
+    """key=value as the command line writes them."""
+    def text(v):
+        return (",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower() if isinstance(v, bool)
+                else f"{v:g}" if isinstance(v, float) else str(v))
+    return " ".join(f"{k}={text(v)}" for k, v in values.items())
+
+
 def help_text() -> str:
-    lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), ""]
+    lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), "",
+             "The values below are recipe=paper's (the paper's settings). The default recipe, fast, sets:",
+             "  " + _listed(RECIPES["fast"]) + " (T1, T2, T3 at "
+             + ", ".join(f"{f:g}" for f in RECIPE_SCHEDULE_FRACTIONS["fast"].values()) + " of total_steps)",
+             *[f"  and on {env}: {_listed(values)}" for env, values in RECIPE_ENV_VALUES["fast"].items()],
+             "Keys you give win over the recipe.", ""]
     for title, fields in (("Static settings (recompile when changed)", _PROGRAM_FIELDS),
                           ("Run options (how the run is driven; a resume may change them)", _RUN_FIELDS),
                           ("Traced hyperparameters (vmappable)", _HPARAM_FIELDS)):

@@ -55,6 +55,23 @@ def test_help_lists_every_key():
         assert method in text
 
 
+def test_help_says_what_the_default_recipe_sets_on_each_env():
+    """The listed key=value pairs are the default recipe's: given by hand with recipe=paper, they
+    resolve to what the default gives (the values the help table shows are the paper recipe's)."""
+    lines = C.help_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if "The default recipe, fast, sets:" in line)
+    common = lines[start + 1].split(" (T1")[0].split()
+    for env in ("halfcheetah", "walker2d", "ant"):
+        own = next((line.split(": ", 1)[1].split() for line in lines[start + 2:start + 4]
+                    if line.startswith(f"  and on {env}: ")), [])
+        by_hand = C.resolve(C.parse_overrides(["recipe=paper", f"env={env}", *common, *own,
+                                               "T2=40000", "T3=40000", *(["T1=80000"] if not own else [])],
+                                              later_wins=True))
+        default = C.resolve(C.parse_overrides([f"env={env}"]))
+        assert by_hand[1] == default[1]
+        assert C.flat_settings(by_hand[0]) == {**C.flat_settings(default[0]), "recipe": "paper"}
+
+
 def test_json_round_trip():
     config, hparams = C.resolve(C.parse_overrides(["method=qfilter", "T1=123"]))
     assert C.from_json(C.to_json(config, hparams)) == (config, hparams)
