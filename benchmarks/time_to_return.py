@@ -364,7 +364,9 @@ def report(store: str, out: str, command: str) -> None:
 
     cells = read_cells(store)
     lines = ["# Time to a return", "",
-             f"Command: `{command}` (cells run one after another, one seed per process). Thresholds and budgets "
+             "Cells come from `python benchmarks/time_to_return.py [envs=...] [agents=...] [seeds=N]` over several "
+             f"invocations (one cell after another, one seed per process; each row's `code` and `machine` say where its "
+             f"cells ran); this file was last written by `{command.strip()}`. Thresholds and budgets "
              "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
              "generator's BC pretraining; evaluation is excluded and reported apart. Written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
