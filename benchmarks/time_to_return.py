@@ -101,7 +101,7 @@ def many_env_keys(envs_per_seed: int, quick: bool) -> list[str]:
 def ours_keys(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
               ) -> list[str]:
     """Our cell's command-line keys. At recipe=fast they are the main command's
-    (`python -m td3fg_jax.run env=<env>`) but for the seed, folder, evaluation and checkpoint spacing."""
+    (`python -m td3fg_jax.run env=<env>`) but for the seed, the folder and the checkpoint spacing."""
     _, recipe, method = agent.split("_")
     many = recipe == "manyenv"
     recipe = "fast" if many else recipe
