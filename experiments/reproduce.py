@@ -360,8 +360,7 @@ def settings_lines() -> list[str]:
         from td3fg_jax import config as C
 
         def listed(values):
-            return ", ".join(f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
-                             for k, v in values.items() if k != "total_steps")
+            return ", ".join(f"{k}={C.value_text(v)}" for k, v in values.items() if k != "total_steps")
 
         per_env = C.RECIPE_ENV_VALUES.get(RECIPE, {})
         env_lines = [f"  - on {env}, for every method alike: {listed(values)}" for env, values in per_env.items()]

@@ -355,17 +355,19 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
     return overrides
 
 
+def value_text(value: Any) -> str:
+    """A Python setting as the command line writes it (true/false, 256,256, str() of the rest)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (tuple, list)):
+        return ",".join(map(str, value))
+    return str(value)
+
+
 def keyword_overrides(settings: dict) -> dict[str, Any]:
     """Python keyword settings (`seeds=5, actor_hidden=(64, 64), quiet=True`) as parsed overrides,
     checked as the command line's are."""
-    def text(value):
-        if isinstance(value, bool):
-            return "true" if value else "false"
-        if isinstance(value, (tuple, list)):
-            return ",".join(map(str, value))
-        return str(value)
-
-    return parse_overrides([f"{key}={text(value)}" for key, value in settings.items()])
+    return parse_overrides([f"{key}={value_text(value)}" for key, value in settings.items()])
 
 
 def fields_help(fields: dict) -> list[str]:
@@ -637,11 +639,7 @@ BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": Fal
 
 
 def _listed(values: dict) -> str:
-    """key=value as the command line writes them."""
-    def text(v):
-        return (",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower() if isinstance(v, bool)
-                else f"{v:g}" if isinstance(v, float) else str(v))
-    return " ".join(f"{k}={text(v)}" for k, v in values.items())
+    return " ".join(f"{k}={value_text(v)}" for k, v in values.items())
 
 
 def help_text() -> str:
