@@ -3,6 +3,8 @@
     bash benchmarks/recipe_search.sh                 # the learning runs (long, resumable)
     python benchmarks/recipe_search.py time          # each variant's single-seed cost, on a quiet machine
     python benchmarks/recipe_search.py               # the report, from what is stored
+    python benchmarks/recipe_search.py second-half VARIANT...  # per seed: mean and best return from 50k,
+                                                     # final, training episodes per chunk from 30k
 
 Learning is read from benchmarks/recipe_search/<variant>/metrics (2 vmapped seeds per variant, per
 env step: bitwise the same however loaded the machine was). Minutes are estimated for a user who
@@ -292,7 +294,25 @@ def report(out: str) -> None:
     print("\n".join(lines))
 
 
+def second_half(names, from_steps: float = 50_000, episodes_from: float = 30_000) -> None:
+    """The figures the Reading cites for a 100k-step row beside its table row: per seed, the mean and
+    best evaluation from `from_steps` on, the final one, and the fewest and most training episodes
+    per chunk from `episodes_from` on (falls, on an env that terminates)."""
+    for name in names:
+        folder = os.path.join(STORE, name)
+        for seed, curve in enumerate(read_curves(folder)):
+            with open(os.path.join(folder, "metrics", f"seed_{seed}.csv")) as f:
+                episodes = [float(r["train_episodes"]) for r in csv.DictReader(f) if float(r["env_steps"]) >= episodes_from]
+            late = curve[curve[:, 0] >= from_steps, 1]
+            print(f"{name} seed {seed}: mean from {from_steps:,.0f} {late.mean():.0f}, best {curve[:, 1].max():.0f}, "
+                  f"final {curve[-1, 1]:.0f}, training episodes per chunk from {episodes_from:,.0f} "
+                  f"{min(episodes):.0f} to {max(episodes):.0f}")
+
+
 def main(argv) -> int:
+    if argv and argv[0] == "second-half":
+        second_half(argv[1:])
+        return 0
     from td3fg_jax import program
 
     program.enable_compilation_cache()
