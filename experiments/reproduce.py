@@ -84,10 +84,14 @@ PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
 
 # --recipe: the methods the comparison at a learning recipe is about, and the controls kept on
 # halfcheetah. The budgets are per env, sized from benchmarks/TIME_TO_RETURN.md's curves at that
-# recipe so that TD3 itself learns and the BC hand-over (T3 = 0.4 of the budget) is not the end.
+# recipe so that TD3 itself learns and the BC hand-over (T3 = 0.4 of the budget) is not the end:
+# halfcheetah's TD3 at `fast` is near 3,000 by 50k (RECIPE_SEARCH.md, norm_lr1e-3_td3) and TD3fG passes
+# 3,000 by 20-30k; on walker2d and ant TD3 and TD3fG are still climbing at 50k (TIME_TO_RETURN.md).
+# Measured cost on the 2-core Intel Xeon (2026-12-18): 62 ms per env step for a cell's five vmapped
+# seeds (no saving over five single runs) and 8 minutes of BC pretraining for five generators.
 RECIPE_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "td3fg_noise", "ibrl")
 RECIPE_CONTROLS = ("td3fg_untrained_generator", "td3fg_delta_only")
-RECIPE_BUDGET = {"halfcheetah": 60_000, "walker2d": 100_000, "ant": 100_000}
+RECIPE_BUDGET = {"halfcheetah": 50_000, "walker2d": 100_000, "ant": 100_000}
 RECIPE = ""  # the recipe of --recipe; "" for the first study's settings
 
 
@@ -199,6 +203,8 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
         log.flush()
         with open(cell["dir"] + ".code", "a") as f:  # at the start, so that a running cell names its code too
             f.write(code_version + "\n")
+        with open(cell["dir"] + ".machine", "a") as f:  # a study may span sittings on different machines
+            f.write(machine.description() + "\n")
         # run from the snapshot: `python -m` puts the working folder first on sys.path
         process = subprocess.Popen(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
         try:
@@ -220,6 +226,14 @@ def code_versions(cell: dict) -> str:
     path = cell["dir"] + ".code"
     seen = [] if not os.path.exists(path) else open(path).read().split()
     return ", ".join(dict.fromkeys(seen)) or "before b9c4e01's snapshot rule: b9c4e01+changes"
+
+
+def machines(cell: dict) -> str:
+    """The CPU models the cell ran on, in order (a resumed cell may span machines); its minutes are
+    comparable only with those of cells on the same one."""
+    path = cell["dir"] + ".machine"
+    seen = [] if not os.path.exists(path) else [line.split(",")[0] for line in open(path).read().splitlines() if line]
+    return "; ".join(dict.fromkeys(seen)) or "not recorded"
 
 
 def wall_seconds(cell: dict) -> float:
@@ -273,9 +287,12 @@ def write_results() -> None:
         rows.append({"cell": cell, "run": run, "final": final, "auc": auc, "reach": reach, "engine": engine,
                      "minutes": minutes,
                      "generator": generator, "steps": min(c[0][-1] for c in curves), "seeds": len(curves),
-                     "wall": wall_seconds(cell), "code": code_versions(cell)})
+                     "wall": wall_seconds(cell), "code": code_versions(cell),
+                     "machine": machines(cell)})
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
-             f"Made by `python experiments/reproduce.py` (resumable; rerun it to continue). Machine: {machine.description()}. "
+             f"Made by `python experiments/reproduce.py{' --recipe ' + RECIPE if RECIPE else ''}` (resumable; rerun it to continue). "
+             + (f"Written on {machine.description()}; each cell's machine is in its row (minutes compare only "
+                f"within one machine). " if RECIPE else f"Machine: {machine.description()}. ") +
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "## Settings", "", *settings_lines(),
              "- **Evaluation:** deterministic, 5 episodes per seed every 5,000 env steps, and at step 0.",
@@ -293,8 +310,9 @@ def write_results() -> None:
             continue
         lines += [f"## {env}", "",
                   "| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-                  "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if RECIPE else "") + "---|"]
+                  "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |"
+                  + (" machine |" if RECIPE else ""),
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if RECIPE else "") + "---|"]
         for r in env_rows:
             cell = r["cell"]
             progress = "" if status(cell) == "done" else " (running)"
@@ -307,7 +325,7 @@ def write_results() -> None:
                          f"{interval(r['final']['mean'])} | {interval(r['auc']['iqm'])} | {reach[0]} | "
                          f"{reach[1]} | " + ("" if not RECIPE else "- | " if r["minutes"] is None else
                                              f"{r['minutes'][0]:.1f}{'' if r['minutes'][1] else ' (not reached)'} | ")
-                         + f"{r['wall'] / 60:.0f} min | {r['code']} |")
+                         + f"{r['wall'] / 60:.0f} min | {r['code']} |" + (f" {r['machine']} |" if RECIPE else ""))
         waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows)]
         if waiting:
             lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]
