@@ -28,7 +28,9 @@ TRACE_COUNTS: collections.Counter = collections.Counter()
 def enable_compilation_cache(path: str | None = None) -> None:
     path = path or os.environ.get("TD3FG_JAX_CACHE", os.path.expanduser("~/.cache/td3fg_jax/xla"))
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # JAX's own variable, where set, wins: the tests cache every program, however quick to compile
+    minimum = float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 0.5))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", minimum)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 

@@ -6,6 +6,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 from td3fg_jax.program import enable_compilation_cache  # noqa: E402
 
+# The tests compile hundreds of small programs, each under the package's 0.5 s threshold for
+# caching: cached too, a second run of the suite loads them instead of compiling them again. The
+# fresh processes that tests start inherit the setting.
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 enable_compilation_cache()
 
 # Stored jax.export programs skip tracing, which would defeat the trace-counting tests; the
@@ -30,3 +34,9 @@ def pointmass_demos(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
     demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
     return path
+
+
+def pytest_collection_modifyitems(items):
+    """Tests marked heavy (a minute or so each) first, so that the workers finish together instead
+    of one of them starting a heavy test while the other has nothing left."""
+    items.sort(key=lambda item: item.get_closest_marker("heavy") is None)  # a stable sort: order kept otherwise

@@ -14,6 +14,7 @@ def test_flop_count_by_hand():
     assert bench.mlp_flops([3, 2], 5, "none") == 60 and bench.mlp_flops([3, 2], 5, "all") == 180
 
 
+@pytest.mark.heavy
 def test_quick_suite_runs(tmp_path):
     out = str(tmp_path / "RESULTS.md")
     results = bench.main(["quick=true", f"out={out}"])
@@ -22,6 +23,7 @@ def test_quick_suite_runs(tmp_path):
     assert results["updates"]["32-32"]["updates_per_s"] > 0
 
 
+@pytest.mark.heavy
 def test_compile_time_measures_the_program_cache_path_in_fresh_processes():
     """One cold/warm pair of fresh processes on the cheap env through the program cache (the path
     with logic of its own: the warm process loads the stored program), and the Markdown table

@@ -2,6 +2,7 @@
 import os
 
 import numpy as np
+import pytest
 
 from td3fg_jax import checkpoint, demos as demo_io
 from td3fg_jax.make_demos import pipeline as demo_pipeline
@@ -10,6 +11,7 @@ EXPERT = ("warmup_steps=100 eval_episodes=2 batch_size=32 buffer_size=1000 actor
           "tau=0.01 T1=1e9")
 
 
+@pytest.mark.heavy
 def test_pipeline_regenerates_a_dataset_and_resumes(tmp_path):
     out = str(tmp_path / "demos.npz")
     argv = ["env=pointmass", "episode_length=50", "expert_steps=600", "snapshot_every=200", "expert_hidden=16,16",

@@ -136,6 +136,7 @@ def test_every_brax_env_is_made_by_name_with_its_sizes(name):
     assert env.observation_size > 0 and env.action_size > 0
 
 
+@pytest.mark.heavy
 def test_a_short_training_chunk_on_a_newly_supported_brax_env():
     """One chunk of TD3 on inverted_pendulum (the cheapest of the new MJX envs to compile), with
     its terminations: the same auto-reset and evaluation as the three main envs."""

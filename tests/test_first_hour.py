@@ -143,6 +143,7 @@ def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_avera
     assert "best T1=900 400.0, worst T1=300 15.0" in line and "2 combinations" in line
 
 
+@pytest.mark.heavy
 def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, pointmass_demos):
     """experiments/quickstart.ipynb, every code cell in order, with its settings cell swapped for a
     tiny run (a body to draw: the inverted pendulum) and IPython's display stubbed: the API it

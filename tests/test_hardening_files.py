@@ -97,6 +97,7 @@ def test_a_sweep_refuses_a_folder_that_holds_a_run(finished_run):
     assert (finished_run / "config.json").read_text() == before
 
 
+@pytest.mark.heavy
 def test_run_resume_on_a_sweep_combination_says_to_resume_the_sweep(tmp_path):
     from td3fg_jax import sweep
 

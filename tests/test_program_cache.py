@@ -146,3 +146,18 @@ def test_resume_through_the_cache_equals_an_uninterrupted_run(program_dir, tmp_p
     assert resumed.chunk.last_source == "disk" and resumed.chunk.last_key == straight.chunk.last_key
     assert same(straight.state, resumed.state)
     np.testing.assert_array_equal([r["eval_return"] for r in rows], [r["eval_return"] for r in resumed_rows])
+
+
+def test_the_xla_cache_takes_jaxs_own_minimum_compile_time_where_set(monkeypatch):
+    """The package caches programs that took 0.5 s or more to compile; JAX's own variable, where set,
+    wins (the suite sets 0 in conftest.py, so a second run loads its many small programs)."""
+    folder, minimum = jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs
+    try:
+        monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", raising=False)
+        program.enable_compilation_cache(folder)
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.5
+        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2")
+        program.enable_compilation_cache(folder)
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 2.0
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", minimum)

@@ -10,6 +10,9 @@ import pytest
 from probes import small
 from td3fg_jax import render, run
 
+# One worker runs this module: its run fixture (a training run to draw) is made once, not per worker.
+pytestmark = [pytest.mark.xdist_group("render"), pytest.mark.heavy]
+
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
 
 

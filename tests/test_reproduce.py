@@ -5,7 +5,6 @@ import dataclasses
 import importlib.util
 import os
 
-import numpy as np
 import pytest
 
 from td3fg_jax import config as C

@@ -18,6 +18,7 @@ def table(path):
     return np.genfromtxt(path, delimiter=",", names=True)
 
 
+@pytest.mark.heavy
 def test_traced_sweep_compiles_once_and_matches_separate_runs(tmp_path):
     before = program.TRACE_COUNTS["chunk"]
     sweep.run([*BASE, "seeds=4", "T1=300,900", f"sweep_dir={tmp_path}"])
@@ -48,6 +49,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.heavy
 def test_same_numbers_on_one_and_two_host_devices_and_two_processes(tmp_path):
     args = [*BASE, "seeds=2", "T1=300,900"]
     env = {**os.environ, "PYTHONPATH": os.getcwd(), "JAX_PLATFORMS": "cpu"}
