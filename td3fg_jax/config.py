@@ -286,6 +286,24 @@ def _suggest(word: str, options) -> str:
 MAX_INT = 2**31 - 1  # int32: the env-step clock, counters and PRNG seeds of the compiled program
 
 
+def default_note(name: str, default: Any) -> str:
+    """What an error says a key's default is. A key that a recipe sets has no single default (it
+    depends on recipe and env): the note gives the paper recipe's value and points to `run help`."""
+    shown = repr(default) if isinstance(default, str) else value_text(default)
+    set_by_recipes = {key for values in RECIPES.values() for key in values} | {
+        key for per_env in RECIPE_ENV_VALUES.values() for values in per_env.values() for key in values}
+    if name in set_by_recipes:
+        return f"{shown} in recipe=paper; `run help` lists the default recipe's"
+    return f"default is {shown}"
+
+
+def _number(text: str, expected: str) -> float:
+    try:
+        return float(text)
+    except ValueError:  # float()'s own message would name float, even for an int key
+        raise ValueError(f"expected {expected}") from None
+
+
 def _parse_value(name: str, text: str, default: Any, choices) -> Any:
     kind = type(default)
     try:
@@ -297,7 +315,7 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
                 return False
             raise ValueError("expected true or false")
         if kind is int:
-            number = float(text)
+            number = _number(text, "a whole number, like 1000")
             if not math.isfinite(number):
                 raise ValueError("expected a finite whole number")
             if not number.is_integer():
@@ -306,7 +324,7 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
                 raise ValueError(f"at most {MAX_INT:,} (what the compiled program's int32 counters hold)")
             return int(number)
         if kind is float:
-            value = float(text)
+            value = _number(text, "a number, like 3e-4")
             if not math.isfinite(value):
                 raise ValueError("expected a finite number")
             return value
@@ -321,7 +339,7 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
         value = text
     except (ValueError, OverflowError) as err:
         shown = text if len(text) <= 40 else text[:37] + "..."
-        raise ConfigError(f"bad value for {name}={shown!r}: {err} (default is {default!r})") from None
+        raise ConfigError(f"bad value for {name}={shown!r}: {err} ({default_note(name, default)})") from None
     if choices is ENV_NAMES and value.startswith(PLAYGROUND_PREFIX) and len(value) > len(PLAYGROUND_PREFIX):
         return value  # checked when the env is made: the task list is the installed package's
     if choices is not None and value not in choices:
@@ -346,7 +364,7 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
         if key in overrides and not later_wins:
             raise ConfigError(f"{key} is given twice ({key}={overrides[key]!r} and {arg!r}); give it once")
         if not text and not isinstance(fields[key].default, str):
-            raise ConfigError(f"{key}= needs a value (default is {fields[key].default!r})")
+            raise ConfigError(f"{key}= needs a value ({default_note(key, fields[key].default)})")
         spec = fields[key]
         choices = spec.metadata["choices"]
         if key == "method" and fields is ALL_KEYS:
@@ -622,7 +640,7 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
                 isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
                 if kind is tuple else isinstance(value, (int, float)) and not isinstance(value, bool))
         if not good or (kind is int and isinstance(value, float) and not value.is_integer()):
-            raise ConfigError(f"stored config has {name}={value!r}, not a {kind.__name__} (default is {spec.default!r})")
+            raise ConfigError(f"stored config has {name}={value!r}, not a {kind.__name__} ({default_note(name, spec.default)})")
         return ("true" if value else "false") if kind is bool else ",".join(map(str, value)) if kind is tuple \
             else repr(value) if kind is float else str(value)
 

@@ -126,6 +126,23 @@ def test_bad_values_are_refused_with_the_reason(argv, message):
         C.resolve(C.parse_overrides(argv))
 
 
+def test_a_bad_value_names_the_kind_expected_and_a_default_only_where_there_is_one():
+    """A recipe sets actor_lr and the network sizes per recipe and env, so the error gives the paper
+    recipe's value and points to `run help`, never "default is 0.0001" when the default run uses 3e-4;
+    a key no recipe sets has one default. Numbers are asked for as numbers, whatever float() says."""
+    messages = {}
+    for arg in ("seeds=x", "actor_lr=abc", "actor_hidden=0,4", "quiet=maybe", "actor_lr="):
+        with pytest.raises(ConfigError) as caught:
+            C.parse_overrides([arg])
+        messages[arg] = str(caught.value)
+    assert messages["seeds=x"].endswith("expected a whole number, like 1000 (default is 1)")
+    assert "expected a number, like 3e-4 (0.0001 in recipe=paper; `run help` lists the default recipe's)" in messages["actor_lr=abc"]
+    assert "(256,512,256 in recipe=paper; `run help`" in messages["actor_hidden=0,4"]
+    assert messages["quiet=maybe"].endswith("(default is false)")
+    assert "(0.0001 in recipe=paper" in messages["actor_lr="]
+    assert not any("float" in m for m in messages.values())
+
+
 def test_spaces_around_a_value_never_matter():
     """The documented rule: a value is read without the spaces around it, for every kind of key."""
     spaced = C.resolve(C.parse_overrides(["env= halfcheetah", "seeds= 3 ", "T1= 1e5", "generator_noise= true",
