@@ -68,3 +68,14 @@ def test_minutes_to_threshold_reads_the_cells_clock(reproduce, tmp_path):
     # median returns 0, 50, 120, 300: 100 is first met at the third row, after 90 s
     assert reproduce.minutes_to(str(folder), 100.0) == (pytest.approx(1.5), True)
     assert reproduce.minutes_to(str(folder), 1000.0) == (pytest.approx(2.0), False)
+
+
+def test_a_cell_names_every_machine_it_ran_on_in_order(reproduce, tmp_path):
+    """A study spans sittings, and a resumed cell may run on another machine: its row names each CPU
+    once, in order, so that its minutes are not read against a cell timed elsewhere."""
+    cell = {"dir": str(tmp_path / "td3")}
+    assert reproduce.machines(cell) == "not recorded"
+    lines = ["AMD EPYC 7B13, 2 cores, Linux, Python 3.11.7", "Intel(R) Xeon(R) CPU @ 2.00GHz, 2 cores, Linux, "
+             "Python 3.11.7", "AMD EPYC 7B13, 2 cores, Linux, Python 3.11.7"]
+    (tmp_path / "td3.machine").write_text("\n".join(lines) + "\n")
+    assert reproduce.machines(cell) == "AMD EPYC 7B13; Intel(R) Xeon(R) CPU @ 2.00GHz"
