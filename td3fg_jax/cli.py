@@ -1,4 +1,4 @@
-"""What the command-line entry points (run, sweep, render) share: SIGTERM stops a job the way
+"""What the command-line entry points (run, sweep, render, make_demos) share: SIGTERM stops a job the way
 Ctrl-C does, and a known failure (bad input, a damaged file, divergence, an OS error) ends it
 with one line on stderr and exit status 2; an interruption exits with 130, at once."""
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """The demo pipeline end to end on a cheap env: expert training in segments, snapshots, a mixed dataset."""
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -9,6 +10,16 @@ from td3fg_jax.make_demos import pipeline as demo_pipeline
 
 EXPERT = ("warmup_steps=100 eval_episodes=2 batch_size=32 buffer_size=1000 actor_lr=1e-3 critic_lr=1e-3 "
           "tau=0.01 T1=1e9")
+
+
+@pytest.fixture(autouse=True)
+def signal_handlers():
+    """main() installs the command line's Ctrl-C and SIGTERM handlers (and ignores a second Ctrl-C
+    after a stop); the rest of the test session needs its own back."""
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    yield
+    signal.signal(signal.SIGINT, handlers[0])
+    signal.signal(signal.SIGTERM, handlers[1])
 
 
 @pytest.mark.heavy
@@ -105,3 +116,27 @@ def test_ppo_expert_errors_name_the_key(capsys):
     assert "multiple of one PPO update's env steps" in capsys.readouterr().err  # 112 steps per update
     assert demo_pipeline.main([*base, f"expert_args={PPO.replace('batch_size=8', 'batch_size=3')}"]) == 2
     assert "must be a multiple of num_envs (8)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, lambda: demo_pipeline.train.Interrupted(
+    "interrupted. Continue with: python -m td3fg_jax.run run_dir=... resume=true")])
+def test_an_interrupted_expert_says_the_make_demos_command_continues_it(tmp_path, monkeypatch, capsys, stop):
+    """Ctrl-C or SIGTERM while the expert trains: exit 130 and one line naming what is kept and the
+    make_demos command that continues (not the trainer's `run ... resume=true`, which would not make
+    the dataset); before the expert's folder exists, the same command simply starts again."""
+    def interrupted(config, argv, log):
+        raise stop()
+
+    monkeypatch.setattr(demo_pipeline, "make_dataset", interrupted)
+    work = tmp_path / "expert"
+    argv = ["env=pointmass", f"work_dir={work}", f"out={tmp_path / 'd.npz'}", "quiet=true"]
+    if stop is KeyboardInterrupt:  # a Ctrl-C while Brax loads, say: no expert folder yet
+        assert demo_pipeline.main(argv) == 130
+        assert capsys.readouterr().err.strip().startswith("interrupted while starting, before anything was written")
+    work.mkdir()
+    assert demo_pipeline.main(argv) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == (f"interrupted. The expert's snapshots and checkpoint are kept in {work}; the same command "
+                   f"continues from them: python -m td3fg_jax.make_demos env=pointmass work_dir={work} "
+                   f"out={tmp_path / 'd.npz'} quiet=true")
+    assert not (tmp_path / "d.npz").exists()

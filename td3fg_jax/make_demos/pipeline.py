@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-import sys
+import shlex
 import time
 
 import jax
@@ -27,7 +27,7 @@ import numpy as np
 
 from td3fg_jax import config as C
 from td3fg_jax import demos as demo_io
-from td3fg_jax import checkpoint, envs, layout, networks, policy, program, program_cache, rundir, trainer as train
+from td3fg_jax import checkpoint, cli, envs, layout, networks, policy, program, program_cache, rundir, trainer as train
 from td3fg_jax.make_demos import ppo_expert, rollouts
 from td3fg_jax.config import ConfigError, setting as _field
 
@@ -123,7 +123,7 @@ def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume:
 def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
     """Train in segments; returns [(env_steps, snapshot_path)], including the untrained actor at 0."""
 
-    work = config.work_dir or os.path.join("runs", f"expert_{config.env}")
+    work = expert_folder(config)
     snapshots_dir = os.path.join(work, "snapshots")
     os.makedirs(snapshots_dir, exist_ok=True)
     env = envs.make(config.env, config.backend)
@@ -263,24 +263,39 @@ def package_versions() -> dict:
                                                 "orbax-checkpoint", "numpy")))
 
 
-def main(argv: list[str]) -> int:
-    if any(arg in ("help", "--help", "-h") for arg in argv):
-        print("Usage: python -m td3fg_jax.make_demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
-        return 0
+def expert_folder(config: DemoConfig) -> str:
+    return config.work_dir or os.path.join("runs", f"expert_{config.env}")
+
+
+def make(argv: list[str]) -> None:
+    """The command's job: parse, make the dataset, write it and read it back."""
+    config = parse(argv)
+    log = (lambda m: None) if config.quiet else (lambda m: print(m, flush=True))
     try:
-        config = parse(argv)
-        log = (lambda m: None) if config.quiet else (lambda m: print(m, flush=True))
         demos = make_dataset(config, argv, log)
-        out = config.out or f"demos_{config.env}.npz"
-        if out.endswith((".hdf5", ".h5")):
-            demo_io.save_d4rl(out, demos)
-        else:
-            demo_io.save(out, demos, compact=config.compact)
-        demo_io.load(out)  # what was written must read back and validate
-    except (ConfigError, demo_io.DemoError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    except (train.Interrupted, KeyboardInterrupt):
+        work = expert_folder(config)
+        if config.source != "expert" or not os.path.isdir(work):
+            raise  # nothing kept: run_job says to run the same command again
+        # the trainer's own message names its run folder, but what continues this is make_demos
+        raise train.Interrupted(f"interrupted. The expert's snapshots and checkpoint are kept in {work}; the same "
+                                f"command continues from them: python -m td3fg_jax.make_demos "
+                                f"{shlex.join(argv)}") from None
+    out = config.out or f"demos_{config.env}.npz"
+    if out.endswith((".hdf5", ".h5")):
+        demo_io.save_d4rl(out, demos)
+    else:
+        demo_io.save(out, demos, compact=config.compact)
+    demo_io.load(out)  # what was written must read back and validate
     r = demos.episode_returns
     log(f"wrote {out}: {demos.num_episodes} trajectories, {len(demos.rewards):,} transitions, returns "
         f"min {r.min():.1f} mean {r.mean():.1f} max {r.max():.1f}, {os.path.getsize(out) / 1e6:.1f} MB")
-    return 0
+
+
+def main(argv: list[str]) -> int:
+    """Exit status: 0 done, 2 a clear error on stderr, 130 interrupted (Ctrl-C or SIGTERM; what was
+    kept and the command that continues are on stderr)."""
+    if any(arg in ("help", "--help", "-h") for arg in argv):
+        print("Usage: python -m td3fg_jax.make_demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
+        return 0
+    return cli.run_job(lambda: make(argv))[0]
