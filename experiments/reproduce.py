@@ -9,7 +9,8 @@
 Each cell (env, method or control) is one `python -m td3fg_jax.sweep` with `seeds=5`, whose
 folder is runs/reproduction/<env>/<cell>. A cell whose sweep has finished is skipped; one that was
 interrupted resumes from its last checkpoint (`resume=true`), so rerunning this command after a
-stop continues where it stopped. After every cell, `experiments/results/reproduction.md` and the
+stop continues where it stopped. SIGTERM to this driver (`pkill -f experiments/reproduce.py`)
+pauses the study: the running sweep finishes its checkpoint write, and no further cell starts. After every cell, `experiments/results/reproduction.md` and the
 learning-curve PNGs beside it are rewritten from `td3fg_jax.report`'s statistics; with --commit
 they are also committed, so partial results are never lost. The reading of the results is kept
 from the existing file (its "## Reading" section is hand-written and survives a rewrite).
@@ -190,6 +191,18 @@ def snapshot_package() -> str:
     return head + ("+changes" if dirty else "")
 
 
+RUNNING = {"process": None, "stopping": False}  # the cell's sweep, for the SIGTERM handler in main()
+
+
+def stop_after_this_cell(number, frame) -> None:
+    """SIGTERM (`pkill -f experiments/reproduce.py`): the running sweep is stopped the way its own
+    Ctrl-C does (it finishes its checkpoint write), its time is recorded, and no further cell starts;
+    the same command continues."""
+    RUNNING["stopping"] = True
+    if RUNNING["process"] is not None:
+        RUNNING["process"].send_signal(signal.SIGTERM)
+
+
 def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
     state = status(cell)
     if state == "done":
@@ -207,12 +220,14 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
             f.write(machine.description() + "\n")
         # run from the snapshot: `python -m` puts the working folder first on sys.path
         process = subprocess.Popen(command(cell, state == "started"), cwd=CODE, stdout=log, stderr=subprocess.STDOUT)
+        RUNNING["process"] = process
         try:
             process.wait(timeout=time_limit or None)
         except subprocess.TimeoutExpired:  # stop cleanly: the sweep finishes a checkpoint write first
             process.send_signal(signal.SIGTERM)
             process.wait()
         done = process
+        RUNNING["process"] = None
     elapsed = time.time() - started
     with open(cell["dir"] + ".seconds", "a") as f:  # one file per cell: two queues may run at once
         f.write(f"{elapsed:.1f}\n")
@@ -480,9 +495,13 @@ def main(argv: list[str]) -> int:
         return 0
     if not args.report_only:
         code_version = snapshot_package() if any(status(c) != "done" for c in chosen) else ""
+        signal.signal(signal.SIGTERM, stop_after_this_cell)
         for cell in chosen:
             if status(cell) == "done":
                 continue
+            if RUNNING["stopping"]:
+                print("[reproduce] stopped (SIGTERM); the same command continues", flush=True)
+                break
             left = args.time_limit - (time.time() - started) if args.time_limit else 0.0
             if args.time_limit and left <= 0:
                 break

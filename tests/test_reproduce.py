@@ -79,3 +79,37 @@ def test_a_cell_names_every_machine_it_ran_on_in_order(reproduce, tmp_path):
              "Python 3.11.7", "AMD EPYC 7B13, 2 cores, Linux, Python 3.11.7"]
     (tmp_path / "td3.machine").write_text("\n".join(lines) + "\n")
     assert reproduce.machines(cell) == "AMD EPYC 7B13; Intel(R) Xeon(R) CPU @ 2.00GHz"
+
+
+def test_sigterm_stops_the_running_sweep_and_starts_no_further_cell(reproduce, tmp_path, monkeypatch):
+    """`pkill -f experiments/reproduce.py` pauses the study: the sweep gets SIGTERM (it finishes its
+    checkpoint and exits), its seconds are recorded, and the driver starts no other cell."""
+    import signal
+    import sys
+
+    started = []
+
+    def fake_command(cell, resume):
+        started.append(cell["name"])
+        if cell["name"] == "first":  # the first cell's sweep: SIGTERM reaches the driver while it runs
+            return [sys.executable, "-c", f"import os, signal, time; os.kill({os.getpid()}, signal.SIGTERM); "
+                    "time.sleep(60)"]
+        return [sys.executable, "-c", "pass"]
+
+    monkeypatch.setattr(reproduce, "command", fake_command)
+    monkeypatch.setattr(reproduce, "RUNS", str(tmp_path))
+    monkeypatch.setattr(reproduce, "CODE", str(tmp_path / "_code"))
+    monkeypatch.setattr(reproduce, "snapshot_package", lambda: "test")
+    monkeypatch.setattr(reproduce, "write_results", lambda: None)
+    monkeypatch.setattr(reproduce, "cells", lambda: [
+        {"stage": 1, "env": "halfcheetah", "name": name, "method": "td3", "args": [], "dir": str(tmp_path / name)}
+        for name in ("first", "second")])
+    (tmp_path / "_code").mkdir()
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        assert reproduce.main([]) == 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert set(started) == {"first"}
+    assert float((tmp_path / "first.seconds").read_text()) < 30  # stopped, not slept out
+    assert not (tmp_path / "second.seconds").exists()
