@@ -9,8 +9,6 @@ from td3fg_jax.config import Hparams
 from td3fg_jax.schedules import weights_at
 
 OBS, ACT, B = 3, 2, 7
-# One worker runs this module: its fixture (networks and a batch) is made once, not per worker.
-pytestmark = pytest.mark.xdist_group("losses")
 
 
 def np_mlp(layers, x, hidden_act):

@@ -10,8 +10,8 @@ import pytest
 from probes import small
 from td3fg_jax import render, run
 
-# One worker runs this module: its run fixture (a training run to draw) is made once, not per worker.
-pytestmark = [pytest.mark.xdist_group("render"), pytest.mark.heavy]
+# Heavy: its run fixture (a training run to draw) takes most of a minute, so it starts first.
+pytestmark = pytest.mark.heavy
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
 
