@@ -323,11 +323,12 @@ def write_results() -> None:
         pending = [c for c in all_cells if c["env"] == env and status(c) != "done"]
         if not env_rows and not pending:
             continue
-        lines += [f"## {env}", "",
-                  "| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-                  "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |"
-                  + (" machine |" if RECIPE else ""),
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if RECIPE else "") + "---|"]
+        lines += [f"## {env}", ""]
+        if env_rows:
+            lines += ["| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+                      "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |"
+                      + (" machine |" if RECIPE else ""),
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if RECIPE else "") + "---|"]
         for r in env_rows:
             cell = r["cell"]
             progress = "" if status(cell) == "done" else " (running)"
