@@ -352,10 +352,12 @@ def write_results() -> None:
                      for r in env_rows if r["cell"]["stage"] in (1, 3) or r["cell"]["name"] == "td3fg"]
         if plot_rows:
             main = [p for p in plot_rows if p["name"] in main_methods()]
-            for stem, chosen in (("reproduction", main), ("reproduction_controls",
+            # the plots are named after the results file, so that one study never draws over another's
+            study = os.path.splitext(os.path.basename(OUT))[0]
+            for stem, chosen in ((study, main), (f"{study}_controls",
                                                           [p for p in plot_rows if p["name"] not in main_methods()
                                                            or p["name"] in ("td3", "td3fg")])):
-                if chosen and (stem == "reproduction" or len(chosen) > 2):
+                if chosen and (stem == study or len(chosen) > 2):
                     for path in report.plot_curves(RESULTS, stem, chosen):
                         lines.append(f"![{os.path.basename(path)}]({os.path.basename(path)})")
             lines.append("")
