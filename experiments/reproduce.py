@@ -236,19 +236,22 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
     return done.returncode == 0
 
 
+def recorded(cell: dict, suffix: str) -> list[str]:
+    """The distinct lines of the cell's `<dir><suffix>` record, in the order first written (run_cell
+    appends one per invocation, so a resumed cell may list several)."""
+    path = cell["dir"] + suffix
+    return list(dict.fromkeys(line for line in open(path).read().splitlines() if line)) if os.path.exists(path) else []
+
+
 def code_versions(cell: dict) -> str:
     """The commits of the package the cell ran at, in order (a resumed cell may span several)."""
-    path = cell["dir"] + ".code"
-    seen = [] if not os.path.exists(path) else open(path).read().split()
-    return ", ".join(dict.fromkeys(seen)) or "before b9c4e01's snapshot rule: b9c4e01+changes"
+    return ", ".join(recorded(cell, ".code")) or "before b9c4e01's snapshot rule: b9c4e01+changes"
 
 
 def machines(cell: dict) -> str:
     """The CPU models the cell ran on, in order (a resumed cell may span machines); its minutes are
     comparable only with those of cells on the same one."""
-    path = cell["dir"] + ".machine"
-    seen = [] if not os.path.exists(path) else [line.split(",")[0] for line in open(path).read().splitlines() if line]
-    return "; ".join(dict.fromkeys(seen)) or "not recorded"
+    return "; ".join(dict.fromkeys(line.split(",")[0] for line in recorded(cell, ".machine"))) or "not recorded"
 
 
 def wall_seconds(cell: dict) -> float:
