@@ -89,7 +89,10 @@ PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
 # halfcheetah's TD3 at `fast` is near 3,000 by 50k (RECIPE_SEARCH.md, norm_lr1e-3_td3) and TD3fG passes
 # 3,000 by 20-30k; on walker2d and ant TD3 and TD3fG are still climbing at 50k (TIME_TO_RETURN.md).
 # Measured cost on the 2-core Intel Xeon (2026-12-18): 62 ms per env step for a cell's five vmapped
-# seeds (no saving over five single runs) and 8 minutes of BC pretraining for five generators.
+# seeds (no saving over five single runs) and 8 minutes of BC pretraining for five generators, from
+# `python -m td3fg_jax.sweep env=walker2d method=td3fg seeds=5 total_steps=15000 eval_every=5000
+# eval_episodes=5 checkpoint_every=5000 quiet=true sweep_dir=runs/sizing/w5` (wall_s of its second
+# chunk, 312 s, in metrics/seed_0.csv; BC time in log.txt), on a quiet machine.
 RECIPE_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "td3fg_noise", "ibrl")
 RECIPE_CONTROLS = ("td3fg_untrained_generator", "td3fg_delta_only")
 RECIPE_BUDGET = {"halfcheetah": 50_000, "walker2d": 100_000, "ant": 100_000}
