@@ -388,14 +388,17 @@ def keyword_overrides(settings: dict) -> dict[str, Any]:
     return parse_overrides([f"{key}={value_text(value)}" for key, value in settings.items()])
 
 
-def fields_help(fields: dict) -> list[str]:
+def fields_help(fields: dict, values: dict | None = None, sources: dict | None = None) -> list[str]:
+    """One line per key: its name, its value (`values`, else the field default), where the value
+    comes from (`sources`, when given), its help and its choices."""
     lines = []
     for name, spec in fields.items():
-        default = spec.default
-        shown = ",".join(map(str, default)) if isinstance(default, tuple) else json.dumps(default)
+        value = spec.default if values is None else values[name]
+        shown = value_text(value) if isinstance(value, (tuple, list, bool)) else json.dumps(value)
         choices = spec.metadata["choices"] or (("auto", *PRESETS) if name == "method" else None)
         extra = f" [{'|'.join(choices)}]" if choices else ""
-        lines.append(f"  {name:<26} {shown:<14} {spec.metadata['help']}{extra}")
+        source = "" if sources is None else f"{sources.get(name, ''):<17} "
+        lines.append(f"  {name:<26} {shown:<14} {source}{spec.metadata['help']}{extra}")
     return lines
 
 
@@ -660,15 +663,53 @@ def _listed(values: dict) -> str:
     return " ".join(f"{k}={value_text(v)}" for k, v in values.items())
 
 
-def help_text() -> str:
+def value_sources(overrides: dict[str, Any], config: Config, values: dict[str, Any]) -> dict[str, str]:
+    """Where each resolved value (`values`, by key) came from, in resolve()'s order: the key given,
+    the method preset, the recipe's value for this env, the recipe's common value or schedule
+    fraction, or a value derived to fit the keys given (derive_coupled); keys absent are the
+    field default (the paper's value, where the paper has one)."""
+    recipe, env, method = config.recipe, config.env, config.method
+    sources = {"method": "auto: no demos" if method != "td3fg" else "auto: demos given" if config.demos else "auto: demos ship"}
+    for name in RECIPES[recipe]:
+        sources[name] = f"recipe {recipe}"
+    for name, fraction in RECIPE_SCHEDULE_FRACTIONS.get(recipe, {}).items():
+        sources[name] = f"{fraction:g} x total_steps"
+    for name in RECIPE_ENV_VALUES.get(recipe, {}).get(env, {}):
+        sources[name] = f"{recipe} on {env}"
+    for name in PRESETS[method]:
+        sources[name] = f"method {method}"
+    layered = {**{name: spec.default for name, spec in ALL_KEYS.items()}, **recipe_values(recipe, env), **PRESETS[method]}
+    for name, value in values.items():
+        if name in RECIPE_SCHEDULE_FRACTIONS.get(recipe, {}) and name not in recipe_values(recipe, env):
+            continue
+        expected = tuple(layered[name]) if isinstance(layered[name], list) else layered[name]
+        if value != expected and name != "method":
+            sources[name] = "derived"  # derive_coupled fitted it to the keys given
+    if config.run.resume:
+        sources = {name: "the stored run" for name in values}
+    for name in overrides:
+        sources[name] = "given"
+    return sources
+
+
+def help_text(overrides: dict[str, Any] | None = None, resolved: tuple[Config, Hparams] | None = None) -> str:
+    """Every key with the value the command line `overrides` resolves to (`resolved`; by default
+    the plain `python -m td3fg_jax.run`), where that value comes from, and its help."""
+    overrides = overrides or {}
+    config, hparams = resolved or resolve(dict(overrides, quiet=True))
+    values = {**flat_settings(config), **dataclasses.asdict(hparams)}
+    values["quiet"] = overrides.get("quiet", RunOptions.quiet)  # resolved quietly, shown as the command line has it
+    command = " ".join(["python -m td3fg_jax.run", *(f"{k}={value_text(v)}" for k, v in overrides.items())])
     lines = ["Usage: python -m td3fg_jax.run key=value ...", "", "Methods: " + ", ".join(PRESETS), "",
-             "The values below are recipe=paper's (the paper's settings). The default recipe, fast, sets:",
-             "  " + _listed(RECIPES["fast"]) + " (T1, T2, T3 at "
-             + ", ".join(f"{f:g}" for f in RECIPE_SCHEDULE_FRACTIONS["fast"].values()) + " of total_steps)",
-             *[f"  and on {env}: {_listed(values)}" for env, values in RECIPE_ENV_VALUES["fast"].items()],
-             "Keys you give win over the recipe.", ""]
+             f"Values: what `{command}` runs (env={config.env}, recipe={config.recipe}, method={config.method}).",
+             "The column after each value says where it comes from: given, the method preset, the recipe (its",
+             "value for this env, its common value, or a fraction of total_steps), derived to fit the keys given,",
+             "or blank: the key's own default (the paper's value, where the paper has one). `help env=walker2d",
+             "method=td3 ...` shows another command's values, `help run_dir=RUN resume=true` a stored run's;",
+             "recipe=paper gives the paper's settings. Keys you give win over the recipe and the method.", ""]
+    sources = value_sources(overrides, config, values)
     for title, fields in (("Static settings (recompile when changed)", _PROGRAM_FIELDS),
                           ("Run options (how the run is driven; a resume may change them)", _RUN_FIELDS),
                           ("Traced hyperparameters (vmappable)", _HPARAM_FIELDS)):
-        lines += [title + ":", *fields_help(fields), ""]
+        lines += [title + ":", *fields_help(fields, values, sources), ""]
     return "\n".join(lines)

@@ -17,11 +17,12 @@ def train_and_render(config: C.Config, hparams: C.Hparams):
 
 
 def main(argv: list[str]) -> int:
-    if any(arg in ("help", "--help", "-h") for arg in argv):
-        print(C.help_text())
-        return 0
+    asked_for_help = [arg for arg in argv if arg in ("help", "--help", "-h")]
     try:
-        overrides = C.parse_overrides(argv)
+        overrides = C.parse_overrides([arg for arg in argv if arg not in asked_for_help])
+        if asked_for_help:  # the values this command line would run, and where each comes from
+            print(C.help_text(overrides, rundir.resolve(dict(overrides, quiet=True))))
+            return 0
         config, hparams = rundir.resolve(overrides)
     except C.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

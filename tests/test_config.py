@@ -1,3 +1,5 @@
+import dataclasses
+import json
 import os
 
 import pytest
@@ -55,21 +57,60 @@ def test_help_lists_every_key():
         assert method in text
 
 
-def test_help_says_what_the_default_recipe_sets_on_each_env():
-    """The listed key=value pairs are the default recipe's: given by hand with recipe=paper, they
-    resolve to what the default gives (the values the help table shows are the paper recipe's)."""
-    lines = C.help_text().splitlines()
-    start = next(i for i, line in enumerate(lines) if "The default recipe, fast, sets:" in line)
-    common = lines[start + 1].split(" (T1")[0].split()
-    for env in ("halfcheetah", "walker2d", "ant"):
-        own = next((line.split(": ", 1)[1].split() for line in lines[start + 2:start + 4]
-                    if line.startswith(f"  and on {env}: ")), [])
-        by_hand = C.resolve(C.parse_overrides(["recipe=paper", f"env={env}", *common, *own,
-                                               "T2=40000", "T3=40000", *(["T1=80000"] if not own else [])],
-                                              later_wins=True))
-        default = C.resolve(C.parse_overrides([f"env={env}"]))
-        assert by_hand[1] == default[1]
-        assert C.flat_settings(by_hand[0]) == {**C.flat_settings(default[0]), "recipe": "paper"}
+def help_rows(text: str) -> dict[str, tuple[str, str]]:
+    """{key: (value as shown, source column)} of a help text's key table."""
+    rows = {}
+    for line in text.splitlines():
+        name = line[2:28].strip()
+        if line.startswith("  ") and name in C.ALL_KEYS:
+            rows[name] = (line[29:43].strip(), line[44:61].strip())
+    return rows
+
+
+@pytest.mark.parametrize("argv", [[], ["env=walker2d"], ["env=halfcheetah", "method=td3", "total_steps=12345"],
+                                  ["env=ant", "recipe=paper"]])
+def test_help_shows_the_values_the_command_line_runs_and_where_each_comes_from(argv):
+    """`run help KEYS` lists, for every key, the value `run KEYS` would train with (not the paper's
+    field default) and its source: a key given, the method preset, the recipe for this env, the
+    recipe's common value or schedule fraction, or a value derived to fit the keys given."""
+    overrides = C.parse_overrides(argv)
+    config, hparams = C.resolve(dict(overrides, quiet=True))
+    rows = help_rows(C.help_text(overrides))
+    assert set(rows) == set(C.ALL_KEYS)
+    resolved = {**C.flat_settings(config), **dataclasses.asdict(hparams), "quiet": False}
+    for name, value in resolved.items():
+        shown = C.value_text(value) if isinstance(value, (tuple, bool)) else json.dumps(value)
+        assert rows[name][0] == shown, name
+    for name in overrides:
+        assert rows[name][1] == "given"
+    env, recipe = config.env, config.recipe
+    if recipe == "fast":
+        assert rows["tau"] == ("0.005", "recipe fast")
+        assert rows["T3"][1] == "0.4 x total_steps"
+        lr_source = f"fast on {env}" if env in C.RECIPE_ENV_VALUES["fast"] else "recipe fast"
+        assert rows["actor_lr"] == (json.dumps(config_lr := hparams.actor_lr), lr_source) and config_lr in (1e-3, 3e-4)
+    else:
+        assert rows["tau"] == ("0.001", "") and rows["T3"] == ("300000.0", "")
+    assert rows["bc_loss"][1] == f"method {config.method}"
+    if "method" not in overrides:
+        assert rows["method"] == ('"td3fg"', "auto: demos ship")
+    if "total_steps=12345" in argv:
+        assert rows["eval_every"] == ("4115", "derived")
+
+
+def test_help_of_a_stored_run_shows_its_values(tmp_path):
+    """`run help run_dir=RUN resume=true` shows what resuming RUN would train with: the stored
+    values, a key given on the command line winning where a resume may change it."""
+    from td3fg_jax import layout, rundir
+    config, hparams = C.resolve(C.parse_overrides(["env=pointmass", "actor_lr=0.0123", "quiet=true"]))
+    os.makedirs(tmp_path / "run")
+    with open(layout.config_path(str(tmp_path / "run")), "w") as f:
+        json.dump(C.to_json(config, hparams), f)
+    overrides = C.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true", "total_steps=200000"])
+    rows = help_rows(C.help_text(overrides, rundir.resolve(dict(overrides, quiet=True))))
+    assert rows["actor_lr"] == ("0.0123", "the stored run")
+    assert rows["env"] == ('"pointmass"', "the stored run")
+    assert rows["total_steps"] == ("200000", "given")
 
 
 def test_json_round_trip():
