@@ -12,9 +12,9 @@ from td3fg_jax.checkpoint import CheckpointError
 from td3fg_jax.config import ConfigError
 from td3fg_jax.demos import DemoError
 from td3fg_jax import errors  # noqa: I100
-from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged
+from td3fg_jax.errors import BackendUnavailable, Interrupted, RunIOError, TrainingDiverged
 
-FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError)
+FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError, BackendUnavailable)
 
 
 def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int, object]:
@@ -26,8 +26,9 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
     signal.signal(signal.SIGTERM, errors.request_stop)
     signal.signal(signal.SIGINT, errors.request_stop)
     try:
+        errors.check_backend()
         return 0, job()
-    except failures as err:
+    except (*failures, BackendUnavailable) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2, None
     except (Interrupted, KeyboardInterrupt) as err:

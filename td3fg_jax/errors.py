@@ -4,6 +4,8 @@ checkpoint.CheckpointError, rundir.RunFolderError)."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 
@@ -33,6 +35,27 @@ def stop_requested() -> bool:
 
 def clear_stop() -> None:
     _stop["requested"] = False
+
+
+class BackendUnavailable(RuntimeError):
+    """JAX could not start the backend JAX_PLATFORMS asks for (a GPU setting on a machine without one)."""
+
+
+def check_backend() -> None:
+    """Start JAX's backend now, before any folder or file is made, so that a JAX_PLATFORMS naming a
+    backend this machine lacks is one line with the fix instead of a traceback from inside JAX
+    (for `cuda` without its plugin, a bare AssertionError)."""
+    import jax
+
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError) as err:
+        asked = os.environ.get("JAX_PLATFORMS") or jax.config.jax_platforms or ""
+        reason = str(err).split(" (set JAX_PLATFORMS")[0].strip() or "no installed JAX plugin provides it"
+        raise BackendUnavailable(
+            f"JAX could not start the backend JAX_PLATFORMS={asked!r} asks for: {reason}. Unset JAX_PLATFORMS "
+            "(or set it to cpu) to run on this machine's CPU; for an NVIDIA GPU, install JAX's CUDA plugin into "
+            "this environment first: pip install -c constraints.txt 'jax[cuda12]'") from None
 
 
 class RunIOError(RuntimeError):

@@ -359,15 +359,17 @@ def progress_line(config: Config, step: int, rows: int, chunk_times: list, retur
         means = sorted((float(returns[list(f.rows)].mean()), os.path.basename(f.path.rstrip(os.sep))) for f in folders)
         steady = chunk_times[1:] or chunk_times
         rate = config.eval_every * rows / float(np.median(steady))
-        return (f"step {step:,}/{config.run.total_steps:,} | {rate:,.0f} env-steps/s ({rows} runs, {len(folders)} "
-                f"combinations) | eval best {means[-1][1]} {means[-1][0]:.1f}, worst {means[0][1]} {means[0][0]:.1f}")
+        return (f"step {step:,}/{config.run.total_steps:,} | {rate:,.0f} env-steps/s over {rows} runs "
+                f"({len(folders)} combinations, {rate / rows:,.0f} each) | eval best {means[-1][1]} {means[-1][0]:.1f}, worst {means[0][1]} {means[0][0]:.1f}")
     steady = chunk_times[1:] or chunk_times
     seconds_per_chunk = float(np.median(steady))
     rate = config.eval_every * rows / seconds_per_chunk
     chunks_left = (config.run.total_steps - step) // config.eval_every
     eta = format_duration(seconds_per_chunk * chunks_left) if len(chunk_times) > 1 or not chunks_left else \
         "after the next chunk (this one compiled)"
-    return (f"step {step:,}/{config.run.total_steps:,} | {rate:,.0f} env-steps/s ({rows} run{'s' if rows != 1 else ''}) "
+    throughput = (f"{rate:,.0f} env-steps/s (1 run)" if rows == 1 else
+                  f"{rate:,.0f} env-steps/s over {rows} runs ({rate / rows:,.0f} each)")
+    return (f"step {step:,}/{config.run.total_steps:,} | {throughput} "
             f"| ETA {eta} | eval {returns.mean():.1f}"
             + (f" (± {returns.mean(axis=1).std():.1f} over seeds)" if rows > 1 else "") + " | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | "

@@ -119,7 +119,7 @@ def test_progress_is_plain_lines_off_a_terminal_and_the_first_eta_waits_for_a_st
     assert "| eval 4.0 (± 2.0 over seeds) |" in spread  # the spread of the seeds' means, labelled
     later = rundir.progress_line(config, 10000, 2, [90.0, 10.0], returns, metrics)
     assert "ETA 0m20s" in later  # two chunks left at the steady 10 s, the compiling 90 s left out
-    assert "1,000 env-steps/s (2 runs)" in later
+    assert "1,000 env-steps/s over 2 runs (500 each)" in later  # the total, and what one run gets
 
 
 def test_the_step0_evaluation_plays_generator_eval_episodes_for_the_actor_and_the_generator(pointmass_demos):
