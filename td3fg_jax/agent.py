@@ -16,7 +16,7 @@ import optax
 
 from td3fg_jax import buffer, losses, networks, noise, schedules
 from td3fg_jax.config import Config, Hparams
-from td3fg_jax.envs import EnvState
+from td3fg_jax.envs import EnvState, quiet_brax_import
 from td3fg_jax.mapping import run_if
 
 
@@ -85,8 +85,9 @@ class Networks:
 def init_obs_stats(obs_size: int):
     """Brax's running statistics (count, mean, summed variance, std) of an observation vector;
     every leaf an array of fixed dtype, so the scan carry keeps its types."""
-    from brax.training import types as brax_types  # imported on use: loading Brax costs seconds
-    from brax.training.acme import running_statistics
+    with quiet_brax_import():  # imported on use: loading Brax costs seconds
+        from brax.training import types as brax_types
+        from brax.training.acme import running_statistics
 
     stats = running_statistics.init_state(jnp.zeros((obs_size,), jnp.float32), std_eps=0.0)
     zero = jnp.zeros((), jnp.uint32)
@@ -97,13 +98,15 @@ def update_obs_stats(obs_stats, obs):
     """The statistics with a batch of observations [n, obs_size] added (None stays None)."""
     if obs_stats is None:
         return None
-    from brax.training.acme import running_statistics
+    with quiet_brax_import():
+        from brax.training.acme import running_statistics
 
     return running_statistics.update(obs_stats, obs)
 
 
 def normalize_obs(obs, obs_stats):
-    from brax.training.acme import running_statistics
+    with quiet_brax_import():
+        from brax.training.acme import running_statistics
 
     return running_statistics.normalize(obs, obs_stats)
 
@@ -116,10 +119,6 @@ def make_optimizer(learning_rate, weight_decay):
 
 def hparams_as_arrays(hparams: Hparams) -> Hparams:
     return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), hparams)
-
-
-def soft_update(target, online, tau):
-    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
 def apply_gradients(params, grads, opt_state, learning_rate, weight_decay):
@@ -270,8 +269,8 @@ class Algorithm:
             actor, actor_opt = apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr,
                                                hp.weight_decay)
             state = state.replace(actor=actor, actor_opt=actor_opt,
-                                  actor_target=soft_update(state.actor_target, actor, hp.tau),
-                                  critic_target=soft_update(state.critic_target, state.critic, hp.tau))
+                                  actor_target=optax.incremental_update(actor, state.actor_target, hp.tau),
+                                  critic_target=optax.incremental_update(state.critic, state.critic_target, hp.tau))
             return state, actor_metrics
 
         state, actor_metrics = self.delayed(update_index, actor_step, state)
@@ -290,7 +289,7 @@ class Algorithm:
         # 3. Critic step on every member, then the target critic's soft update
         critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
         state = state.replace(critic=critic, critic_opt=critic_opt,
-                              critic_target=soft_update(state.critic_target, critic, hp.tau),
+                              critic_target=optax.incremental_update(critic, state.critic_target, hp.tau),
                               updates=state.updates + 1)
 
         # 4. Delayed actor step, then the temperature step on the actor's entropy estimate

@@ -62,16 +62,22 @@ def quiet_mujoco_warnings():
         mujoco.set_mju_user_warning(previous)
 
 
+@contextlib.contextmanager
+def quiet_brax_import():
+    """Around a first import of Brax: MJX prints "Failed to import warp" on machines without the
+    GPU-only warp package, and Brax warns that it is in maintenance mode; neither concerns a user
+    of this trainer."""
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
 class BraxEnv(_BraxLikeEnv):
     """Adapter over a raw Brax env (no Brax wrappers: episode handling is ours)."""
 
     def __init__(self, name: str, backend: str):
         versions.check()  # a mismatched MuJoCo/MJX fails inside Brax with an AttributeError; say what to install
-        # Imported lazily (loading Brax costs seconds). MJX prints "Failed to import warp" on
-        # machines without the GPU-only warp package, and Brax warns that it is in maintenance
-        # mode; neither concerns a user of this trainer.
-        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with quiet_brax_import():  # imported lazily: loading Brax costs seconds
             from brax import envs as brax_envs
 
             try:

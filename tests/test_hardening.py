@@ -412,3 +412,11 @@ def test_a_backend_this_machine_lacks_is_one_line_with_the_fix_and_no_folder(tmp
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert f"JAX_PLATFORMS={platform!r}" in done.stderr and reason in done.stderr and "set it to cpu" in done.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_quiet_run_prints_nothing_at_all(tmp_path):
+    """quiet=true means no output but errors: not MJX's "Failed to import warp" either, which MJX
+    prints on import (the observation statistics bring in Brax's running_statistics)."""
+    done = cli("td3fg_jax.run", *CLI_SMALL, "total_steps=400", "normalize_obs=true", f"run_dir={tmp_path / 'run'}")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout == "" and done.stderr == ""
