@@ -160,15 +160,18 @@ def make_evaluate(algorithm: agent.Algorithm, env):
         def episode(key):
             physics, obs = env.reset(key)
 
-            def step(carry, _):
-                physics, obs, alive, total = carry
+            def step(carry):
+                steps, physics, obs, alive, total = carry
                 action = policy(obs)
                 physics, obs, reward, terminated = env.step(physics, action)
                 total = total + jnp.where(alive, reward, 0.0)
-                return (physics, obs, alive & (terminated == 0), total), None
+                return steps + 1, physics, obs, alive & (terminated == 0), total
 
-            (_, _, _, total), _ = jax.lax.scan(step, (physics, obs, jnp.array(True), jnp.zeros(())), None,
-                                               length=config.episode_length)
+            # A while loop, not a scan of episode_length steps: once every episode evaluated side by
+            # side has ended (walker2d and ant fall), no more physics runs. Under vmap the loop runs
+            # until the longest episode ends, the finished ones masked, so the returns are the same.
+            carry = (jnp.zeros((), jnp.int32), physics, obs, jnp.array(True), jnp.zeros(()))
+            *_, total = jax.lax.while_loop(lambda c: (c[0] < config.episode_length) & c[3], step, carry)
             return total
 
         return vmap_rows(episode)(jax.random.split(key, config.eval_episodes))
