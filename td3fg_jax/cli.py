@@ -17,8 +17,10 @@ from td3fg_jax.errors import BackendUnavailable, Interrupted, RunIOError, Traini
 FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError, BackendUnavailable)
 
 
-def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int, object]:
+def run_job(job: Callable[[], object], failures: tuple = FAILURES, check_backend: bool = True) -> tuple[int, object]:
     """Run `job()` as a command's body; returns (exit status, what the job returned or None).
+    JAX's backend is started first (errors.check_backend), unless the job must do something
+    before it (a sweep joins its jax.distributed job first, then checks).
     SIGTERM stops a job the way Ctrl-C does: the checkpoint being written is finished first, and
     one line says what was saved and how to resume; both go through errors.request_stop, so that an
     interrupt lost inside a finalizer still stops the run at the next chunk."""
@@ -26,7 +28,8 @@ def run_job(job: Callable[[], object], failures: tuple = FAILURES) -> tuple[int,
     signal.signal(signal.SIGTERM, errors.request_stop)
     signal.signal(signal.SIGINT, errors.request_stop)
     try:
-        errors.check_backend()
+        if check_backend:
+            errors.check_backend()
         return 0, job()
     except (*failures, BackendUnavailable) as err:
         print(f"error: {err}", file=sys.stderr)

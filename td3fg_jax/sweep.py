@@ -33,7 +33,7 @@ import time
 import jax
 from jax.experimental import multihost_utils
 
-from td3fg_jax import checkpoint, cli, config as C, envs, generator, layout, program, rundir, trainer as train
+from td3fg_jax import checkpoint, cli, config as C, envs, errors, generator, layout, program, rundir, trainer as train
 from td3fg_jax.config import ConfigError, setting as _field
 from td3fg_jax.files import atomic_write
 from td3fg_jax.rows import Rows
@@ -160,7 +160,8 @@ def _barrier(name: str) -> None:
 
 
 def run(argv: list[str]) -> str:
-    init_distributed()
+    init_distributed()  # before anything starts JAX's backend, check_backend included
+    errors.check_backend()
     program.enable_compilation_cache()
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)
@@ -259,7 +260,7 @@ def main(argv: list[str]) -> int:
         print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
         print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
         return 0
-    status, sweep_dir = cli.run_job(lambda: run(refuse_repeated_keys(argv)))
+    status, sweep_dir = cli.run_job(lambda: run(refuse_repeated_keys(argv)), check_backend=False)
     if status == 0:
         print(f"sweep finished: {sweep_dir}  (summarise with: python -m td3fg_jax.report {sweep_dir})")
     return status

@@ -399,14 +399,17 @@ def test_a_stop_while_starting_is_one_line_not_a_traceback(capsys):
         "interrupted while starting, before anything was written; run the same command again to start"]
 
 
-@pytest.mark.parametrize("platform, reason", [("cuda", "no installed JAX plugin provides it"),
-                                              ("tpu", "Unable to initialize backend 'tpu'")])
-def test_a_backend_this_machine_lacks_is_one_line_with_the_fix_and_no_folder(tmp_path, platform, reason):
+@pytest.mark.parametrize("platform, reason, module, folder_key", [
+    ("cuda", "no installed JAX plugin provides it", "td3fg_jax.run", "run_dir"),
+    ("tpu", "Unable to initialize backend 'tpu'", "td3fg_jax.sweep", "sweep_dir")])
+def test_a_backend_this_machine_lacks_is_one_line_with_the_fix_and_no_folder(tmp_path, platform, reason, module,
+                                                                             folder_key):
     """JAX_PLATFORMS=cuda on a machine without JAX's CUDA plugin: JAX itself fails with a bare
     AssertionError deep in its backend setup; the command says what failed and how to fix it,
-    before any folder exists."""
-    done = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=pointmass", "total_steps=2000", "quiet=true",
-                           f"run_dir={tmp_path / 'run'}"], capture_output=True, text=True,
+    before any folder exists. (A sweep checks after joining its jax.distributed job, which must
+    come before anything starts the backend: tests/test_sweep.py runs one across two processes.)"""
+    done = subprocess.run([sys.executable, "-m", module, "env=pointmass", "total_steps=2000", "quiet=true",
+                           f"{folder_key}={tmp_path / 'run'}"], capture_output=True, text=True,
                           env={**ENV, "JAX_PLATFORMS": platform}, timeout=300)
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
