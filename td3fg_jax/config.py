@@ -659,10 +659,6 @@ BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": Fal
                            "wandb": False, "wandb_mode": "offline", "wandb_project": "td3fg_jax"}
 
 
-def _listed(values: dict) -> str:
-    return " ".join(f"{k}={value_text(v)}" for k, v in values.items())
-
-
 def value_sources(overrides: dict[str, Any], config: Config, values: dict[str, Any]) -> dict[str, str]:
     """Where each resolved value (`values`, by key) came from, in resolve()'s order: the key given,
     the method preset, the recipe's value for this env, the recipe's common value or schedule
