@@ -468,6 +468,11 @@ def commit(message: str) -> None:
     print(f"[reproduce] commit failed: {done.stderr.strip()}", file=sys.stderr)
 
 
+def named(cell: dict, names: set[str]) -> bool:
+    """Whether --cells picks `cell`: by its name (in every env) or by env/name (in that env only)."""
+    return cell["name"] in names or f"{cell['env']}/{cell['name']}" in names
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", action="append", choices=sorted(BUDGET), help="run only this env's cells")
@@ -478,7 +483,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--paper-scale", action="store_true", help="the paper's 750k steps and 256-512-256 (GPU)")
     parser.add_argument("--recipe", default="", help="run the comparison at this recipe (td3fg_jax.config.RECIPES, "
                         "for example fast) into reproduction_<recipe>.md")
-    parser.add_argument("--cells", default="", help="comma-separated cell names to run (default: all)")
+    parser.add_argument("--cells", default="", help="comma-separated cells to run (default: all): a name "
+                        "(td3fg: that cell in every env) or env/name (halfcheetah/td3fg: that one only)")
     parser.add_argument("--time-limit", type=float, default=0.0,
                         help="seconds after which the running cell is stopped cleanly (rerun to continue)")
     args = parser.parse_args(argv)
@@ -496,7 +502,7 @@ def main(argv: list[str]) -> int:
     names = set(filter(None, args.cells.split(",")))
     chosen = [c for c in cells() if (not args.only or c["env"] in args.only) and (not args.stage or
                                                                                 c["stage"] == args.stage)
-              and (not names or c["name"] in names)]
+              and (not names or named(c, names))]
     if args.list:
         for cell in chosen:
             print(f"{status(cell):12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "

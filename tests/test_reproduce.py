@@ -113,3 +113,12 @@ def test_sigterm_stops_the_running_sweep_and_starts_no_further_cell(reproduce, t
     assert set(started) == {"first"}
     assert float((tmp_path / "first.seconds").read_text()) < 30  # stopped, not slept out
     assert not (tmp_path / "second.seconds").exists()
+
+
+def test_cells_are_picked_by_name_in_every_env_or_by_env_and_name(reproduce):
+    """`--cells td3fg` picks the td3fg cell of every env (on 2026-12-18 it went on from halfcheetah's
+    to walker2d's unasked); `--cells halfcheetah/td3fg` picks that one cell."""
+    every = [c for c in reproduce.cells() if reproduce.named(c, {"td3fg"})]
+    assert sorted(c["env"] for c in every) == ["ant", "halfcheetah", "walker2d"]
+    one = [c for c in reproduce.cells() if reproduce.named(c, {"halfcheetah/td3fg"})]
+    assert [(c["env"], c["name"]) for c in one] == [("halfcheetah", "td3fg")]
