@@ -674,9 +674,10 @@ def value_sources(overrides: dict[str, Any], config: Config, values: dict[str, A
         sources[name] = f"{recipe} on {env}"
     for name in PRESETS[method]:
         sources[name] = f"method {method}"
-    layered = {**{name: spec.default for name, spec in ALL_KEYS.items()}, **recipe_values(recipe, env), **PRESETS[method]}
+    from_recipe = recipe_values(recipe, env)
+    layered = {**{name: spec.default for name, spec in ALL_KEYS.items()}, **from_recipe, **PRESETS[method]}
     for name, value in values.items():
-        if name in RECIPE_SCHEDULE_FRACTIONS.get(recipe, {}) and name not in recipe_values(recipe, env):
+        if name in RECIPE_SCHEDULE_FRACTIONS.get(recipe, {}) and name not in from_recipe:
             continue
         expected = tuple(layered[name]) if isinstance(layered[name], list) else layered[name]
         if value != expected and name != "method":

@@ -169,7 +169,8 @@ def make_evaluate(algorithm: agent.Algorithm, env):
 
             # A while loop, not a scan of episode_length steps: once every episode evaluated side by
             # side has ended (walker2d and ant fall), no more physics runs. Under vmap the loop runs
-            # until the longest episode ends, the finished ones masked, so the returns are the same.
+            # until the longest episode ends, the finished ones masked: the same returns as a scan's,
+            # up to float rounding (XLA compiles the loop differently; benchmarks/EVAL_LOOP.md).
             carry = (jnp.zeros((), jnp.int32), physics, obs, jnp.array(True), jnp.zeros(()))
             *_, total = jax.lax.while_loop(lambda c: (c[0] < config.episode_length) & c[3], step, carry)
             return total
