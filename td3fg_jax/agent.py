@@ -55,16 +55,18 @@ class Networks:
     generator: Callable
     gaussian: Callable | None = None  # SAC: obs -> (mean, log_std) before the tanh
     target_critic: Callable | None = None  # an ensemble of critic_target_subset members, for the TD target
+    actor_normalizes_obs: bool = True  # False for an actor started as the generator (Config.actor_normalizes_obs)
 
     def normalized(self, obs_stats) -> "Networks":
         """These networks with the actor's and critics' observations normalised by `obs_stats`
-        (None: unchanged). The generator keeps raw observations: it was trained on the demos'."""
+        (None: unchanged). The generator keeps raw observations: it was trained on the demos'; so
+        does an actor that starts as its copy."""
         if obs_stats is None:
             return self
         norm = lambda obs: normalize_obs(obs, obs_stats)
         actor, critic, gaussian, target_critic = self.actor, self.critic, self.gaussian, self.target_critic
         return dataclasses.replace(
-            self, actor=lambda params, obs: actor(params, norm(obs)),
+            self, actor=(lambda params, obs: actor(params, norm(obs))) if self.actor_normalizes_obs else actor,
             critic=lambda params, obs, action: critic(params, norm(obs), action),
             gaussian=None if gaussian is None else (lambda params, obs: gaussian(params, norm(obs))),
             target_critic=None if target_critic is None else
@@ -79,7 +81,8 @@ class Networks:
                    generator=networks.actor_apply(config.generator_hidden, action_size, matmul_dtype=dtype),
                    gaussian=networks.gaussian_apply(config.actor_hidden, action_size, dtype) if sac else None,
                    target_critic=networks.critic_apply(config.critic_hidden, config.critic_target_subset,
-                                                       config.critic_layernorm, dtype))
+                                                       config.critic_layernorm, dtype),
+                   actor_normalizes_obs=config.actor_normalizes_obs)
 
 
 def init_obs_stats(obs_size: int):

@@ -87,7 +87,8 @@ class Config:
     generator_hidden: tuple = _field((256, 512, 256), "generator hidden sizes (tanh)")
     normalize_obs: bool = _field(False, "normalise the actor's and critics' inputs by running mean/std of the observations "
                                         "seen in training (Welford, as Brax's SAC and PPO), kept in the train state "
-                                        "and frozen in evaluation; the generator keeps raw observations")
+                                        "and frozen in evaluation; the generator keeps raw observations, and so does an actor that "
+                                        "starts as its copy (actor_init=generator)")
     matmul_dtype: str = _field("float32", "operand dtype of the networks' matmuls in training and acting: float32, or "
                                           "bfloat16 (f32 parameters, accumulation and gradients; the generator's BC "
                                           "pretraining stays f32)", ("float32", "bfloat16"))
@@ -117,6 +118,14 @@ class Config:
     @property
     def uses_generator(self) -> bool:
         return self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none" or self.ibrl != "none"
+
+    @property
+    def actor_normalizes_obs(self) -> bool:
+        """Whether the actor reads normalised observations. Not when it starts as a copy of the
+        generator (BC + fine-tune): those weights were fitted to raw observations, and the running
+        statistics move from the first env step on, so a normalised copy would stop being the
+        generator before its first update. The critics normalise either way."""
+        return self.normalize_obs and self.actor_init != "generator"
 
     @property
     def uses_demos(self) -> bool:

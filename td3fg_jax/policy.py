@@ -43,7 +43,7 @@ def load_actor(run_dir: str, seed_index: int = 0):
     like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
                                config.learner)
     apply = networks.actor_apply(config.actor_hidden, env.action_size, config.learner)
-    if config.normalize_obs:  # the actor reads observations through the training statistics, frozen
+    if config.actor_normalizes_obs:  # through the training statistics, frozen
         stats = checkpoint.field_of_seed(ckpt_dir, step, agent.init_obs_stats(env.observation_size), seed_index,
                                          "obs_stats")
         raw_apply = apply

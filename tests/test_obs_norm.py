@@ -59,3 +59,28 @@ def test_resume_is_bitwise_and_the_loaded_policy_normalises(tmp_path, pointmass_
     actor = jax.tree.map(lambda x: x[0], straight.state.actor)
     obs = jnp.asarray([0.3, 0.1, -0.4, 0.2])
     np.testing.assert_allclose(policy(obs), straight.algorithm.nets.actor(actor, agent.normalize_obs(obs, stats)), rtol=1e-6)
+
+
+def test_an_actor_started_as_the_generator_stays_the_generator_until_its_first_update(tmp_path, pointmass_demos):
+    """BC + fine-tune with normalize_obs=true: the copied weights were fitted to raw observations,
+    so the actor must read raw ones, or it stops being the generator as soon as the statistics
+    move (warm-up), before any update. The critics still read normalised ones."""
+    config, hparams = small("method=bc_finetune", f"demos={pointmass_demos}", "normalize_obs=true",
+                            "warmup_steps=200", "eval_every=200", "total_steps=400", "checkpoint_every=200",
+                            f"run_dir={tmp_path / 'finetune'}")
+    assert config.actor_init == "generator" and not config.actor_normalizes_obs
+    trainer = train.Trainer.build(config, hparams)
+    trainer.run_chunk(0)  # warm-up only: the statistics have moved, no update has run
+    state = jax.tree.map(lambda x: x[0], trainer.state)
+    assert int(state.updates) == 0 and float(jnp.max(jnp.abs(state.obs_stats.mean))) > 1e-3
+    nets = trainer.algorithm.nets.normalized(state.obs_stats)
+    obs = jnp.asarray([[0.5, -0.2, 0.1, 0.3], [-1.0, 0.4, 0.0, -0.2]])
+    np.testing.assert_array_equal(nets.actor(state.actor, obs), nets.generator(state.generator, obs))
+    critic = trainer.algorithm.nets.critic(state.critic, agent.normalize_obs(obs, state.obs_stats), nets.actor(state.actor, obs))
+    np.testing.assert_allclose(nets.critic(state.critic, obs, nets.actor(state.actor, obs)), critic, rtol=1e-6)
+    np.testing.assert_array_equal(trainer.eval_returns(1), trainer.eval_returns(1, of_generator=True))
+    # a loaded fine-tuned policy reads raw observations too, as in training
+    trained, _ = train.train(config, hparams)
+    policy, _ = td3fg_jax.load_policy(str(tmp_path / "finetune"))
+    actor = jax.tree.map(lambda x: x[0], trained.state.actor)
+    np.testing.assert_allclose(policy(obs), trained.algorithm.nets.actor(actor, obs), rtol=1e-6)
