@@ -415,7 +415,8 @@ def settings_lines() -> list[str]:
                 f"T1 = 0.8, T2 = T3 = 0.4 of it unless a per-env value sets one.",
                 "- **Methods:** " + ", ".join(f"`{m}`" for m in RECIPE_METHODS) + "; on halfcheetah the controls "
                 + ", ".join(f"`{c}`" for c in RECIPE_CONTROLS) + " (an untrained generator; the delta schedule "
-                "without the BC term).",
+                "without the BC term). Where `normalize_obs=true`, BC + fine-tune's actor reads raw "
+                "observations, as the generator it starts from (its critics normalise; since d0cc0ab).",
                 "- **Minutes to threshold:** the cell's training wall-clock (its five seeds in one program; "
                 "chunks, compilation included, evaluation and BC pretraining excluded) at the first "
                 "evaluation of the median seed at or above the threshold."]
