@@ -2,6 +2,7 @@
 run that says so, and no MuJoCo noise on stderr or in the working folder."""
 import os
 
+import numpy as np
 import pytest
 
 from probes import small
@@ -146,8 +147,11 @@ def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_avera
 @pytest.mark.heavy
 def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, pointmass_demos):
     """experiments/quickstart.ipynb, every code cell in order, with its settings cell swapped for a
-    tiny run (a body to draw: the inverted pendulum) and IPython's display stubbed: the API it
-    shows (train, history.table, load_policy, episode_returns, render) keeps working."""
+    tiny TD3fG run on the cheap pointmass and IPython's display stubbed: the API it shows (train,
+    history.table, load_policy, episode_returns, render) keeps working. Pointmass has no body, so
+    the render cell must get as far as drawing (settings checked, the actor loaded from the run)
+    and stop there with RenderError's one line; drawing itself is test_render's (an MJX env there
+    cost this test three quarters of its time)."""
     import json
     import sys
     import types
@@ -167,11 +171,19 @@ def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, point
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs").mkdir()
     namespace = {}
-    tiny = ('settings = dict(env="inverted_pendulum", method="td3", seeds=2, actor_hidden=(16, 16), '
-            'critic_hidden=(16, 16), batch_size=32, episode_length=60, eval_every=200, total_steps=400, '
-            'checkpoint_every=200, warmup_steps=100, eval_episodes=2, buffer_size=1000, quiet=True, '
+    tiny = (f'settings = dict(env="pointmass", method="td3fg", demos={pointmass_demos!r}, seeds=2, '
+            'actor_hidden=(16, 16), critic_hidden=(16, 16), generator_hidden=(16, 16), batch_size=32, '
+            'episode_length=50, eval_every=200, total_steps=400, checkpoint_every=200, warmup_steps=100, '
+            'eval_episodes=2, buffer_size=1000, bc_steps=200, bc_chunk=100, quiet=True, '
             'run_dir="runs/notebook_quick")')
-    for source in [tiny, *code[1:]]:
+    *cells, render_cell = [tiny, *code[1:]]
+    for source in cells:
         exec(compile(source, "quickstart.ipynb", "exec"), namespace)
     assert list(namespace["returns"].columns) == [0, 1] and len(namespace["returns"]) == 3
-    assert len(shown) == 1 and "Brax visualizer" in shown[0]
+    assert np.isfinite(namespace["generator"])  # the generator's line: TD3fG's step-0 row
+    assert "render.render(" in render_cell and "display(HTML(" in render_cell
+    from td3fg_jax.render import RenderError
+
+    with pytest.raises(RenderError, match="env=pointmass has no body to draw"):
+        exec(compile(render_cell, "quickstart.ipynb", "exec"), namespace)
+    assert shown == []
