@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from probes import leaves, same, small, straight_and_resumed
-from td3fg_jax import checkpoint, config as C, demos as demo_io, program, rundir, trainer as train
+from td3fg_jax import checkpoint, config as C, demos as demo_io, program, run, rundir, trainer as train
 from td3fg_jax.config import ConfigError
 
 find_spec = importlib.util.find_spec
@@ -225,7 +225,7 @@ def test_missing_demos_gives_actionable_error(tmp_path):
         train.Trainer.build(config, hparams)
 
 
-def test_cli_smoke_run_and_errors(tmp_path):
+def test_cli_smoke_run_and_errors(tmp_path, capsys):
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     args = [sys.executable, "-m", "td3fg_jax.run", *[a for a in
             "env=pointmass actor_hidden=16 critic_hidden=16 batch_size=32 episode_length=50 eval_every=200 "
@@ -236,12 +236,14 @@ def test_cli_smoke_run_and_errors(tmp_path):
     assert "step 400/400" in done.stdout and "ETA" in done.stdout and "eval" in done.stdout
     stored = json.load(open(tmp_path / "cli" / "config.json"))
     assert stored["run"]["total_steps"] == 400 and stored["config"]["method"] == "td3"
-    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "envv=ant"], capture_output=True, text=True, env=env)
-    assert bad.returncode == 2 and "Did you mean: env" in bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "env=hoppr"], capture_output=True, text=True, env=env)
-    assert bad.returncode == 2 and "choose one of" in bad.stderr
-    shown = subprocess.run([sys.executable, "-m", "td3fg_jax.run", "help"], capture_output=True, text=True, env=env)
-    assert shown.returncode == 0 and "policy_delay" in shown.stdout and "td3fg_replay" in shown.stdout
+    # the refusals and help in this process (the fresh process above already proved the entry point;
+    # three more would cost a JAX import each)
+    capsys.readouterr()
+    assert run.main(["envv=ant"]) == 2 and "Did you mean: env" in capsys.readouterr().err
+    assert run.main(["env=hoppr"]) == 2 and "choose one of" in capsys.readouterr().err
+    assert run.main(["help"]) == 0
+    shown = capsys.readouterr().out
+    assert "policy_delay" in shown and "td3fg_replay" in shown
 
 
 def test_reset_pool_draws_every_auto_reset_from_the_pool_and_resumes(tmp_path):
