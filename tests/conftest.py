@@ -2,16 +2,6 @@
 import os
 import sys
 
-# The tests compile hundreds of tiny programs and run each for moments, so XLA's backend (LLVM)
-# optimisation costs more than it saves: without it, `pytest -n 0 tests/test_train.py -k "resume_equals
-# or vmapped_seed_equals"` on an empty XLA cache took 166 s of CPU against 322 s (2-core Xeon,
-# 2026-12-18, beside a training run). It changes code generation only, not the programs'
-# operations (results may differ from an optimised build in the last bits; the tests compare
-# runs compiled alike). Set before JAX starts its backend; the
-# fresh processes that tests start inherit it, and a level you set yourself wins.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
 sys.path.insert(0, os.path.dirname(__file__))
 
 from td3fg_jax.program import enable_compilation_cache  # noqa: E402
