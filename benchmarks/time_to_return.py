@@ -457,7 +457,9 @@ def main(argv) -> int:
         print(f"error: unknown agents or envs {unknown}; agents: {', '.join(AGENTS)}; envs: {', '.join(ENVS)}",
               file=sys.stderr)
         return 2
-    command = "python benchmarks/time_to_return.py " + " ".join(a for a in argv if not a.startswith("report="))
+    # what was run, not where its files went (runs=, store=, out= only move folders)
+    command = "python benchmarks/time_to_return.py " + " ".join(
+        a for a in argv if a.split("=", 1)[0] not in ("report", "runs", "store", "out"))
     if options.get("report", "false") != "true":
         from td3fg_jax.rundir import FolderLock
 
