@@ -146,7 +146,7 @@ def cells() -> list[dict]:
             merged[setting.split("=", 1)[0]] = setting
         args = list(merged.values())
         found.append({"stage": stage, "env": env, "name": name, "method": method, "args": args,
-                      "dir": os.path.join(RUNS, env, name)})
+                      "dir": os.path.join(RUNS, env, name), "record": os.path.join(records_root(), env, name)})
 
     for env in ("halfcheetah", "walker2d", "ant"):
         for method in main_methods():
@@ -166,10 +166,65 @@ def cells() -> list[dict]:
     return found
 
 
+def records_root() -> str:
+    """Where finished and stopped cells' records are committed, beside the results file
+    (experiments/results/reproduction_fast_cells/ for reproduction_fast.md)."""
+    return os.path.splitext(OUT)[0] + "_cells"
+
+
 def status(cell: dict) -> str:
+    """done, started (resumable from its checkpoints under runs/) or not started. A cell whose
+    runs/ folder is gone (a new machine) but whose committed record says it finished is done; one
+    whose record stopped short starts again, since its checkpoints went with runs/."""
     if os.path.exists(os.path.join(cell["dir"], "_groups", "group_00", "DONE")):
         return "done"
-    return "started" if os.path.exists(os.path.join(cell["dir"], "sweep.json")) else "not started"
+    if os.path.exists(os.path.join(cell["dir"], "sweep.json")):
+        return "started"
+    return "done" if cell.get("record") and os.path.exists(os.path.join(cell["record"], "DONE")) else "not started"
+
+
+def source(cell: dict) -> tuple[str, str]:
+    """(folder, prefix) that the cell's results are read from: its run folder under runs/ while that
+    exists, else its committed record. The cell's .code, .machine and .seconds files are prefix + suffix."""
+    if os.path.isdir(cell["dir"]) or not cell.get("record") or not os.path.isdir(cell["record"]):
+        return cell["dir"], cell["dir"]
+    return cell["record"], os.path.join(cell["record"], "cell")
+
+
+RECORD_SUFFIXES = (".code", ".machine", ".seconds")
+
+
+def keep_record(cell: dict) -> None:
+    """Copy what the results are computed from into the repository: each run folder's config.json
+    and per-seed metric CSVs, the cell's .code, .machine and .seconds, and DONE when it finished
+    (a few kB per cell). runs/ is scratch: on 2026-12-21 a new machine started without it, and three
+    finished cells of the fast study kept only their rows in the results file. Checkpoints and
+    generators are not copied (a stopped cell on a new machine starts again)."""
+    import shutil
+
+    from td3fg_jax import layout
+
+    if not os.path.isdir(cell["dir"]):
+        return
+    record, fresh, old = cell["record"], cell["record"] + ".new", cell["record"] + ".old"
+    shutil.rmtree(fresh, ignore_errors=True)
+    os.makedirs(fresh)
+    for folder in layout.find_run_folders(cell["dir"]):
+        copy = os.path.join(fresh, os.path.relpath(folder, cell["dir"]))
+        os.makedirs(layout.metrics_dir(copy))
+        shutil.copyfile(layout.config_path(folder), layout.config_path(copy))
+        for seed, csv in layout.metric_csvs(folder).items():
+            shutil.copyfile(csv, layout.metrics_csv(copy, seed))
+    for suffix in RECORD_SUFFIXES:
+        if os.path.exists(cell["dir"] + suffix):
+            shutil.copyfile(cell["dir"] + suffix, os.path.join(fresh, "cell" + suffix))
+    if status(cell) == "done":
+        open(os.path.join(fresh, "DONE"), "w").close()
+    shutil.rmtree(old, ignore_errors=True)
+    if os.path.exists(record):
+        os.rename(record, old)
+    os.rename(fresh, record)  # the record is whole or absent, never half copied
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def command(cell: dict, resume: bool) -> list[str]:
@@ -242,7 +297,7 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
 def recorded(cell: dict, suffix: str) -> list[str]:
     """The distinct lines of the cell's `<dir><suffix>` record, in the order first written (run_cell
     appends one per invocation, so a resumed cell may list several)."""
-    path = cell["dir"] + suffix
+    path = source(cell)[1] + suffix
     return list(dict.fromkeys(line for line in open(path).read().splitlines() if line)) if os.path.exists(path) else []
 
 
@@ -259,7 +314,7 @@ def machines(cell: dict) -> str:
 
 def wall_seconds(cell: dict) -> float:
     """The cell's wall time so far, summed over its (resumed) invocations."""
-    path = cell["dir"] + ".seconds"
+    path = source(cell)[1] + ".seconds"
     return sum(float(x) for x in open(path).read().split()) if os.path.exists(path) else 0.0
 
 
@@ -270,16 +325,53 @@ def kept_reading() -> str:
     return text[text.index("## Reading"):] if "## Reading" in text else "## Reading\n\n(Not written yet.)\n"
 
 
+def previous_rows() -> dict:
+    """{(env, cell name): (table line, final IQM)} of the results file as it is now, so that a rewrite
+    keeps the row of a cell whose records this machine lacks instead of dropping it."""
+    if not os.path.exists(OUT):
+        return {}
+    found, env, columns = {}, None, []
+    for line in open(OUT).read().splitlines():
+        if line.startswith("## "):
+            env, columns = line[3:].strip(), []
+        elif line.startswith("| cell |"):
+            columns = [c.strip() for c in line.strip("|").split("|")]
+        elif line.startswith("| ") and columns and not line.startswith("|---"):
+            values = [c.strip() for c in line.strip("|").split("|")]
+            if len(values) == len(columns):
+                final = values[columns.index("final IQM")].split(" ")[0] if "final IQM" in columns else ""
+                number = final.replace(".", "", 1).lstrip("-").isdigit() and "(running)" not in line
+                found[(env, values[0])] = (line, float(final) if number else None)
+    return found
+
+
+def previous_thresholds() -> dict[str, float]:
+    """{env: threshold} from the results file's "Thresholds:" line, as first written."""
+    text = open(OUT).read() if os.path.exists(OUT) else ""
+    line = next((x for x in text.splitlines() if x.startswith("Thresholds: ")), "")
+    found = {}
+    for item in filter(None, (x.strip() for x in line[len("Thresholds: "):].split(","))):
+        env, _, value = item.partition(" ")
+        try:
+            found[env] = float(value)
+        except ValueError:
+            pass
+    return found
+
+
 def write_results() -> None:
-    """reproduction.md and the curve PNGs, from every cell that has metrics."""
+    """reproduction.md and the curve PNGs, from every cell that has metrics (under runs/ or in its
+    committed record). A cell with neither keeps the row the file already has for it, marked as kept."""
     import numpy as np
 
     from td3fg_jax import report
 
     all_cells = cells()
+    earlier = previous_rows()
     runs, rows = [], []
     for cell in all_cells:
-        for folder in report.find_runs(cell["dir"]) if os.path.isdir(cell["dir"]) else []:
+        folder_of_cell = source(cell)[0]
+        for folder in report.find_runs(folder_of_cell) if os.path.isdir(folder_of_cell) else []:
             try:
                 run = report.load_run(folder)
             except report.RunUnreadable as err:
@@ -288,9 +380,10 @@ def write_results() -> None:
             if run["curves"]:
                 runs.append((cell, run))
     # The threshold, stated before any run: the mean step-0 return of the td3fg cell's generators.
-    thresholds = {}
+    # Once written, a threshold stays: a td3fg cell run again (on a new machine) must not move it.
+    thresholds = previous_thresholds()
     for cell, run in runs:
-        if cell["name"] == "td3fg" and run["generator"]:
+        if cell["name"] == "td3fg" and run["generator"] and cell["env"] not in thresholds:
             thresholds[cell["env"]] = float(np.mean(list(run["generator"].values())))
     for cell, run in runs:
         curves = list(run["curves"].values())
@@ -324,13 +417,17 @@ def write_results() -> None:
              "(a seed that never reaches it counts at its last evaluation; `reached` says how many did).", ""]
     if thresholds:
         lines += ["Thresholds: " + ", ".join(f"{e} {v:.1f}" for e, v in thresholds.items()), ""]
+    with_data = {(r["cell"]["env"], r["cell"]["name"]) for r in rows}
+    kept = {key: value for key, value in earlier.items()
+            if key not in with_data and any((c["env"], c["name"]) == key for c in all_cells)}
     for env in ("halfcheetah", "walker2d", "ant"):
         env_rows = [r for r in rows if r["cell"]["env"] == env]
+        env_kept = [name for (e, name) in kept if e == env]
         pending = [c for c in all_cells if c["env"] == env and status(c) != "done"]
-        if not env_rows and not pending:
+        if not env_rows and not pending and not env_kept:
             continue
         lines += [f"## {env}", ""]
-        if env_rows:
+        if env_rows or env_kept:
             lines += ["| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
                       "steps to threshold, IQM | reached | " + ("minutes to threshold | " if RECIPE else "") + "wall | code |"
                       + (" machine |" if RECIPE else ""),
@@ -348,7 +445,12 @@ def write_results() -> None:
                          f"{reach[1]} | " + ("" if not RECIPE else "- | " if r["minutes"] is None else
                                              f"{r['minutes'][0]:.1f}{'' if r['minutes'][1] else ' (not reached)'} | ")
                          + f"{r['wall'] / 60:.0f} min | {r['code']} |" + (f" {r['machine']} |" if RECIPE else ""))
-        waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows)]
+        lines += [kept[(env, name)][0] for name in env_kept]
+        if env_kept:
+            lines += ["", "Kept from the previous results file, with no per-seed record on this machine (its "
+                      "runs/ folder was lost; running the cell again replaces the row): "
+                      + ", ".join(f"`{n}`" for n in env_kept) + "."]
+        waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows) and c["name"] not in env_kept]
         if waiting:
             lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]
         lines.append("")
@@ -366,7 +468,14 @@ def write_results() -> None:
                 if chosen and (stem == study or len(chosen) > 2):
                     for path in report.plot_curves(RESULTS, stem, chosen):
                         lines.append(f"![{os.path.basename(path)}]({os.path.basename(path)})")
+            if env_kept:
+                lines.append("(The plot lacks the kept rows' curves; the plot that has them is in git history.)")
             lines.append("")
+        else:  # nothing to draw on this machine: the plot as last drawn stays, and is shown
+            study = os.path.splitext(os.path.basename(OUT))[0]
+            drawn = [f"![{name}]({name})" for name in (f"{study}_{env}.png", f"{study}_controls_{env}.png")
+                     if os.path.exists(os.path.join(RESULTS, name))]
+            lines += drawn + ([""] if drawn else [])
     lines += ["## Beside the paper's Table I", "",
               "Final return; the paper's are MuJoCo v2 at 750k steps, ours Brax (MJX) at the budget above, so "
               "only the order within a column can be compared.", "",
@@ -376,14 +485,17 @@ def write_results() -> None:
         cells_text = []
         for env, value in zip(PAPER_ENVS, values):
             mine = [r for r in rows if r["cell"]["env"] == env and r["cell"]["name"] == method]
-            here = f"{mine[0]['final']['iqm'][0]:.0f}" + ("" if status(mine[0]["cell"]) == "done" else " (running)") \
-                if mine else "-"
+            earlier_final = kept.get((env, method), (None, None))[1]
+            here = (f"{mine[0]['final']['iqm'][0]:.0f}" + ("" if status(mine[0]["cell"]) == "done" else " (running)")
+                    if mine else f"{earlier_final:.0f} (kept)" if earlier_final is not None else "-")
             cells_text.append(f"{value:.0f} | {here}")
         lines.append(f"| {method} | " + " | ".join(cells_text) + " |")
     lines += ["", "Orderings, by final-return IQM (here) and final return (paper):", ""]
     for env in PAPER_ENVS:
         mine = {r["cell"]["name"]: r["final"]["iqm"][0] for r in rows
                 if r["cell"]["env"] == env and r["cell"]["name"] in main_methods() and status(r["cell"]) == "done"}
+        mine.update({name: final for (e, name), (line, final) in kept.items()
+                     if e == env and name in main_methods() and final is not None and "(running)" not in line})
         paper = {m: PAPER[m][PAPER_ENVS.index(env)] for m in mine if m in PAPER}
         if len(mine) > 1:
             lines.append(f"- {env}: here " + " > ".join(sorted(mine, key=mine.get, reverse=True)) + "; paper "
@@ -460,6 +572,8 @@ def interval(stat) -> str:
 def commit(message: str) -> None:
     paths = [os.path.relpath(p, ROOT) for p in [OUT, *[os.path.join(RESULTS, n) for n in os.listdir(RESULTS)
                                                       if n.startswith("reproduction") and n.endswith(".png")]]]
+    if os.path.isdir(records_root()):
+        paths.append(os.path.relpath(records_root(), ROOT))
     for attempt in range(5):  # another git command may hold the index lock for a moment
         added = subprocess.run(["git", "add", *paths], cwd=ROOT, capture_output=True)
         done = subprocess.run(["git", "commit", "-m", message, "--", *paths], cwd=ROOT, capture_output=True, text=True)
@@ -522,6 +636,7 @@ def main(argv: list[str]) -> int:
             if args.time_limit and left <= 0:
                 break
             ok = run_cell(cell, code_version, left)
+            keep_record(cell)
             write_results()
             if args.commit:
                 commit(f"reproduction.md: {cell['env']}/{cell['name']} "

@@ -122,3 +122,75 @@ def test_cells_are_picked_by_name_in_every_env_or_by_env_and_name(reproduce):
     assert sorted(c["env"] for c in every) == ["ant", "halfcheetah", "walker2d"]
     one = [c for c in reproduce.cells() if reproduce.named(c, {"halfcheetah/td3fg"})]
     assert [(c["env"], c["name"]) for c in one] == [("halfcheetah", "td3fg")]
+
+
+def fake_cell(root, name, steps, returns, done):
+    """A cell as a sweep leaves it under runs/: one run folder (config.json, a metric CSV per seed),
+    the driver's .code/.machine/.seconds beside it, and DONE once it finished."""
+    cell_dir = root / "runs" / "halfcheetah" / name
+    run = cell_dir / "env=halfcheetah"
+    (run / "metrics").mkdir(parents=True)
+    (run / "config.json").write_text('{"config": {"env": "halfcheetah", "method": "td3"}, '
+                                     '"run": {"total_steps": 10000}, "hparams": {}}')
+    for seed, values in enumerate(returns):
+        lines = ["env_steps,eval_return,wall_s"] + [f"{s},{v},30" for s, v in zip(steps, values)]
+        (run / "metrics" / f"seed_{seed}.csv").write_text("\n".join(lines) + "\n")
+    (cell_dir / "_groups" / "group_00").mkdir(parents=True)
+    (cell_dir / "sweep.json").write_text("{}")
+    if done:
+        (cell_dir / "_groups" / "group_00" / "DONE").write_text("")
+    for suffix, text in ((".code", "abc1234\n"), (".machine", "AMD EPYC 7B13, 2 cores\n"), (".seconds", "60.0\n30.0\n")):
+        (root / "runs" / "halfcheetah" / f"{name}{suffix}").write_text(text)
+    return {"stage": 1, "env": "halfcheetah", "name": name, "method": "td3", "args": [], "dir": str(cell_dir),
+            "record": str(root / "records" / "halfcheetah" / name)}
+
+
+def test_a_cells_committed_record_outlives_its_runs_folder(reproduce, tmp_path):
+    """runs/ is scratch (a new machine starts without it): a finished cell's committed record keeps
+    it done, with its curves, code, machine and seconds; a stopped one starts again."""
+    import shutil
+
+    from td3fg_jax import report
+
+    finished = fake_cell(tmp_path, "td3", (0, 5000, 10000), ([1, 2, 3], [4, 5, 6]), done=True)
+    stopped = fake_cell(tmp_path, "ddpgfd", (0, 5000), ([1, 2],), done=False)
+    assert [reproduce.status(c) for c in (finished, stopped)] == ["done", "started"]
+    for cell in (finished, stopped):
+        reproduce.keep_record(cell)
+    reproduce.keep_record(finished)  # a second copy replaces the first whole
+    before = [(reproduce.code_versions(c), reproduce.machines(c), reproduce.wall_seconds(c)) for c in (finished, stopped)]
+    shutil.rmtree(tmp_path / "runs")
+    assert [reproduce.status(c) for c in (finished, stopped)] == ["done", "not started"]
+    assert [(reproduce.code_versions(c), reproduce.machines(c), reproduce.wall_seconds(c))
+            for c in (finished, stopped)] == before == [("abc1234", "AMD EPYC 7B13", 90.0)] * 2
+    folder, _ = reproduce.source(finished)
+    runs = [report.load_run(f) for f in report.find_runs(folder)]
+    assert len(runs) == 1 and runs[0]["finished"]
+    assert [list(v) for v in runs[0]["curves"][1]] == [[0, 5000, 10000], [4, 5, 6]]
+    assert not list((tmp_path / "records").rglob("checkpoints")) and not list((tmp_path / "records").rglob("*.new"))
+
+
+def test_a_rewrite_keeps_the_row_of_a_cell_this_machine_has_no_record_of(reproduce, tmp_path, monkeypatch):
+    """On 2026-12-21 a new machine started without runs/: rewriting the results file must not drop
+    the rows of cells that finished elsewhere; they are kept, marked, and count in Table I's column."""
+    out = tmp_path / "reproduction_fast.md"
+    monkeypatch.setattr(reproduce, "OUT", str(out))
+    monkeypatch.setattr(reproduce, "RESULTS", str(tmp_path))
+    reproduce.use_recipe("fast")
+    monkeypatch.setattr(reproduce, "OUT", str(out))
+    monkeypatch.setattr(reproduce, "RUNS", str(tmp_path / "runs"))
+    header = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+              "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
+    row = "| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 | 57.9 | 72 min | 7a0b2c1 | Xeon |"
+    running = row.replace("| td3 | td3 |", "| bc_finetune | bc_finetune |").replace("50,000", "20,000 (running)")
+    out.write_text("\n".join(["# old", "", "Thresholds: halfcheetah 2142.3", "", "## halfcheetah", "", header,
+                              "|---|" * 15, row, running, "",
+                              "## Reading", "", "Hand-written."]) + "\n")
+    reproduce.write_results()
+    text = out.read_text()
+    assert row in text and running in text and "Hand-written." in text
+    assert "Thresholds: halfcheetah 2142.3" in text  # fixed once written, with or without the td3fg cell's data
+    assert "Kept from the previous results file" in text and "`td3`, `bc_finetune`" in text
+    assert "| td3 | 2376 | - | 5102 | 2275 (kept) |" in text  # a finished row counts in Table I
+    assert "| bc_finetune | 3961 | - | 5275 | - |" in text  # a cut-off one does not
+    assert "Not started yet: `ddpgfd`" in text
