@@ -42,12 +42,11 @@ def load_actor(run_dir: str, seed_index: int = 0):
     env = envs.make(config.env, config.backend)
     like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
                                config.learner)
-    apply = networks.actor_apply(config.actor_hidden, env.action_size, config.learner)
-    if config.actor_normalizes_obs:  # through the training statistics, frozen
-        stats = checkpoint.field_of_seed(ckpt_dir, step, agent.init_obs_stats(env.observation_size), seed_index,
-                                         "obs_stats")
-        raw_apply = apply
-        apply = lambda params, obs: raw_apply(params, agent.normalize_obs(obs, stats))
+    # the trainer's own networks: the loaded actor plays as it was evaluated in training, in the
+    # run's matmul dtype and, where it normalised, through the training statistics, frozen
+    stats = (checkpoint.field_of_seed(ckpt_dir, step, agent.init_obs_stats(env.observation_size), seed_index,
+                                      "obs_stats") if config.normalize_obs else None)
+    apply = agent.Networks.from_config(config, env.action_size).normalized(stats).actor
     return checkpoint.field_of_seed(ckpt_dir, step, like, seed_index), apply
 
 
@@ -71,7 +70,7 @@ def policy_of_run(run_dir: str, seed: int, which: str):
         if params is None:
             raise PolicyError(f"{run_dir} holds no saved generator")
         params = jax.tree.map(lambda x: x[first_row + index], params)
-        apply = networks.actor_apply(config.generator_hidden, env.action_size)
+        apply = agent.Networks.from_config(config, env.action_size).generator  # raw observations, as in training
     else:
         params, apply = load_actor(run_dir, index)
     return env, jax.jit(lambda obs: apply(params, obs)), config

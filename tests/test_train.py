@@ -442,8 +442,10 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
     import td3fg_jax
 
     # the paper recipe: raw observations, so the loaded policy is the actor itself (the policy of a run
-    # with normalize_obs=true is test_obs_norm's)
-    trainer, history = td3fg_jax.train(env="pointmass", recipe="paper", actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32,
+    # with normalize_obs=true is test_obs_norm's); bf16 matmuls, so that a loaded policy that ran in
+    # float32 instead of the run's dtype would not match the trainer's actor
+    trainer, history = td3fg_jax.train(env="pointmass", recipe="paper", matmul_dtype="bfloat16",
+                                       actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32,
                                        episode_length=50, eval_every=200, total_steps=400, checkpoint_every=200,
                                        warmup_steps=100, eval_episodes=2, buffer_size=1000, quiet=True,
                                        run_dir=str(tmp_path / "api"))
