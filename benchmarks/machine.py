@@ -7,14 +7,24 @@ import platform
 
 
 def cpu_model() -> str:
+    """The model name and the CPU family and model numbers, since a name can be generic: on
+    2026-12-21 a machine named "AMD EPYC" (family 23 model 1, Zen 1) ran halfcheetah's training
+    chunks of 5,000 env steps in 52-94 s where the "AMD EPYC" of earlier rows took 24-29 s, and
+    the two must not share a row. (No comma: results files cut the description at the first one.)"""
+    fields = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                key, _, value = line.partition(":")
+                if not line.strip():
+                    break  # the first processor's block is enough
+                fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or "unknown CPU"
+    name = fields.get("model name") or platform.processor() or "unknown CPU"
+    if "cpu family" in fields and "model" in fields:
+        name += f" (family {fields['cpu family']} model {fields['model']})"
+    return name
 
 
 def description() -> str:

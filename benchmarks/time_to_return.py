@@ -334,6 +334,14 @@ def time_to(curve, threshold: float):
     return None
 
 
+def ms_per_step(curve) -> float:
+    """Training milliseconds per env step from a curve's second point to its last: the steady cost
+    of an agent on its machine, without the compile, warm-up and BC before the second point (a
+    curve starts at step 0, or for rejax at its first evaluation, after the warm-up)."""
+    (first_steps, first_s, _), (last_steps, last_s, _) = curve[1], curve[-1]
+    return 1000 * (last_s - first_s) / max(last_steps - first_steps, 1)
+
+
 def interval(values, reps: int = 2000, seed: int = 0):
     """Mean with a 95% bootstrap interval of the mean."""
     values = np.asarray(values, float)
@@ -384,8 +392,8 @@ def report(store: str, out: str, command: str) -> None:
         lines += [f"## {env} ({budgets} env steps per cell)", "",
                   "| agent | seeds | final return | best return | " +
                   " | ".join(f"minutes to {t:,.0f} (reached)" for t in thresholds) +
-                  " | training min | eval min | first chunk s | load at start/end | code | machine |",
-                  "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|---|"]
+                  " | training min | ms per env step | eval min | first chunk s | load at start/end | code | machine |",
+                  "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|---|---|"]
         for agent, runs_of in rows:
             finals = [c["curve"][-1][2] for c in runs_of]
             bests = [max(v for _, _, v in c["curve"]) for c in runs_of]
@@ -393,13 +401,16 @@ def report(store: str, out: str, command: str) -> None:
             for t in thresholds:
                 hits = [time_to(c["curve"], t) for c in runs_of]
                 reached = [h[0] / 60 for h in hits if h]
-                cells_text.append(f"{fmt_interval(reached, digits=1)} ({len(reached)}/{len(hits)})" if reached
-                                  else f"- (0/{len(hits)})")
+                # env steps too: they compare across machines, where minutes do not
+                steps = np.mean([h[1] for h in hits if h]) / 1000 if reached else 0.0
+                cells_text.append(f"{fmt_interval(reached, digits=1)} ({len(reached)}/{len(hits)}; {steps:.1f}k steps)"
+                                  if reached else f"- (0/{len(hits)})")
             train_min = [c["curve"][-1][1] / 60 for c in runs_of]
             loads = "; ".join(f"{c['load_start'][0]:.1f}/{c['load_end'][0]:.1f}" for c in runs_of)
             commits = ", ".join(sorted({c["commit"] for c in runs_of}))
             lines.append(f"| {agent} | {len(runs_of)} | {fmt_interval(finals)} | {fmt_interval(bests)} | "
                          + " | ".join(cells_text) + f" | {fmt_interval(train_min, digits=1)} | "
+                         f"{fmt_interval([ms_per_step(c['curve']) for c in runs_of], digits=1)} | "
                          f"{fmt_interval([c['eval_s'] / 60 for c in runs_of], digits=1)} | "
                          f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} | "
                          f"{short_machine(runs_of[0]['machine'])} |")

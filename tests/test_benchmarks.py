@@ -97,8 +97,9 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     text = out.read_text()
     row = next(line for line in text.splitlines() if line.startswith("| ours_fast_td3fg"))
     assert "| 2 | 2800 [2500, 3100] |" in row  # final returns 3100 and 2500, bootstrap interval of the mean
-    assert "2.0 (1/2)" in row  # 3,000: seed 0 at 120 s, seed 1 never
-    assert "1.8 [1.5, 2.0] (2/2)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
+    assert "2.0 (1/2; 10.0k steps)" in row  # 3,000: seed 0 at 120 s, seed 1 never
+    assert "1.8 [1.5, 2.0] (2/2; 7.5k steps)" in row  # 1,908: seed 0 at 120 s (1,000 is below), seed 1 at 90 s
+    assert "| 15.0 [12.0, 18.0] |" in row  # ms per env step after the first evaluation: 60 s and 90 s per 5,000
     assert (tmp_path / "time_to_return_halfcheetah.png").exists()
     assert row.endswith("| abc1234 | test machine |") and "not comparable" not in text
     # a seed timed on another machine is a row of its own: minutes are never pooled across machines
@@ -107,7 +108,7 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")]
     assert len(rows) == 2 and row in rows and "not comparable in minutes" in out.read_text()
-    assert [r for r in rows if r != row][0].startswith("| ours_fast_td3fg | 1 | 2500 | 2500 | 1.5 (1/1) |")
+    assert [r for r in rows if r != row][0].startswith("| ours_fast_td3fg | 1 | 2500 | 2500 | 1.5 (1/1; 5.0k steps) |")
     assert [r for r in rows if r != row][0].endswith("| other machine |")
     (folder / "seed_2.json").unlink()
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
