@@ -321,9 +321,32 @@ def read_cells(store: str, envs=ENVS, agents=REPORT_ORDER) -> dict:
             for name in sorted(os.listdir(base)) if os.path.isdir(base) else []:
                 path = os.path.join(base, name)
                 if name.startswith("seed_") and name.endswith(".json"):
-                    with open(path) as f:
-                        cells.setdefault((env, agent), []).append(json.load(f))
+                    cell = read_cell(path)
+                    if cell is not None:
+                        cells.setdefault((env, agent), []).append(cell)
     return cells
+
+
+CELL_KEYS = {"curve": list, "eval_s": (int, float), "first_chunk_s": (int, float), "env_steps": (int, float),
+             "load_start": list, "load_end": list, "commit": str, "machine": str}
+
+
+def read_cell(path: str) -> dict | None:
+    """A stored cell, or None (with a warning that names the file) when it is damaged: a results
+    file is rewritten from what can be read, and a damaged cell never stops the report."""
+    try:
+        with open(path) as f:
+            cell = json.load(f)
+        wrong = [k for k, kind in CELL_KEYS.items() if not isinstance(cell.get(k), kind)]
+        if wrong:
+            raise ValueError(f"missing or wrong {', '.join(wrong)}")
+        if len(cell["curve"]) < 2 or any(len(point) != 3 for point in cell["curve"]):
+            raise ValueError("its curve is not at least two (env steps, seconds, return) points")
+    except (OSError, ValueError, AttributeError) as err:
+        print(f"warning: skipped {path}: not a readable cell ({err}); delete it to run the cell again",
+              file=sys.stderr)
+        return None
+    return cell
 
 
 def time_to(curve, threshold: float):

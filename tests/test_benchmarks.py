@@ -75,7 +75,7 @@ def test_gpu_seeds_script_runs_at_tiny_sizes(tmp_path):
     assert len(rows) == 2 and rows[0].endswith("| 1.00 [1.00-1.00] |")
 
 
-def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(tmp_path):
+def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(tmp_path, capsys):
     """The time-to-return report on two planted cells: minutes to a threshold come from the first
     evaluation at or above it, on the training clock; a seed that never reaches it is counted apart."""
     import json
@@ -116,6 +116,14 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     out.write_text(text + "\n## Reading\n\nhand-written\n")  # kept when the report is rewritten
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
     assert out.read_text().count("## Reading\n\nhand-written") == 1 and "| ours_fast_td3fg" in out.read_text()
+    # a damaged stored cell (cut short, not JSON, or a JSON of the wrong shape) is skipped by name
+    for name, text in (("seed_3.json", '{"curve": [[0, 0.0'), ("seed_4.json", "[]"),
+                       ("seed_5.json", json.dumps({**other, "curve": [[0, 0.0]]}))):
+        (folder / name).write_text(text)
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    warned = capsys.readouterr().err
+    assert all(f"skipped {folder / n}" in warned for n in ("seed_3.json", "seed_4.json", "seed_5.json"))
+    assert [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")] == [row]
 
 
 def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypatch):
