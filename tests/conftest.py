@@ -4,6 +4,15 @@ import sys
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+# Compilation, not running, is most of the suite's time: its programs are tiny and run for a few
+# hundred steps. XLA's CPU backend at LLVM optimisation level 0 compiles them in about a third of
+# the time (a cold one-device sweep of tests/test_sweep.py: 50 s to 26 s). Every test compares
+# programs compiled under the same flags, so no expected value depends on it; the package itself
+# runs at XLA's default level. Fresh processes that tests start inherit it.
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
+if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
 from td3fg_jax.program import enable_compilation_cache  # noqa: E402
 
 # The tests compile hundreds of small programs, each under the package's 0.5 s threshold for

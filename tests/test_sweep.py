@@ -56,12 +56,12 @@ def test_same_numbers_on_one_and_two_host_devices_and_two_processes(tmp_path):
     for devices in (1, 2):
         flags = f"--xla_force_host_platform_device_count={devices}"
         done = subprocess.run([sys.executable, "-m", "td3fg_jax.sweep", *args, f"sweep_dir={tmp_path / str(devices)}"],
-                              env={**env, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=600)
+                              env={**env, "XLA_FLAGS": f"{env.get('XLA_FLAGS', '')} {flags}"}, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
     # two processes of one jax.distributed job on localhost, one CPU device each: the multi-host path
     coordinator = f"localhost:{free_port()}"
     jobs = [subprocess.Popen([sys.executable, "-m", "td3fg_jax.sweep", *args, f"sweep_dir={tmp_path / 'procs'}"],
-                             env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+                             env={**env, "XLA_FLAGS": f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1",
                                   "TD3FG_DISTRIBUTED": "1", "TD3FG_COORDINATOR": coordinator,
                                   "TD3FG_NUM_PROCESSES": "2", "TD3FG_PROCESS_ID": str(i)},
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in (0, 1)]

@@ -40,7 +40,10 @@ def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
 @pytest.mark.parametrize("seed_group", [0, 1])
 def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
     """All three seeds in one vmap (0) match a single run to float tolerance; seeds run one at a time
-    inside the program (1) match it bitwise."""
+    inside the program (1) match it bitwise. The tolerance is for the vmapped program's batched
+    matmuls, which sum in another order than the single run's: after two chunks of updates the
+    weights differ by up to 4e-4 relative where the suite compiles at LLVM level 0 (conftest.py),
+    2e-5 at XLA's default. A wrong seed or key split differs in every element at once."""
     common = ["method=td3fg_noise", f"demos={pointmass_demos}", f"seed_group={seed_group}"]
     config, hparams = small("seeds=3", *common)
     batched = run_chunks(config, hparams, 2)
@@ -50,8 +53,8 @@ def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
     if seed_group == 1:
         assert all(np.array_equal(x, y) for x, y in pairs)
     for x, y in pairs:
-        np.testing.assert_allclose(x, y, rtol=2e-5, atol=2e-6)
-    np.testing.assert_allclose(batched.eval_returns(1)[2], single.eval_returns(1)[0], rtol=1e-4)
+        np.testing.assert_allclose(x, y, rtol=2e-3, atol=2e-5)
+    np.testing.assert_allclose(batched.eval_returns(1)[2], single.eval_returns(1)[0], rtol=1e-3)
 
 
 def test_no_recompilation_between_chunks():
