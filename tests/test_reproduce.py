@@ -194,3 +194,31 @@ def test_a_rewrite_keeps_the_row_of_a_cell_this_machine_has_no_record_of(reprodu
     assert "| td3 | 2376 | - | 5102 | 2275 (kept) |" in text  # a finished row counts in Table I
     assert "| bc_finetune | 3961 | - | 5275 | - |" in text  # a cut-off one does not
     assert "Not started yet: `ddpgfd`" in text
+
+
+def test_a_rerun_stopped_early_does_not_replace_the_finished_row(reproduce, tmp_path, monkeypatch):
+    """On 2026-12-21 a rerun of halfcheetah td3, stopped after its first chunk, rewrote the file with
+    its 5,000-step row in place of the kept 50,000-step one. The finished row stays until the rerun
+    finishes, and the file says how far the rerun has got."""
+    out = tmp_path / "reproduction_fast.md"
+    monkeypatch.setattr(reproduce, "RESULTS", str(tmp_path))
+    reproduce.use_recipe("fast")
+    monkeypatch.setattr(reproduce, "OUT", str(out))
+    monkeypatch.setattr(reproduce, "RUNS", str(tmp_path / "runs"))
+    header = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+              "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
+    row = "| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 | 57.9 | 72 min | 7a0b2c1 | Xeon |"
+    out.write_text("\n".join(["# old", "", "Thresholds: halfcheetah 2142.3", "", "## halfcheetah", "", header,
+                              "|---|" * 15, row, "", "## Reading", "", "Hand-written."]) + "\n")
+    rerun = fake_cell(tmp_path, "td3", (0, 5000), ([-600, -190], [-700, -260]), done=False)
+    assert reproduce.status(rerun) == "started"
+    for _ in range(2):  # and again from the file the first rewrite left
+        reproduce.write_results()
+        text = out.read_text()
+        assert row in text and "(running)" not in text.split("## Beside")[0]
+        assert "Running again, their finished rows kept until the rerun finishes: `td3` (at 5,000 of 50,000" in text
+        assert "| td3 | 2376 | - | 5102 | 2275 (kept) |" in text
+    (tmp_path / "runs" / "halfcheetah" / "td3" / "_groups" / "group_00" / "DONE").write_text("")
+    reproduce.write_results()  # finished: its own row replaces the kept one
+    text = out.read_text()
+    assert row not in text and "| td3 | td3 | 1 | 2 | 5,000 |" in text and "Running again" not in text
