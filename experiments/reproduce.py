@@ -376,7 +376,8 @@ def rerun_progress(cell: dict) -> str:
 
 def write_results() -> None:
     """reproduction.md and the curve PNGs, from every cell that has metrics (under runs/ or in its
-    committed record). A cell with neither keeps the row the file already has for it, marked as kept."""
+    committed record). A cell with neither keeps the row the file already has for it, marked as kept;
+    so does a cell running again whose row there is finished, until the rerun finishes."""
     import numpy as np
 
     from td3fg_jax import report
