@@ -359,21 +359,6 @@ def previous_thresholds() -> dict[str, float]:
     return found
 
 
-def rerun_progress(cell: dict) -> str:
-    """How far a running cell has got: "at 5,000 of 50,000 env steps" from its newest metrics."""
-    from td3fg_jax import report
-
-    folder = source(cell)[0]
-    steps = []
-    for run_folder in report.find_runs(folder) if os.path.isdir(folder) else []:
-        try:
-            steps += [curve[0][-1] for curve in report.load_run(run_folder)["curves"].values()]
-        except report.RunUnreadable:
-            pass
-    total = BUDGET[cell["env"]]
-    return f"at {min(steps):,.0f} of {total:,} env steps" if steps else "not past its first evaluation"
-
-
 def write_results() -> None:
     """reproduction.md and the curve PNGs, from every cell that has metrics (under runs/ or in its
     committed record). A cell with neither keeps the row the file already has for it, marked as kept;
@@ -387,21 +372,27 @@ def write_results() -> None:
     runs, rows, rerunning = [], [], {}
     for cell in all_cells:
         folder_of_cell = source(cell)[0]
-        finished_before = earlier.get((cell["env"], cell["name"]), ("", None))
-        if status(cell) != "done" and finished_before[1] is not None and "(running)" not in finished_before[0]:
-            # A finished row stays until the cell's rerun has finished too: a rerun stopped at its
-            # first chunk must not put a 5k-step row in place of a 50k-step one.
-            if os.path.isdir(folder_of_cell) and report.find_runs(folder_of_cell):
-                rerunning[(cell["env"], cell["name"])] = cell
-            continue
-        for folder in report.find_runs(folder_of_cell) if os.path.isdir(folder_of_cell) else []:
+        folders = report.find_runs(folder_of_cell) if os.path.isdir(folder_of_cell) else []
+        loaded = []
+        for folder in folders:
             try:
                 run = report.load_run(folder)
             except report.RunUnreadable as err:
                 print(f"warning: skipped {err}", file=sys.stderr)
                 continue
             if run["curves"]:
-                runs.append((cell, run))
+                loaded.append(run)
+        key = (cell["env"], cell["name"])
+        if status(cell) != "done" and earlier.get(key, ("", None))[1] is not None:
+            # A finished row stays until the cell's rerun has finished too: a rerun stopped at its
+            # first chunk must not put a 5k-step row in place of a 50k-step one. (A row marked
+            # running has no final in `earlier`.)
+            if folders:
+                steps = [curve[0][-1] for run in loaded for curve in run["curves"].values()]
+                rerunning[key] = (f"at {min(steps):,.0f} of {BUDGET[cell['env']]:,} env steps" if steps
+                                  else "not past its first evaluation")
+            continue
+        runs += [(cell, run) for run in loaded]
     # The threshold, stated before any run: the mean step-0 return of the td3fg cell's generators.
     # Once written, a threshold stays: a td3fg cell run again (on a new machine) must not move it.
     thresholds = previous_thresholds()
@@ -477,7 +468,7 @@ def write_results() -> None:
         again = [name for name in env_kept if (env, name) in rerunning]
         if again:
             lines += ["", "Running again, their finished rows kept until the rerun finishes: "
-                      + ", ".join(f"`{n}` ({rerun_progress(rerunning[(env, n)])})" for n in again) + "."]
+                      + ", ".join(f"`{n}` ({rerunning[(env, n)]})" for n in again) + "."]
         waiting = [c["name"] for c in pending if not any(r["cell"] is c for r in env_rows) and c["name"] not in env_kept]
         if waiting:
             lines += ["", "Not started yet: " + ", ".join(f"`{n}`" for n in waiting) + "."]

@@ -170,22 +170,31 @@ def test_a_cells_committed_record_outlives_its_runs_folder(reproduce, tmp_path):
     assert not list((tmp_path / "records").rglob("checkpoints")) and not list((tmp_path / "records").rglob("*.new"))
 
 
-def test_a_rewrite_keeps_the_row_of_a_cell_this_machine_has_no_record_of(reproduce, tmp_path, monkeypatch):
-    """On 2026-12-21 a new machine started without runs/: rewriting the results file must not drop
-    the rows of cells that finished elsewhere; they are kept, marked, and count in Table I's column."""
+HEADER = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
+          "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
+TD3_ROW = ("| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 "
+           "| 57.9 | 72 min | 7a0b2c1 | Xeon |")
+
+
+def fast_results_file(reproduce, tmp_path, monkeypatch, rows):
+    """The fast study pointed at tmp_path, with a results file whose halfcheetah table holds `rows`
+    (finished elsewhere: this machine has no record of them) and a hand-written Reading."""
     out = tmp_path / "reproduction_fast.md"
-    monkeypatch.setattr(reproduce, "OUT", str(out))
     monkeypatch.setattr(reproduce, "RESULTS", str(tmp_path))
     reproduce.use_recipe("fast")
     monkeypatch.setattr(reproduce, "OUT", str(out))
     monkeypatch.setattr(reproduce, "RUNS", str(tmp_path / "runs"))
-    header = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-              "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
-    row = "| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 | 57.9 | 72 min | 7a0b2c1 | Xeon |"
+    out.write_text("\n".join(["# old", "", "Thresholds: halfcheetah 2142.3", "", "## halfcheetah", "", HEADER,
+                              "|---|" * 15, *rows, "", "## Reading", "", "Hand-written."]) + "\n")
+    return out
+
+
+def test_a_rewrite_keeps_the_row_of_a_cell_this_machine_has_no_record_of(reproduce, tmp_path, monkeypatch):
+    """On 2026-12-21 a new machine started without runs/: rewriting the results file must not drop
+    the rows of cells that finished elsewhere; they are kept, marked, and count in Table I's column."""
+    row = TD3_ROW
     running = row.replace("| td3 | td3 |", "| bc_finetune | bc_finetune |").replace("50,000", "20,000 (running)")
-    out.write_text("\n".join(["# old", "", "Thresholds: halfcheetah 2142.3", "", "## halfcheetah", "", header,
-                              "|---|" * 15, row, running, "",
-                              "## Reading", "", "Hand-written."]) + "\n")
+    out = fast_results_file(reproduce, tmp_path, monkeypatch, [row, running])
     reproduce.write_results()
     text = out.read_text()
     assert row in text and running in text and "Hand-written." in text
@@ -200,16 +209,8 @@ def test_a_rerun_stopped_early_does_not_replace_the_finished_row(reproduce, tmp_
     """On 2026-12-21 a rerun of halfcheetah td3, stopped after its first chunk, rewrote the file with
     its 5,000-step row in place of the kept 50,000-step one. The finished row stays until the rerun
     finishes, and the file says how far the rerun has got."""
-    out = tmp_path / "reproduction_fast.md"
-    monkeypatch.setattr(reproduce, "RESULTS", str(tmp_path))
-    reproduce.use_recipe("fast")
-    monkeypatch.setattr(reproduce, "OUT", str(out))
-    monkeypatch.setattr(reproduce, "RUNS", str(tmp_path / "runs"))
-    header = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-              "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
-    row = "| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 | 57.9 | 72 min | 7a0b2c1 | Xeon |"
-    out.write_text("\n".join(["# old", "", "Thresholds: halfcheetah 2142.3", "", "## halfcheetah", "", header,
-                              "|---|" * 15, row, "", "## Reading", "", "Hand-written."]) + "\n")
+    row = TD3_ROW
+    out = fast_results_file(reproduce, tmp_path, monkeypatch, [row])
     rerun = fake_cell(tmp_path, "td3", (0, 5000), ([-600, -190], [-700, -260]), done=False)
     assert reproduce.status(rerun) == "started"
     for _ in range(2):  # and again from the file the first rewrite left
