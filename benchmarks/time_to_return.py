@@ -437,9 +437,13 @@ def report(store: str, out: str, command: str) -> None:
                          f"{fmt_interval([c['eval_s'] / 60 for c in runs_of], digits=1)} | "
                          f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} | "
                          f"{short_machine(runs_of[0]['machine'])} |")
-        generators = [c["generator_return"] for _, rs in rows for c in rs if c.get("generator_return") is not None]
+        # per agent: the paper recipe's generator (640 demo transitions) is not the fast recipe's (every demo)
+        generators = {agent: [c["generator_return"] for a, rs in rows if a == agent for c in rs
+                                if c.get("generator_return") is not None]
+                      for agent, rs in rows if any(c.get("generator_return") is not None for c in rs)}
         if generators:
-            lines += ["", f"Generator return (step 0, TD3fG cells): {fmt_interval(generators)}."]
+            lines += ["", "Generator return (step 0, TD3fG cells): " + "; ".join(
+                f"`{agent}` {fmt_interval(values)}" for agent, values in generators.items()) + "."]
         machines = sorted({c["machine"] for _, rs in rows for c in rs})
         lines += ["", f"Machine{'s (rows on different machines are not comparable in minutes)' if len(machines) > 1 else ''}: "
                   f"{'; '.join(machines)}.", "", f"![{env}](time_to_return_{env}.png)", ""]

@@ -108,6 +108,13 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")]
     assert len(rows) == 2 and row in rows and "not comparable in minutes" in out.read_text()
+    # the paper recipe's generator is reported apart from the fast recipe's, never pooled with it
+    paper = tmp_path / "halfcheetah" / "ours_paper_td3fg"
+    paper.mkdir()
+    (paper / "seed_0.json").write_text(json.dumps({**other, "generator_return": -100.0}))
+    ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
+    assert ("Generator return (step 0, TD3fG cells): `ours_fast_td3fg` 2000 [2000, 2000]; `ours_paper_td3fg` -100."
+            in out.read_text())
     assert [r for r in rows if r != row][0].startswith("| ours_fast_td3fg | 1 | 2500 | 2500 | 1.5 (1/1; 5.0k steps) |")
     assert [r for r in rows if r != row][0].endswith("| other machine |")
     (folder / "seed_2.json").unlink()
