@@ -407,7 +407,7 @@ def main(argv):
         print(key, results["updates"][key], flush=True)
     # seed_group 0 (the default) vmaps all seeds together; 1 runs them one at a time inside the program
     results["end_to_end"] = seed_scaling("pointmass" if quick else "ant",
-                                         [(1, 0), (2, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)],
+                                         [(1, 0), (2, 1)] if quick else [(1, 0), (4, 0), (8, 0), (8, 1)],
                                          20 if quick else 100, 2 if quick else 3,
                                          hidden=(32, 32) if quick else (256, 512, 256))
     results["costs"] = method_costs("pointmass" if quick else "halfcheetah", 20 if quick else 100, 2 if quick else 3,

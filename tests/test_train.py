@@ -37,24 +37,35 @@ def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
     assert not np.array_equal(a.eval_returns(0)[0], a.eval_returns(0)[1])
 
 
-@pytest.mark.parametrize("seed_group", [0, 1])
-def test_vmapped_seed_equals_single_run(pointmass_demos, seed_group):
-    """All three seeds in one vmap (0) match a single run to float tolerance; seeds run one at a time
-    inside the program (1) match it bitwise. The tolerance is for the vmapped program's batched
-    matmuls, which sum in another order than the single run's: after two chunks of updates the
-    weights differ by up to 4e-4 relative where the suite compiles at LLVM level 0 (conftest.py),
-    2e-5 at XLA's default. A wrong seed or key split differs in every element at once."""
-    common = ["method=td3fg_noise", f"demos={pointmass_demos}", f"seed_group={seed_group}"]
+def test_vmapped_seed_equals_single_run(pointmass_demos):
+    """All three seeds in one vmap match a single run to float tolerance. The tolerance is for the
+    vmapped program's batched matmuls, which sum in another order than the single run's: after two
+    chunks of updates the weights differ by up to 4e-4 relative where the suite compiles with its
+    faster flags (conftest.py), 2e-5 at XLA's defaults. A wrong seed or key split differs in every
+    element at once."""
+    common = ["method=td3fg_noise", f"demos={pointmass_demos}", "seed_group=0"]
     config, hparams = small("seeds=3", *common)
     batched = run_chunks(config, hparams, 2)
     config_single, _ = small("seeds=1", "seed=2", *common)
     single = run_chunks(config_single, hparams, 2)
-    pairs = list(zip(leaves(seed_slice(batched.state, 2)), leaves(seed_slice(single.state, 0))))
-    if seed_group == 1:
-        assert all(np.array_equal(x, y) for x, y in pairs)
-    for x, y in pairs:
+    for x, y in zip(leaves(seed_slice(batched.state, 2)), leaves(seed_slice(single.state, 0))):
         np.testing.assert_allclose(x, y, rtol=2e-3, atol=2e-5)
     np.testing.assert_allclose(batched.eval_returns(1)[2], single.eval_returns(1)[0], rtol=1e-3)
+
+
+@pytest.mark.heavy
+def test_seeds_one_at_a_time_in_one_program_equal_single_runs_bitwise(pointmass_demos):
+    """seed_group=1 against a single run, bitwise, at the XLA flags a user's run compiles with: in a
+    fresh process without the suite's flags, under which XLA fuses the two programs differently (45
+    of 97 leaves then differ in their last bits; measured 2026-12-21). A wrong seed must fail it."""
+    from conftest import TEST_XLA_FLAGS
+
+    script = os.path.join(os.path.dirname(__file__), "seed_group_bitwise.py")
+    env = {**os.environ, "PYTHONPATH": os.getcwd(),
+           "XLA_FLAGS": os.environ.get("XLA_FLAGS", "").replace(TEST_XLA_FLAGS, "").strip()}
+    done = subprocess.run([sys.executable, script, pointmass_demos], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0 and "bitwise equal leaves: 97 of 97" in done.stdout, done.stdout + done.stderr[-2000:]
 
 
 def test_no_recompilation_between_chunks():
