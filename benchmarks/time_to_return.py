@@ -438,9 +438,11 @@ def report(store: str, out: str, command: str) -> None:
                          f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} | "
                          f"{short_machine(runs_of[0]['machine'])} |")
         # per agent: the paper recipe's generator (640 demo transitions) is not the fast recipe's (every demo)
-        generators = {agent: [c["generator_return"] for a, rs in rows if a == agent for c in rs
-                                if c.get("generator_return") is not None]
-                      for agent, rs in rows if any(c.get("generator_return") is not None for c in rs)}
+        generators = {}  # an agent's rows on several machines pool into one list
+        for agent, rs in rows:
+            generators.setdefault(agent, []).extend(c["generator_return"] for c in rs
+                                                     if c.get("generator_return") is not None)
+        generators = {agent: values for agent, values in generators.items() if values}
         if generators:
             lines += ["", "Generator return (step 0, TD3fG cells): " + "; ".join(
                 f"`{agent}` {fmt_interval(values)}" for agent, values in generators.items()) + "."]

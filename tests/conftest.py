@@ -10,9 +10,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 # quiet on a 2-core AMD EPYC (Zen 1), 2026-12-21: the first chunk of the tests' small trainer
 # (tests/probes.py `small`, two seeds), compile included, takes 24.3 s at XLA's defaults, 10.8 s at
 # level 0 alone and 7.5-8.2 s with all three; the cold suite went from 21.2 minutes (level 0 alone)
-# to 13.1, the bitwise check below included (1.6 minutes of it). Tests compare programs compiled under the same flags, so no expected value depends on
-# them, except bitwise equality across two different programs (seed_group=1 against a single run),
-# which tests/test_train.py checks in a fresh process at the package's flags. The package itself
+# to 13.1, the bitwise check below included (1.6 minutes of it). Tests compare programs compiled
+# under the same flags, so no expected value depends on them, except bitwise equality across two
+# different programs (seed_group=1 against a single run), which tests/test_train.py checks in a
+# fresh process at the package's flags. The package itself
 # runs at XLA's defaults. Fresh processes that tests start inherit these flags.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
                   " --xla_llvm_disable_expensive_passes=true")

@@ -1,5 +1,5 @@
-"""Tiny known-answer environments (the env interface of td3fg_jax.envs), a small-config helper, and
-bitwise comparison of pytrees."""
+"""Tiny known-answer environments (the env interface of td3fg_jax.envs), a small-config helper, a
+few chunks of training, and bitwise comparison of pytrees."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +73,21 @@ SMALL = ("recipe=paper env=pointmass actor_hidden=16,16 critic_hidden=16,16 gene
 def small(*overrides: str, **kw):
     """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
     return rundir.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
+
+
+def run_chunks(config, hparams, chunks, **kw):
+    """A trainer built from the config (keyword arguments go to Trainer.build), after `chunks` chunks."""
+    from td3fg_jax import trainer as train
+
+    trainer = train.Trainer.build(config, hparams, **kw)
+    for i in range(chunks):
+        trainer.run_chunk(i)
+    return trainer
+
+
+def seed_slice(tree, i):
+    """Seed i's part of a pytree whose leaves have the seeds on their leading axis."""
+    return jax.tree.map(lambda x: x[i], tree)
 
 
 def leaves(tree):

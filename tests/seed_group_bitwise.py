@@ -8,31 +8,23 @@ last bits of the results. Prints how many state leaves are bitwise equal; exits 
 import os
 import sys
 
-import jax
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from probes import leaves, small  # noqa: E402
-from td3fg_jax import program, trainer as train  # noqa: E402
-
-
-def two_chunks(config, hparams):
-    trainer = train.Trainer.build(config, hparams, log=lambda message: None)
-    for i in range(2):
-        trainer.run_chunk(i)
-    return trainer
+from probes import leaves, run_chunks, seed_slice, small  # noqa: E402
+from td3fg_jax import program  # noqa: E402
 
 
 def main(demos: str, single_seed: int = 2) -> int:
     program.enable_compilation_cache()
     common = ["method=td3fg_noise", f"demos={demos}", "seed_group=1", "quiet=true"]
     config, hparams = small("seeds=3", *common)
-    grouped = two_chunks(config, hparams)
+    quiet = lambda message: None
+    grouped = run_chunks(config, hparams, 2, log=quiet)
     config_single, _ = small("seeds=1", f"seed={single_seed}", *common)
-    single = two_chunks(config_single, hparams)
-    pairs = list(zip(leaves(jax.tree.map(lambda x: x[2], grouped.state)),
-                     leaves(jax.tree.map(lambda x: x[0], single.state))))
+    single = run_chunks(config_single, hparams, 2, log=quiet)
+    pairs = list(zip(leaves(seed_slice(grouped.state, 2)), leaves(seed_slice(single.state, 0))))
     equal = sum(np.array_equal(x, y) for x, y in pairs)
     returns_equal = np.array_equal(grouped.eval_returns(1)[2], single.eval_returns(1)[0])
     print(f"bitwise equal leaves: {equal} of {len(pairs)}; evaluation returns equal: {returns_equal}")

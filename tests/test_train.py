@@ -11,22 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from probes import leaves, same, small, straight_and_resumed
+from probes import leaves, run_chunks, same, seed_slice, small, straight_and_resumed
 from td3fg_jax import checkpoint, config as C, demos as demo_io, program, run, rundir, trainer as train
 from td3fg_jax.config import ConfigError
 
 find_spec = importlib.util.find_spec
-
-
-def seed_slice(tree, i):
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def run_chunks(config, hparams, chunks, **kw):
-    trainer = train.Trainer.build(config, hparams, **kw)
-    for i in range(chunks):
-        trainer.run_chunk(i)
-    return trainer
 
 
 def test_same_seed_is_bitwise_reproducible_and_seeds_differ():
@@ -57,7 +46,8 @@ def test_vmapped_seed_equals_single_run(pointmass_demos):
 def test_seeds_one_at_a_time_in_one_program_equal_single_runs_bitwise(pointmass_demos):
     """seed_group=1 against a single run, bitwise, at the XLA flags a user's run compiles with: in a
     fresh process without the suite's flags, under which XLA fuses the two programs differently (45
-    of 97 leaves then differ in their last bits; measured 2026-12-21). A wrong seed must fail it."""
+    of 97 leaves then differ in their last bits; measured 2026-12-21). Checked by hand that it can
+    fail: with seed 1 as the single run, 35 of 97 leaves are equal and the script exits 1."""
     from conftest import TEST_XLA_FLAGS
 
     script = os.path.join(os.path.dirname(__file__), "seed_group_bitwise.py")
