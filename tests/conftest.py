@@ -14,7 +14,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 # under the same flags, so no expected value depends on them, except bitwise equality across two
 # different programs (seed_group=1 against a single run), which tests/test_train.py checks in a
 # fresh process at the package's flags. The package itself
-# runs at XLA's defaults. Fresh processes that tests start inherit these flags.
+# runs at XLA's defaults. Fresh processes that tests start inherit these flags. The per-flag figures:
+# benchmarks/suite_compile_flags.py.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
                   " --xla_llvm_disable_expensive_passes=true")
 if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
