@@ -11,6 +11,7 @@ import difflib
 import importlib.util
 import json
 import math
+import re
 from typing import Any
 
 import flax.struct
@@ -292,6 +293,48 @@ def _suggest(word: str, options) -> str:
     return f" Did you mean: {', '.join(close)}?" if close else ""
 
 
+# Names a researcher brings from the paper or from other TD3/SAC code (sfujim/TD3, Stable-Baselines3,
+# CleanRL, Brax, rejax), which spelling distance cannot map: the paper's alpha/beta/gamma are its
+# schedules, not SAC's temperature or the discount. Each hint names the keys that do the job.
+KEY_HINTS = {
+    "gamma": "the discount factor is `discount`; the paper's gamma(t), the BC-loss decay, is set by T3 (its start by c_bc)",
+    "alpha": "the paper's alpha(t), the OU-noise weight, is set by T1; SAC's temperature starts at `init_temperature`",
+    "beta": "the paper's beta(t), the generator-noise weight, is set by T2",
+    "lr": "the rates are `actor_lr` and `critic_lr` (and `bc_lr` for the generator)",
+    "learning_rate": "the rates are `actor_lr` and `critic_lr` (and `bc_lr` for the generator)",
+    "polyak": "the target update rate is `tau` (polyak = 1 - tau)",
+    "policy_freq": "the actor updates every `policy_delay` critic updates",
+    "policy_noise": "target policy smoothing is `target_noise` (clipped at `target_noise_clip`)",
+    "noise_clip": "target policy smoothing is clipped at `target_noise_clip`",
+    "expl_noise": ("exploration is OU noise of scale `ou_sigma`; `ou_theta=1 ou_dt=1` makes it i.i.d. Gaussian, "
+                   "and T1 sets how fast its weight decays (T1=1e9 keeps it)"),
+    "total_timesteps": "the env-step budget per seed is `total_steps`",
+    "num_timesteps": "the env-step budget per seed is `total_steps`",
+    "max_timesteps": "the env-step budget per seed is `total_steps`",
+    "start_timesteps": "random steps before learning are `warmup_steps`",
+    "start_steps": "random steps before learning are `warmup_steps`",
+    "learning_starts": "random steps before learning are `warmup_steps`",
+    "eval_freq": "evaluations come every `eval_every` env steps",
+    "replay_size": "the replay capacity is `buffer_size`",
+    "utd": "gradient updates per env step are `updates_per_step`",
+    "utd_ratio": "gradient updates per env step are `updates_per_step`",
+    "grad_updates_per_step": "gradient updates per env step are `updates_per_step`",
+    "bc_weight": "the BC-loss weight starts at `c_bc` and decays to 0 at T3",
+    "device": "JAX picks the device: set JAX_PLATFORMS=cpu (or cuda) in the environment",
+    "output_dir": "a run's folder is `run_dir`",
+    "log_dir": "a run's folder is `run_dir` (metrics, checkpoints and the curve go there)",
+    "save_dir": "a run's folder is `run_dir` (metrics, checkpoints and the curve go there)",
+}
+
+
+def _unknown_key_help(key: str, fields) -> str:
+    """' Did you mean: ...?' by spelling, or the hint of KEY_HINTS where one names this CLI's keys."""
+    hint = KEY_HINTS.get(key.lower())
+    if hint and all(name in fields for name in re.findall(r"`([a-z_0-9]+)`", hint)):
+        return f" In td3fg_jax {hint}."
+    return _suggest(key, fields)
+
+
 MAX_INT = 2**31 - 1  # int32: the env-step clock, counters and PRNG seeds of the compiled program
 
 
@@ -369,7 +412,7 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
         key, text = arg.split("=", 1)
         key, text = key.strip().lstrip("-"), text.strip()  # the rule: spaces around a value never matter
         if key not in fields:
-            raise ConfigError(f"unknown config key {key!r}.{_suggest(key, fields)} Run with 'help' for every key.")
+            raise ConfigError(f"unknown config key {key!r}.{_unknown_key_help(key, fields)} Run with 'help' for every key.")
         if key in overrides and not later_wins:
             raise ConfigError(f"{key} is given twice ({key}={overrides[key]!r} and {arg!r}); give it once")
         if not text and not isinstance(fields[key].default, str):

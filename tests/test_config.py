@@ -1,6 +1,7 @@
 import dataclasses
 import json
 import os
+import re
 
 import pytest
 
@@ -11,6 +12,24 @@ from td3fg_jax.config import ConfigError
 def test_unknown_key_suggests_nearest():
     with pytest.raises(C.ConfigError, match="Did you mean: seeds"):
         C.parse_overrides(["sedes=8"])
+
+
+def test_names_from_the_paper_and_other_td3_code_point_to_the_keys_that_do_the_job():
+    """The paper's gamma is its BC decay, not the discount, and sfujim/TD3's or SB3's names are not
+    close in spelling to ours: each gets a hint naming keys that exist."""
+    for name, keys in (("gamma", ("discount", "T3")), ("alpha", ("T1", "init_temperature")), ("polyak", ("tau",)),
+                       ("policy_freq", ("policy_delay",)), ("policy_noise", ("target_noise",)),
+                       ("expl_noise", ("ou_sigma",)), ("start_timesteps", ("warmup_steps",)),
+                       ("total_timesteps", ("total_steps",)), ("lr", ("actor_lr", "critic_lr"))):
+        with pytest.raises(C.ConfigError, match=f"unknown config key '{name}'") as raised:
+            C.parse_overrides([f"{name}=1"])
+        assert all(key in C.ALL_KEYS and key in str(raised.value) for key in keys), str(raised.value)
+    for name, hint in C.KEY_HINTS.items():  # every key a hint names in backquotes is a real key
+        for key in re.findall(r"`([a-z_0-9]+)`", hint):
+            assert key in C.ALL_KEYS, (name, key)
+    with pytest.raises(C.ConfigError) as raised:  # a command line without those keys gets no hint naming them
+        C.parse_overrides(["alpha=1"], {"seed": C.ALL_KEYS["seed"]})
+    assert "init_temperature" not in str(raised.value)
 
 
 def test_bad_values_are_refused_with_choices():
