@@ -98,8 +98,9 @@ def _expand_compact(arrays: dict) -> None:
     arrays["next_observations"] = next_obs
 
 
-def load(path: str, obs_size: int | None = None, action_size: int | None = None) -> Demos:
-    """Read (ours, D4RL or Minari, by the path) and validate; every problem names the file."""
+def load(path: str, obs_size: int | None = None, action_size: int | None = None, env: str | None = None) -> Demos:
+    """Read (ours, D4RL or Minari, by the path) and validate; every problem names the file. With
+    `env`, a dataset whose metadata names another env is refused."""
     if not path or not os.path.exists(path):
         raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.make_demos env=ENV out=FILE` "
                         f"and pass demos=FILE.")
@@ -116,7 +117,26 @@ def load(path: str, obs_size: int | None = None, action_size: int | None = None)
                             "an HDF5 signature). The formats are described in td3fg_jax/demos.py; make a dataset with "
                             "`python -m td3fg_jax.make_demos env=ENV out=FILE`.")
     validate(demos, path, obs_size, action_size)
+    if env is not None:
+        check_env(demos, path, env)
     return demos
+
+
+def check_env(demos: Demos, path: str, env: str) -> None:
+    """Refuse a dataset recorded on another env. Sizes alone cannot tell: walker2d and halfcheetah
+    both have 17 observation and 6 action dims, so walker2d's demos would train a halfcheetah
+    generator without a word. Only our own metadata (`env`, one of the trainer's env names) is read:
+    D4RL and Minari name their envs in their own ways and are left to the size checks."""
+    from td3fg_jax.config import ENV_NAMES, PLAYGROUND_PREFIX
+
+    recorded = demos.metadata.get("env")
+    ours = isinstance(recorded, str) and (recorded in ENV_NAMES or recorded.startswith(PLAYGROUND_PREFIX))
+    if ours and "format" not in demos.metadata and recorded != env:
+        raise DemoError(f"{path}: recorded on env={recorded} (its metadata), but this run is env={env}; the sizes "
+                        f"match, so the demos would be used as if they were {env}'s. Pass demos made on {env} "
+                        f"(`python -m td3fg_jax.make_demos env={env} out=FILE`)"
+                        + (f", or leave demos= out for the dataset shipped for {env}." if os.path.isfile(shipped_path(env))
+                           else "."))
 
 
 def _sniff(path: str) -> str:

@@ -1,4 +1,6 @@
 """The demo format: round trip, selection, and clear errors for files that do not fit."""
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -48,6 +50,29 @@ def test_wrong_env_dimensions_are_named(dataset):
         demo_io.load(path, 27, 8)
     with pytest.raises(demo_io.DemoError, match="actions have 2 dims but the env has 8"):
         demo_io.load(path, 4, 8)
+
+
+def test_demos_recorded_on_another_env_of_the_same_sizes_are_refused(dataset, tmp_path):
+    """walker2d and halfcheetah share 17 observation and 6 action dims: only the metadata tells their
+    demos apart. The trainer passes its env, so the refusal comes before any BC step or folder."""
+    from probes import small
+    from td3fg_jax import trainer as train
+
+    path, data = dataset
+    assert demo_io.load(path, 4, 2, "pointmass").num_episodes == 6
+    other = str(tmp_path / "other.npz")
+    demo_io.save(other, dataclasses.replace(data, metadata={"env": "walker2d"}))
+    with pytest.raises(demo_io.DemoError, match="recorded on env=walker2d .its metadata., but this run is env=pointmass"):
+        demo_io.load(other, 4, 2, "pointmass")
+    config, hparams = small(f"demos={other}", f"run_dir={tmp_path / 'run'}")
+    with pytest.raises(demo_io.DemoError, match="make_demos env=pointmass"):
+        train.train(config, hparams)
+    assert not (tmp_path / "run").exists()
+    foreign = str(tmp_path / "d4rl_like.npz")  # a name that is not one of ours is left to the size checks
+    demo_io.save(foreign, dataclasses.replace(data, metadata={"env": "HalfCheetah-v4"}))
+    assert demo_io.load(foreign, 4, 2, "pointmass").num_episodes == 6
+    shipped = demo_io.load(demo_io.shipped_path("walker2d"), 17, 6, "walker2d")  # the shipped sets name their env
+    assert shipped.metadata["env"] == "walker2d"
 
 
 def test_corrupt_and_truncated_files(dataset, tmp_path):
