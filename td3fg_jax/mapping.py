@@ -5,6 +5,7 @@ the evaluator (program) and the BC pretrainer (bc).
 from __future__ import annotations
 
 import jax
+import jax.extend.core as jax_core
 import jax.numpy as jnp
 
 
@@ -15,9 +16,18 @@ def run_if(predicate, step, state):
     (networks, optimiser moments, replay buffer) and which XLA:CPU may copy; the loop updates its
     carry in place (benchmarks/HISTORY.md, row 8). With an unbatched predicate it stays a real
     branch under vmap, so skipped steps cost nothing.
+
+    `step` is traced once: its jaxpr gives the metrics' shapes and is the loop's body. Tracing it
+    for the shapes (eval_shape) and again for the body doubled the Python tracing of the update,
+    and the policy-delayed actor step, a run_if inside the update's, was traced four times.
     """
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(step, state)[1])
-    return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32), lambda _, carry: step(carry[0]), (state, zeros))
+    traced, shapes = jax.make_jaxpr(step, return_shape=True)(state)
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1])
+    body = jax_core.jaxpr_as_fun(traced)
+    outputs = jax.tree.structure(shapes)
+    return jax.lax.fori_loop(0, jnp.asarray(predicate, jnp.int32),
+                             lambda _, carry: jax.tree.unflatten(outputs, body(*jax.tree.leaves(carry[0]))),
+                             (state, zeros))
 
 
 def vmap_rows(fn, in_axes=0):

@@ -6,7 +6,7 @@ import pytest
 
 from probes import small
 from td3fg_jax import agent, buffer, envs, losses, networks
-from td3fg_jax.mapping import map_in_groups, vmap_rows
+from td3fg_jax.mapping import map_in_groups, run_if, vmap_rows
 from td3fg_jax.schedules import weights_at
 
 
@@ -114,3 +114,32 @@ def test_vmap_rows_runs_one_row_unbatched_and_matches_vmap(rows):
     assert got["empty"].shape == (rows, 0) and got["scalar"].shape == (rows,)
     with pytest.raises(ValueError, match="leading axes"):
         vmap_rows(fn, in_axes=(1, None, 0))(x, shared, empty)
+
+
+def test_run_if_traces_its_step_once_and_skips_it_to_zero_metrics():
+    """The update's branches (warm-up, the policy delay) are run_ifs, one inside another: tracing
+    the step twice per level traced the delayed actor step four times per chunk."""
+    traces = []
+
+    def step(state):
+        traces.append(1)
+        return {"w": state["w"] * 2.0, "n": state["n"] + 1}, {"loss": jnp.sum(state["w"]), "count": state["n"]}
+
+    state = {"w": jnp.arange(3.0), "n": jnp.asarray(5, jnp.int32)}
+    taken = jax.jit(lambda s, p: run_if(p, step, s))
+    new, metrics = taken(state, True)
+    assert len(traces) == 1
+    np.testing.assert_array_equal(new["w"], [0.0, 2.0, 4.0])
+    assert int(new["n"]) == 6 and float(metrics["loss"]) == 3.0 and int(metrics["count"]) == 5
+    same, zeros = taken(state, False)
+    assert len(traces) == 1  # the predicate is traced: one program serves both
+    np.testing.assert_array_equal(same["w"], state["w"])
+    assert float(zeros["loss"]) == 0.0 and zeros["count"].dtype == jnp.int32
+    inner_traces = []
+
+    def inner(state):  # a new function: no trace of `step` can be reused for it
+        inner_traces.append(1)
+        return step(state)
+
+    jax.jit(lambda s, p: run_if(p, lambda t: run_if(p, inner, t), s))(state, True)
+    assert len(inner_traces) == 1
