@@ -35,7 +35,7 @@ import jax
 import numpy as np
 
 from td3fg_jax import buffer
-from td3fg_jax.config import Config
+from td3fg_jax.config import ENV_NAMES, PLAYGROUND_PREFIX, Config
 
 REQUIRED = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts",
             "episode_starts", "episode_lengths", "episode_returns")
@@ -127,8 +127,6 @@ def check_env(demos: Demos, path: str, env: str) -> None:
     both have 17 observation and 6 action dims, so walker2d's demos would train a halfcheetah
     generator without a word. Only our own metadata (`env`, one of the trainer's env names) is read:
     D4RL and Minari name their envs in their own ways and are left to the size checks."""
-    from td3fg_jax.config import ENV_NAMES, PLAYGROUND_PREFIX
-
     recorded = demos.metadata.get("env")
     ours = isinstance(recorded, str) and (recorded in ENV_NAMES or recorded.startswith(PLAYGROUND_PREFIX))
     if ours and "format" not in demos.metadata and recorded != env:
