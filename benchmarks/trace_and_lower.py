@@ -23,9 +23,8 @@ import jax.numpy as jnp  # noqa: E402
 
 jax.config.update("jax_enable_compilation_cache", False)
 
-from probes import small  # noqa: E402
-from td3fg_jax import demos as demo_io, envs, trainer as train  # noqa: E402
-from td3fg_jax.make_demos import rollouts  # noqa: E402
+from probes import small, write_pointmass_demos  # noqa: E402
+from td3fg_jax import trainer as train  # noqa: E402
 
 CONFIGS = {"td3": ["method=td3", "seeds=2"], "td3fg": ["method=td3fg", "seeds=2"], "td3fg1": ["method=td3fg"],
            "ddpgfd_envs": ["method=ddpgfd", "num_envs=2"], "qfilter": ["method=qfilter"], "ibrl": ["method=ibrl"],
@@ -36,11 +35,7 @@ CONFIGS = {"td3": ["method=td3", "seeds=2"], "td3fg": ["method=td3fg", "seeds=2"
 
 def main(out: str) -> None:
     os.makedirs(out, exist_ok=True)
-    demos = os.path.join(out, "pointmass_demos.npz")
-    env = envs.make("pointmass")
-    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
-    demo_io.save(demos, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+    demos = write_pointmass_demos(os.path.join(out, "pointmass_demos.npz"))
     total = 0.0
     for name, args in CONFIGS.items():
         config, hparams = small(*args, f"demos={demos}", "bc_steps=0")

@@ -502,3 +502,8 @@ def find(config: Config) -> str:
         f"Make one with `python -m td3fg_jax.make_demos env={config.env} out=demos_{config.env}.npz` and pass "
         f"demos=demos_{config.env}.npz, or use method=td3.")
 
+
+
+def load_for(config: Config, env) -> Demos:
+    """The dataset a config trains from (`find`), checked against its env: sizes and recorded name."""
+    return load(find(config), env.observation_size, env.action_size, config.env)

@@ -54,7 +54,7 @@ class Trainer:
         info, regions, region_counts = {}, None, None
         needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
         if needs_demos and demos is None:
-            demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size, config.env)
+            demos = demo_io.load_for(config, env)
         # Committed (sharded over the local devices), as a restored checkpoint is: committed and
         # uncommitted inputs compile separately.
         sharding = row_sharding(len(rows))
@@ -225,7 +225,7 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
                                               layout.checkpoints_dir(run_dir),
                                               (lambda m: None) if config.run.quiet else print)
     if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
-        demos = demo_io.load(demo_io.find(config), env.observation_size, env.action_size, config.env)
+        demos = demo_io.load_for(config, env)
     try:
         with rundir.opened(config, hparams, state) as (log, commands):
             return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands,

@@ -34,23 +34,15 @@ enable_compilation_cache()
 os.environ["TD3FG_JAX_PROGRAM_CACHE"] = "off"
 
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def pointmass_demos(tmp_path_factory):
     """12 episodes of 50 steps from a decent hand-made pointmass controller with action noise."""
-    from td3fg_jax import demos as demo_io, envs
-    from td3fg_jax.make_demos import rollouts
+    from probes import write_pointmass_demos
 
-    env = envs.make("pointmass")
-    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
-    path = str(tmp_path_factory.mktemp("demos") / "pointmass.npz")
-    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
-    return path
+    return write_pointmass_demos(str(tmp_path_factory.mktemp("demos") / "pointmass.npz"))
 
 
 def pytest_collection_modifyitems(items):

@@ -90,6 +90,18 @@ def seed_slice(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+def write_pointmass_demos(path: str) -> str:
+    """12 episodes of 50 steps from a decent hand-made pointmass controller with action noise, saved at `path`."""
+    from td3fg_jax import demos as demo_io, envs
+    from td3fg_jax.make_demos import rollouts
+
+    env = envs.make("pointmass")
+    policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
+    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+    return path
+
+
 def leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
