@@ -638,9 +638,16 @@ def main(argv: list[str]) -> int:
                                                                                 c["stage"] == args.stage)
               and (not names or named(c, names))]
     if args.list:
+        rows, row_only = previous_rows(), False
         for cell in chosen:
-            print(f"{status(cell):12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "
+            state = status(cell)
+            if state == "not started" and rows.get((cell["env"], cell["name"]), ("", None))[1] is not None:
+                state, row_only = "row only", True
+            print(f"{state:12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "
                   + " ".join(command(cell, False)[1:]))
+        if row_only:
+            print(f"row only: finished elsewhere; {os.path.relpath(OUT, ROOT)} keeps its row, but neither its run "
+                  "folder nor a record is here, so running this study runs it again and replaces the row")
         return 0
     if not args.report_only:
         code_version = snapshot_package() if any(status(c) != "done" for c in chosen) else ""

@@ -223,3 +223,15 @@ def test_a_rerun_stopped_early_does_not_replace_the_finished_row(reproduce, tmp_
     reproduce.write_results()  # finished: its own row replaces the kept one
     text = out.read_text()
     assert row not in text and "| td3 | td3 | 1 | 2 | 5,000 |" in text and "Running again" not in text
+
+
+def test_list_names_a_cell_known_only_by_its_row(reproduce, tmp_path, monkeypatch, capsys):
+    """On a fresh clone the first study's cells have rows in reproduction.md but no run folders and
+    no records: --list said "not started" for finished work. It says "row only", and what a run does."""
+    fast_results_file(reproduce, tmp_path, monkeypatch, [TD3_ROW])
+    monkeypatch.setattr(reproduce, "ROOT", str(tmp_path))  # main's --recipe places RUNS under ROOT again
+    assert reproduce.main(["--list", "--recipe", "fast", "--only", "halfcheetah"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(x.startswith("row only") and "halfcheetah/td3:" in x for x in lines)
+    assert any(x.startswith("not started") and "halfcheetah/ddpgfd:" in x for x in lines)
+    assert "runs it again and replaces the row" in lines[-1]
