@@ -345,6 +345,11 @@ def previous_rows() -> dict:
     return found
 
 
+def has_finished_row(rows: dict, cell: dict) -> bool:
+    """Whether previous_rows() holds a finished row (one with a final IQM) for `cell`."""
+    return rows.get((cell["env"], cell["name"]), ("", None))[1] is not None
+
+
 def previous_thresholds() -> dict[str, float]:
     """{env: threshold} from the results file's "Thresholds:" line, as first written."""
     text = open(OUT).read() if os.path.exists(OUT) else ""
@@ -383,7 +388,7 @@ def write_results() -> None:
             if run["curves"]:
                 loaded.append(run)
         key = (cell["env"], cell["name"])
-        if status(cell) != "done" and earlier.get(key, ("", None))[1] is not None:
+        if status(cell) != "done" and has_finished_row(earlier, cell):
             # A finished row stays until the cell's rerun has finished too: a rerun stopped at its
             # first chunk must not put a 5k-step row in place of a 50k-step one. (A row marked
             # running has no final in `earlier`.)
@@ -641,7 +646,7 @@ def main(argv: list[str]) -> int:
         rows, row_only = previous_rows(), False
         for cell in chosen:
             state = status(cell)
-            if state == "not started" and rows.get((cell["env"], cell["name"]), ("", None))[1] is not None:
+            if state == "not started" and has_finished_row(rows, cell):
                 state, row_only = "row only", True
             print(f"{state:12s} stage {cell['stage']} {cell['env']}/{cell['name']}: "
                   + " ".join(command(cell, False)[1:]))

@@ -503,7 +503,10 @@ def find(config: Config) -> str:
         f"demos=demos_{config.env}.npz, or use method=td3.")
 
 
-
-def load_for(config: Config, env) -> Demos:
-    """The dataset a config trains from (`find`), checked against its env: sizes and recorded name."""
+def load_for(config: Config, env, given: Demos | None = None, generator=None) -> Demos | None:
+    """The demos a run of `config` trains from: `given` if any, else, where the run needs them (demos
+    in replay, or a generator still to pretrain: `generator` is None), the dataset `find` names,
+    checked against `env` (sizes and recorded name); None where it needs none."""
+    if given is not None or not (config.demos_in_replay or (config.uses_generator and generator is None)):
+        return given
     return load(find(config), env.observation_size, env.action_size, config.env)

@@ -52,9 +52,7 @@ class Trainer:
         algorithm = agent.Algorithm.from_config(config, env.observation_size, env.action_size)
         bc_keys, run_keys = jax.vmap(jax.random.split, out_axes=1)(rows.keys())
         info, regions, region_counts = {}, None, None
-        needs_demos = config.demos_in_replay or (config.uses_generator and generator_params is None)
-        if needs_demos and demos is None:
-            demos = demo_io.load_for(config, env)
+        demos = demo_io.load_for(config, env, demos, generator_params)
         # Committed (sharded over the local devices), as a restored checkpoint is: committed and
         # uncommitted inputs compile separately.
         sharding = row_sharding(len(rows))
@@ -224,8 +222,7 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
         generator = checkpoint.load_generator(run_dir, generator_like(config, env, rows),
                                               layout.checkpoints_dir(run_dir),
                                               (lambda m: None) if config.run.quiet else print)
-    if demos is None and (config.demos_in_replay or (config.uses_generator and generator is None)):
-        demos = demo_io.load_for(config, env)
+    demos = demo_io.load_for(config, env, demos, generator)  # refused here, before the run folder is made
     try:
         with rundir.opened(config, hparams, state) as (log, commands):
             return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands,
