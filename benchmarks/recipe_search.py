@@ -247,7 +247,10 @@ def report(out: str) -> None:
             if not all(np.isfinite(thresholds)):
                 return "-"
             hits = [steps_to(c, t) for c, t in zip(curves, thresholds)]
-            return f"{max(hits) / 1000:.0f}k" if hits and all(h is not None for h in hits) else "not reached"
+            if not hits or any(h is None for h in hits):
+                return "not reached"
+            # an actor started as the generator (actor_init=generator) is there before any update
+            return "0k (its start)" if max(hits) == 0 else f"{max(hits) / 1000:.0f}k"
 
         for label, variant, curves, generator in others:
             at = lambda s: np.mean([c[c[:, 0] == s][0, 1] for c in curves]) \
