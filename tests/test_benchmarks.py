@@ -252,6 +252,28 @@ def test_recipe_search_other_envs_table_shows_a_td3_rows_missing_generator_and_t
     assert line.endswith("| - | 700 | 1050 | 1050 | 1150 | - | 50k |")
 
 
+def test_recipe_search_row_that_starts_at_its_generator_reads_its_start_not_a_bare_zero(tmp_path, monkeypatch):
+    """An actor started as the generator (actor_init=generator) meets the generator's return at step 0:
+    the steps-to columns say so ('0k (its start)'), while a later crossing still reads in thousands."""
+    from benchmarks import recipe_search as rs
+
+    name = "ant_td3fg_gen_init"
+    assert rs.env_of(rs.variant_keys()[name]) == "ant"
+    monkeypatch.setattr(rs, "STORE", str(tmp_path))
+    monkeypatch.setattr(rs, "TIMING", str(tmp_path / "timing.json"))
+    monkeypatch.setattr(rs, "HERE", str(tmp_path))
+    (tmp_path / name / "metrics").mkdir(parents=True)
+    (tmp_path / name / "done").write_text("x")
+    for seed, rows in enumerate([[(0, 2100), (25000, 100), (50000, 300)], [(0, 2400), (25000, 50), (50000, 900)]]):
+        (tmp_path / name / "metrics" / f"seed_{seed}.csv").write_text(
+            "env_steps,eval_return,generator_return\n" + "".join(f"{s},{r},{r if s == 0 else 2000}\n" for s, r in rows))
+    out = tmp_path / "RECIPE_SEARCH.md"
+    rs.report(str(out))
+    line = next(line for line in out.read_text().splitlines() if line.startswith(f"| {name} |"))
+    # generator (the step-0 evaluations), at 25k, at 50k, final, best, to the generator, to 1,830
+    assert line.endswith("| 2250 | 75 | 600 | 600 | 2250 | 0k (its start) | 0k (its start) |")
+
+
 @pytest.mark.parametrize("envs_per_seed,quick", [(1024, False), (4096, False), (8, True)])
 def test_the_many_env_gpu_cell_resolves_to_a_valid_run(envs_per_seed, quick):
     """benchmarks/time_to_return_gpu.sh's recipe, as the cell builds it, passes the trainer's
