@@ -227,26 +227,34 @@ def test_recipe_search_reads_its_variants_from_the_script_and_reports_minutes_fr
     assert text.endswith("## Reading\n\nkept by hand.\n") and "old table" not in text
 
 
-def test_recipe_search_other_envs_table_shows_a_td3_rows_missing_generator_and_the_envs_target(tmp_path,
-                                                                                                monkeypatch):
-    """A row on another env: a TD3 row has no generator (its CSV holds nan), so its generator and
-    steps-to-generator cells are '-', not 'nan' or 'not reached'; the target column counts a row only
-    when both seeds pass the env's target (walker2d 1,000), at the slower seed's step."""
+def _recipe_search_report_row(tmp_path, monkeypatch, name, env, seed_rows):
+    """Store one finished variant with each seed's (env_steps, eval_return, generator_return) rows,
+    run recipe_search's report into tmp_path and return the variant's table line."""
     from benchmarks import recipe_search as rs
 
-    name = "walker2d_td3_rejax"
-    assert rs.env_of(rs.variant_keys()[name]) == "walker2d"
+    assert rs.env_of(rs.variant_keys()[name]) == env
     monkeypatch.setattr(rs, "STORE", str(tmp_path))
     monkeypatch.setattr(rs, "TIMING", str(tmp_path / "timing.json"))
     monkeypatch.setattr(rs, "HERE", str(tmp_path))
     (tmp_path / name / "metrics").mkdir(parents=True)
     (tmp_path / name / "done").write_text("x")
-    for seed, rows in enumerate([[(0, -10), (25000, 300), (50000, 1200)], [(0, -5), (25000, 1100), (50000, 900)]]):
+    for seed, rows in enumerate(seed_rows):
         (tmp_path / name / "metrics" / f"seed_{seed}.csv").write_text(
-            "env_steps,eval_return,generator_return\n" + "".join(f"{s},{r},nan\n" for s, r in rows))
+            "env_steps,eval_return,generator_return\n" + "".join(f"{s},{r},{g}\n" for s, r, g in rows))
     out = tmp_path / "RECIPE_SEARCH.md"
     rs.report(str(out))
-    line = next(line for line in out.read_text().splitlines() if line.startswith(f"| {name} |"))
+    return next(line for line in out.read_text().splitlines() if line.startswith(f"| {name} |"))
+
+
+def test_recipe_search_other_envs_table_shows_a_td3_rows_missing_generator_and_the_envs_target(tmp_path,
+                                                                                                monkeypatch):
+    """A row on another env: a TD3 row has no generator (its CSV holds nan), so its generator and
+    steps-to-generator cells are '-', not 'nan' or 'not reached'; the target column counts a row only
+    when both seeds pass the env's target (walker2d 1,000), at the slower seed's step."""
+    name = "walker2d_td3_rejax"
+    line = _recipe_search_report_row(tmp_path, monkeypatch, name, "walker2d",
+                                     [[(0, -10, "nan"), (25000, 300, "nan"), (50000, 1200, "nan")],
+                                      [(0, -5, "nan"), (25000, 1100, "nan"), (50000, 900, "nan")]])
     # generator, at 25k, at 50k, final, best, steps to the generator, steps to 1,000: seed 0 first passes
     # it at 50k, seed 1 at 25k (its later fall does not undo that), so the slower seed's 50k
     assert line.endswith("| - | 700 | 1050 | 1050 | 1150 | - | 50k |")
@@ -254,22 +262,10 @@ def test_recipe_search_other_envs_table_shows_a_td3_rows_missing_generator_and_t
 
 def test_recipe_search_row_that_starts_at_its_generator_reads_its_start_not_a_bare_zero(tmp_path, monkeypatch):
     """An actor started as the generator (actor_init=generator) meets the generator's return at step 0:
-    the steps-to columns say so ('0k (its start)'), while a later crossing still reads in thousands."""
-    from benchmarks import recipe_search as rs
-
-    name = "ant_td3fg_gen_init"
-    assert rs.env_of(rs.variant_keys()[name]) == "ant"
-    monkeypatch.setattr(rs, "STORE", str(tmp_path))
-    monkeypatch.setattr(rs, "TIMING", str(tmp_path / "timing.json"))
-    monkeypatch.setattr(rs, "HERE", str(tmp_path))
-    (tmp_path / name / "metrics").mkdir(parents=True)
-    (tmp_path / name / "done").write_text("x")
-    for seed, rows in enumerate([[(0, 2100), (25000, 100), (50000, 300)], [(0, 2400), (25000, 50), (50000, 900)]]):
-        (tmp_path / name / "metrics" / f"seed_{seed}.csv").write_text(
-            "env_steps,eval_return,generator_return\n" + "".join(f"{s},{r},{r if s == 0 else 2000}\n" for s, r in rows))
-    out = tmp_path / "RECIPE_SEARCH.md"
-    rs.report(str(out))
-    line = next(line for line in out.read_text().splitlines() if line.startswith(f"| {name} |"))
+    the steps-to columns say so ('0k (its start)')."""
+    line = _recipe_search_report_row(tmp_path, monkeypatch, "ant_td3fg_gen_init", "ant",
+                                     [[(0, 2100, 2100), (25000, 100, 2000), (50000, 300, 2000)],
+                                      [(0, 2400, 2400), (25000, 50, 2000), (50000, 900, 2000)]])
     # generator (the step-0 evaluations), at 25k, at 50k, final, best, to the generator, to 1,830
     assert line.endswith("| 2250 | 75 | 600 | 600 | 2250 | 0k (its start) | 0k (its start) |")
 
