@@ -26,7 +26,7 @@ def run_config(run_dir: str) -> C.Config:
     """The stored config of a run folder (or of a sweep's combination folder)."""
     if not os.path.isfile(layout.config_path(run_dir)):
         raise PolicyError(f"{run_dir} is not a run folder: it has no config.json")
-    return C.from_json(rundir.read_stored(run_dir))[0]
+    return rundir.stored_settings(run_dir)[0]
 
 
 def load_actor(run_dir: str, seed_index: int = 0):

@@ -20,14 +20,16 @@ import copy
 import dataclasses
 import math
 import os
+import re
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import cli, config as C, demos as demo_io, envs, layout
-from td3fg_jax.policy import PolicyError, policy_of_run
+from td3fg_jax.policy import PolicyError, policy_of_run, run_config
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
 EXCLUDED_ROOT = {"ant": 2, "halfcheetah": 1, "walker2d": 1, "hopper": 1, "humanoid": 2, "humanoidstandup": 2,
@@ -127,12 +129,19 @@ def make_renderer(model, width: int, height: int):
     """MuJoCo's offscreen renderer, or one RenderError line naming the missing OpenGL backend."""
     import mujoco
 
-    try:
-        return mujoco.Renderer(model, height, width)
-    except Exception as err:
-        raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}: "
-                          f"{type(err).__name__}: {err}). Use MUJOCO_GL=egl on a GPU machine, or MUJOCO_GL=osmesa "
-                          "after `apt-get install libosmesa6`; out=*.html needs no OpenGL.") from None
+    # GLFW (MuJoCo's default backend) warns once per failed call before MuJoCo raises; the reasons
+    # go into the one error line instead of a stack of warnings above it
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            return mujoco.Renderer(model, height, width)
+        except Exception as err:
+            glfw_said = (re.sub(r"^\(\d+\) b?'(.*)'$", r"GLFW: \1", str(w.message)) for w in caught)
+            said = "; ".join(dict.fromkeys(glfw_said))
+            raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}: "
+                              f"{type(err).__name__}: {err}{f'; before it: {said}' if said else ''}). Use MUJOCO_GL=egl "
+                              "on a GPU machine, or MUJOCO_GL=osmesa after `apt-get install libosmesa6`; out=*.html "
+                              "needs no OpenGL.") from None
 
 
 def check_frames_backend() -> None:
@@ -226,6 +235,14 @@ def render(settings: RenderConfig) -> str:
     if min(settings.width, settings.height, settings.frames, settings.episodes) <= 0 or settings.stride < 0:
         raise RenderError("width, height, frames and episodes must be positive and stride >= 0")
     check_output(settings.out)
+    # what to draw is the user's own input: a wrong folder or file is said before the machine's backend
+    if settings.run_dir:
+        try:
+            run_config(settings.run_dir)
+        except PolicyError as err:
+            raise RenderError(str(err)) from None
+    if settings.demos and not os.path.exists(settings.demos):
+        raise RenderError(f"demo file not found: {settings.demos!r}")
     if not settings.out.endswith(".html"):
         check_frames_backend()
     if settings.out.endswith(".mp4"):

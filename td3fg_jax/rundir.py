@@ -179,6 +179,15 @@ def read_stored(run_dir: str) -> dict:
         raise RunFolderError(f"{path} is unreadable ({err}); cannot continue this run") from None
 
 
+def stored_settings(run_dir: str) -> tuple[Config, Hparams]:
+    """A run folder's stored config and hparams, checked as a command line; a damaged or edited
+    config.json is refused with the file's path."""
+    try:
+        return from_json(read_stored(run_dir))
+    except ConfigError as err:
+        raise ConfigError(f"{layout.config_path(run_dir)}: {err}") from None
+
+
 def write_config(path: str, config: Config, hparams: Hparams, commands: list | None = None) -> None:
     """config.json, atomically: the resolved config and hparams, every command that started or
     resumed the run (`commands`, oldest first, this process's last), and the jax version."""
@@ -522,7 +531,7 @@ def check_run_dir(config: Config, hparams: Hparams) -> FolderState:
         raise RunFolderError(f"run folder {run_dir} already holds a run. Pass resume=true to continue it, "
                              f"or choose another run_dir.")
     if state == FolderState.NO_CHECKPOINT and not config.run.resume:
-        stored_config, stored_hparams = from_json(read_stored(run_dir))
+        stored_config, stored_hparams = stored_settings(run_dir)
         same = lambda c: c.with_run(run_dir="", resume=False, quiet=False)
         if same(stored_config) != same(config) or stored_hparams != hparams:
             raise RunFolderError(f"run folder {run_dir} holds a run that stopped before its first checkpoint, with "

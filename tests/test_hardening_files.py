@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from probes import small
-from td3fg_jax import checkpoint, config as C, layout, rundir, trainer as train
+from td3fg_jax import checkpoint, config as C, layout, policy, rundir, trainer as train
 
 
 def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):
@@ -50,6 +50,9 @@ def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key
     before = (finished_run / "config.json").read_text()
     with pytest.raises(C.ConfigError, match=message) as err:
         rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
+    assert "config.json" in str(err.value)
+    with pytest.raises(C.ConfigError, match=message) as err:
+        policy.run_config(str(finished_run))  # what load_policy and render read
     assert "config.json" in str(err.value)
     assert (finished_run / "config.json").read_text() == before  # nothing rewritten
 

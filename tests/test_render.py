@@ -83,6 +83,26 @@ def test_a_missing_backend_and_a_missing_folder_are_reported_before_any_rollout(
     monkeypatch.setattr(mujoco, "Renderer", no_gl)
     with pytest.raises(render.RenderError, match="MUJOCO_GL=osmesa"):
         render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(tmp_path / "e.gif")))
+    # the user's own mistake comes first, before what this machine lacks
+    with pytest.raises(render.RenderError, match="is not a run folder: it has no config.json"):
+        render.render(render.RenderConfig(run_dir=str(tmp_path / "no_run"), out=str(tmp_path / "e.png")))
+    with pytest.raises(render.RenderError, match="demo file not found"):
+        render.render(render.RenderConfig(demos=str(tmp_path / "none.npz"), out=str(tmp_path / "e.png")))
+
+
+def test_without_opengl_the_command_prints_one_line_not_glfw_warnings(tmp_path):
+    """MuJoCo's GLFW backend warns twice before it fails on a machine without a display; the reasons
+    belong in the one error line. Where a backend exists, the frame is simply written."""
+    env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "MUJOCO_GL")}
+    out = tmp_path / "demo.png"
+    done = subprocess.run([sys.executable, "-m", "td3fg_jax.render", "demos=td3fg_jax/data/ant.npz", f"out={out}", "max_steps=2", "frames=1", "width=32", "height=24"],
+                          capture_output=True, text=True, env=env, timeout=300)
+    if done.returncode == 0:
+        assert out.exists()
+        return
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and len(lines) == 1, done.stderr[-2000:]
+    assert lines[0].startswith("error: MuJoCo's renderer found no OpenGL backend") and "GLFWError" not in lines[0]
 
 
 def test_mp4_needs_the_video_extra_and_says_so_before_any_rollout(pendulum_run, tmp_path, monkeypatch):
