@@ -42,7 +42,8 @@ TIMED_CHUNK = 2500  # env steps per timed chunk
 # Variants that differ from another only in traced settings (rates, c_bc) run the same compiled
 # program at the same cost: they take that variant's timing instead of one of their own.
 COST_AS = {"lr1e-3": "base", "c_bc30": "base", "c_bc_sweep": "base", "norm_lr1e-3": "norm", "norm_c_bc30": "norm", "norm_lr1e-3_c_bc30": "norm",
-           "norm_lr1e-3_envs20_utd0.25": "norm_envs20_utd0.25", "norm_lr1e-3_td3": "norm_td3"}
+           "norm_lr1e-3_envs20_utd0.25": "norm_envs20_utd0.25", "norm_lr1e-3_td3": "norm_td3",
+           "norm_lr1e-3_tau0.001": "norm", "norm_lr1e-3_l2": "norm"}
 
 
 def variant_keys() -> dict[str, str]:
