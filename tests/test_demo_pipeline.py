@@ -57,6 +57,17 @@ def test_pipeline_cli_errors(capsys):
     assert "expert_steps" in capsys.readouterr().out
 
 
+def test_an_existing_dataset_is_refused_before_any_work_and_replaced_only_with_overwrite(tmp_path, capsys):
+    out = tmp_path / "mine.npz"
+    out.write_bytes(b"a user's dataset")
+    argv = ["env=pointmass", "source=random", "episodes=4", "episode_length=20", f"out={out}", "quiet=true"]
+    assert demo_pipeline.main(argv) == 2
+    assert f"out={out} exists; give another out= or overwrite=true to replace it" in capsys.readouterr().err
+    assert out.read_bytes() == b"a user's dataset"
+    assert demo_pipeline.main([*argv, "overwrite=true"]) == 0
+    assert demo_io.load(str(out), 4, 2).num_episodes == 4
+
+
 def test_random_source_in_d4rl_format(tmp_path):
     out = str(tmp_path / "random.hdf5")
     assert demo_pipeline.main(["env=pointmass", "source=random", "episodes=4", "episode_length=20", f"out={out}",

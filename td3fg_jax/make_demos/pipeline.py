@@ -39,6 +39,7 @@ class DemoConfig:
     episode_length: int = _field(1000, "time limit of each trajectory")
     source: str = _field("expert", "expert (train one), random, or a run folder whose seed-0 actor acts")
     out: str = _field("", "dataset path; empty = demos_<env>.npz")
+    overwrite: bool = _field(False, "replace an existing file at out (otherwise refused before any work)")
     compact: bool = _field(True, "float16 observations/actions and no next_observations column (smaller)")
     episodes: int = _field(100, "trajectories in the dataset")
     mix: tuple = _field((40, 30, 30), "percent of good, mediocre and poor trajectories")
@@ -85,6 +86,9 @@ def parse(argv: list[str]) -> DemoConfig:
     if os.path.isdir(out) or not os.path.isdir(folder):
         raise ConfigError(f"out={out}: " + ("is a folder; give a file name" if os.path.isdir(out) else
                                             f"the folder {folder} does not exist"))
+    if os.path.exists(out) and not config.overwrite:
+        # refused before hours of expert training, not after: a dataset is not replaced by accident
+        raise ConfigError(f"out={out} exists; give another out= or overwrite=true to replace it")
     # what the rollouts hold at once: float32 observations, next observations and actions of every step
     estimate = 4 * config.episodes * config.episode_length * 64
     if estimate > program_memory_limit():
