@@ -40,6 +40,8 @@ sys.path.insert(0, HERE)
 
 from machine import description  # noqa: E402
 
+from td3fg_jax.files import atomic_write, hand_written_tail  # noqa: E402  (no jax import)
+
 ENVS = ("halfcheetah", "walker2d", "ant")
 THRESHOLDS = {"halfcheetah": (1908.0, 3000.0), "walker2d": (255.0, 1000.0), "ant": (1830.0,)}
 # Env steps per cell. Enough for the fast recipe to pass the thresholds in the trial runs the
@@ -289,8 +291,6 @@ def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool, envs_per
 
 
 def write_json(value, path: str) -> None:
-    from td3fg_jax.files import atomic_write  # the package's own atomic write (no jax import)
-
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with atomic_write(path) as f:
         json.dump(value, f, indent=1)
@@ -465,15 +465,9 @@ def report(store: str, out: str, command: str) -> None:
         figure.tight_layout()
         figure.savefig(os.path.join(os.path.dirname(out), f"time_to_return_{env}.png"), dpi=90)
         plt.close(figure)
-    reading = ""  # a hand-written "## Reading" at the end of the file survives a rewrite
-    if os.path.exists(out):
-        text = open(out).read()
-        if "\n## Reading" in text:
-            reading = text[text.index("\n## Reading"):]
-    tmp = out + ".tmp"
-    with open(tmp, "w") as f:
-        f.write("\n".join(lines) + "\n" + reading)
-    os.replace(tmp, out)
+    reading = hand_written_tail(out)  # a hand-written "## Reading" at the end of the file survives a rewrite
+    with atomic_write(out) as f:
+        f.write("\n".join(lines) + "\n" + ("\n" + reading if reading else ""))
     print("\n".join(lines))
 
 
@@ -497,6 +491,10 @@ def main(argv) -> int:
         print(f"error: unknown agents or envs {unknown}; agents: {', '.join(AGENTS)}; envs: {', '.join(ENVS)}",
               file=sys.stderr)
         return 2
+    missing = missing_peers(agents)
+    if missing and options.get("report", "false") != "true":
+        print(f"error: {missing}", file=sys.stderr)
+        return 2
     # what was run, not where its files went (runs=, store=, out= only move folders)
     command = "python benchmarks/time_to_return.py " + " ".join(
         a for a in argv if a.split("=", 1)[0] not in ("report", "runs", "store", "out"))
@@ -508,6 +506,21 @@ def main(argv) -> int:
                       int(options.get("envs_per_seed", MANY_ENVS)))
     report(store, out, command)
     return 0
+
+
+# The peers' packages, which the package itself never imports (pyproject's `benchmark` extra)
+PEER_MODULES = {"rejax_td3": "rejax"}
+
+
+def missing_peers(agents) -> str:
+    """One line naming the agents whose package is not installed and how to install it, or ""."""
+    import importlib.util
+
+    lacking = [a for a in agents if a in PEER_MODULES and importlib.util.find_spec(PEER_MODULES[a]) is None]
+    if not lacking:
+        return ""
+    return (f"{', '.join(lacking)} needs {', '.join(sorted({PEER_MODULES[a] for a in lacking}))}, which is not "
+            "installed: pip install -c constraints.txt -e '.[benchmark]', or leave it out with agents=")
 
 
 def wait_while_paused(runs: str) -> None:

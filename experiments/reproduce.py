@@ -40,6 +40,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from benchmarks import machine  # noqa: E402  (no jax import: the driver itself stays light)
+from td3fg_jax.files import hand_written_tail  # noqa: E402
 RUNS = os.path.join(ROOT, "runs", "reproduction")
 RESULTS = os.path.join(ROOT, "experiments", "results")
 OUT = os.path.join(RESULTS, "reproduction.md")
@@ -319,10 +320,7 @@ def wall_seconds(cell: dict) -> float:
 
 
 def kept_reading() -> str:
-    if not os.path.exists(OUT):
-        return "## Reading\n\n(Not written yet.)\n"
-    text = open(OUT).read()
-    return text[text.index("## Reading"):] if "## Reading" in text else "## Reading\n\n(Not written yet.)\n"
+    return hand_written_tail(OUT) or "## Reading\n\n(Not written yet.)\n"
 
 
 def previous_rows() -> dict:

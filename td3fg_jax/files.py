@@ -29,3 +29,13 @@ def atomic_write(path: str, mode: str = "w"):
 def open_no_follow(path: str, flags: int, mode: str):
     """open(path) for an existing-or-new plain file, refusing (OSError ELOOP) a symbolic link there."""
     return os.fdopen(os.open(path, flags | NOFOLLOW, 0o644), mode)
+
+
+def hand_written_tail(path: str, heading: str = "## Reading") -> str:
+    """The part of a generated results file from its hand-written `heading` section on, or "" (no
+    file, or no such section): what a rewrite of the generated part must keep."""
+    if not os.path.exists(path):
+        return ""
+    text = open(path).read()
+    start = text.find("\n" + heading)
+    return text[start + 1:] if start >= 0 else ""

@@ -159,6 +159,26 @@ def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypa
     assert stored["curve"] == [[0, 0.0, 2.0]]
 
 
+def test_time_to_return_refuses_a_peer_whose_package_is_missing_before_any_cell(tmp_path, monkeypatch, capsys):
+    """Without the `benchmark` extra, asking for rejax's TD3 is one line naming the install, not a
+    traceback in each of its cells' logs; a report needs no peer installed."""
+    import importlib.util
+
+    from benchmarks import time_to_return as ttr
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rejax" else real(name, *a))
+    monkeypatch.setattr(ttr, "run_cells", lambda *args: pytest.fail("a cell started"))
+    argv = [f"runs={tmp_path / 'runs'}", f"store={tmp_path / 'store'}", f"out={tmp_path / 'out.md'}", "envs=ant"]
+    assert ttr.main([*argv, "agents=ours_fast_td3fg,rejax_td3"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: rejax_td3 needs rejax, which is not installed: pip install -c constraints.txt -e '.[benchmark]', "
+        "or leave it out with agents=")
+    assert not (tmp_path / "runs").exists()
+    monkeypatch.setattr(ttr, "report", lambda *args: None)
+    assert ttr.main([*argv, "agents=rejax_td3", "report=true"]) == 0
+
+
 def test_time_to_return_driver_holds_the_next_cell_while_paused(tmp_path, monkeypatch):
     """RUNS/PAUSE holds the driver before its next cell (the running one is never cut), and
     removing the file lets it go on."""
