@@ -176,14 +176,16 @@ def read_stored(run_dir: str) -> dict:
         with open(path) as f:
             return json.load(f)
     except (OSError, ValueError) as err:
-        raise RunFolderError(f"{path} is unreadable ({err}); cannot continue this run") from None
+        raise RunFolderError(f"{path} is unreadable ({err}); a run folder's config.json is the JSON its run "
+                             "wrote, so this one is damaged or not a run's") from None
 
 
 def stored_settings(run_dir: str) -> tuple[Config, Hparams]:
     """A run folder's stored config and hparams, checked as a command line; a damaged or edited
     config.json is refused with the file's path."""
+    stored = read_stored(run_dir)  # its error names the file already
     try:
-        return from_json(read_stored(run_dir))
+        return from_json(stored)
     except ConfigError as err:
         raise ConfigError(f"{layout.config_path(run_dir)}: {err}") from None
 

@@ -74,6 +74,9 @@ def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
         spec = C.ALL_KEYS.get(key)
         separator = "/" if spec is not None and isinstance(spec.default, tuple) else ","
         alternatives = text.split(separator)
+        if len(alternatives) > 1 and not all(alt.strip() for alt in alternatives):
+            raise ConfigError(f"{key}={text} has an empty value in its list; give values separated by "
+                              f"'{separator}', like {key}=1{separator}2")
         values = [C.parse_overrides([f"{key}={alt}"])[key] for alt in alternatives]
         if len(values) == 1:
             fixed[key] = values[0]

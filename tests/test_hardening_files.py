@@ -57,6 +57,18 @@ def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key
     assert (finished_run / "config.json").read_text() == before  # nothing rewritten
 
 
+def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_policy(finished_run):
+    (finished_run / "config.json").write_text("{")
+    path = str(finished_run / "config.json")
+    for read, says in ((lambda: rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true"])),
+                        "cannot resume"),
+                       (lambda: policy.run_config(str(finished_run)), "damaged or not a run's")):
+        with pytest.raises(C.ConfigError, match="is unreadable .Expecting property name") as err:
+            read()
+        assert str(err.value).count(path) == 1 and says in str(err.value)
+    assert (finished_run / "config.json").read_text() == "{"
+
+
 def test_symbolic_links_in_a_run_folder_are_refused_and_never_written_through(finished_run, tmp_path):
     target = tmp_path / "precious.txt"
     target.write_text("keep me")

@@ -107,6 +107,10 @@ def test_sweep_cli_errors(tmp_path):
         sweep.run(["sedes=2,3"])
     with pytest.raises(ConfigError, match="sweep_dir"):
         sweep.run(["run_dir=x"])
+    with pytest.raises(ConfigError, match="c_bc=1,,2 has an empty value in its list; give values separated by ',', like c_bc=1,2"):
+        sweep.run(["c_bc=1,,2"])
+    with pytest.raises(ConfigError, match="actor_hidden=16,16/ has an empty value in its list; .*'/'"):
+        sweep.run(["actor_hidden=16,16/"])
 
 
 # ---- report statistics
