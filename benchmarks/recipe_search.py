@@ -31,7 +31,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
-from td3fg_jax.files import atomic_write, hand_written_tail  # noqa: E402  (the package's own atomic write; no jax import)
+from td3fg_jax.files import atomic_write, rewrite_keeping_tail  # noqa: E402  (the package's own atomic write; no jax import)
 
 STORE = os.path.join(HERE, "recipe_search")
 SCRIPT = os.path.join(HERE, "recipe_search.sh")
@@ -288,9 +288,7 @@ def report(out: str) -> None:
     figure.tight_layout()
     figure.savefig(os.path.join(HERE, "recipe_search_halfcheetah.png"), dpi=90)
     plt.close(figure)
-    reading = hand_written_tail(out)  # the hand-written "## Reading" survives a rewrite
-    with atomic_write(out) as f:
-        f.write("\n".join(lines) + "\n" + ("\n" + reading if reading else ""))
+    rewrite_keeping_tail(out, "\n".join(lines) + "\n")  # a hand-written "## Reading" survives
     print("\n".join(lines))
 
 

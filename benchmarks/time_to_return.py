@@ -40,7 +40,7 @@ sys.path.insert(0, HERE)
 
 from machine import description  # noqa: E402
 
-from td3fg_jax.files import atomic_write, hand_written_tail  # noqa: E402  (no jax import)
+from td3fg_jax.files import atomic_write, rewrite_keeping_tail  # noqa: E402  (no jax import)
 
 ENVS = ("halfcheetah", "walker2d", "ant")
 THRESHOLDS = {"halfcheetah": (1908.0, 3000.0), "walker2d": (255.0, 1000.0), "ant": (1830.0,)}
@@ -465,9 +465,7 @@ def report(store: str, out: str, command: str) -> None:
         figure.tight_layout()
         figure.savefig(os.path.join(os.path.dirname(out), f"time_to_return_{env}.png"), dpi=90)
         plt.close(figure)
-    reading = hand_written_tail(out)  # a hand-written "## Reading" at the end of the file survives a rewrite
-    with atomic_write(out) as f:
-        f.write("\n".join(lines) + "\n" + ("\n" + reading if reading else ""))
+    rewrite_keeping_tail(out, "\n".join(lines) + "\n")  # a hand-written "## Reading" survives
     print("\n".join(lines))
 
 
@@ -491,14 +489,15 @@ def main(argv) -> int:
         print(f"error: unknown agents or envs {unknown}; agents: {', '.join(AGENTS)}; envs: {', '.join(ENVS)}",
               file=sys.stderr)
         return 2
+    report_only = options.get("report", "false") == "true"
     missing = missing_peers(agents)
-    if missing and options.get("report", "false") != "true":
+    if missing and not report_only:
         print(f"error: {missing}", file=sys.stderr)
         return 2
     # what was run, not where its files went (runs=, store=, out= only move folders)
     command = "python benchmarks/time_to_return.py " + " ".join(
         a for a in argv if a.split("=", 1)[0] not in ("report", "runs", "store", "out"))
-    if options.get("report", "false") != "true":
+    if not report_only:
         from td3fg_jax.rundir import FolderLock
 
         with FolderLock(runs):  # one driver at a time: a second would restart the first's running cell

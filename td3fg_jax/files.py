@@ -39,3 +39,10 @@ def hand_written_tail(path: str, heading: str = "## Reading") -> str:
     text = open(path).read()
     start = text.find("\n" + heading)
     return text[start + 1:] if start >= 0 else ""
+
+
+def rewrite_keeping_tail(path: str, generated: str, heading: str = "## Reading") -> None:
+    """Atomically replace the generated part of a results file, keeping its hand-written tail."""
+    tail = hand_written_tail(path, heading)
+    with atomic_write(path) as f:
+        f.write(generated + ("\n" + tail if tail else ""))
