@@ -12,6 +12,7 @@ import importlib.util
 import json
 import math
 import re
+import sys
 from typing import Any
 
 import flax.struct
@@ -490,7 +491,17 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
     if notices and not config.run.quiet:
         print("[config] " + "; ".join(notices))
     validate(config, hparams)
+    evaluations = config.run.total_steps // config.eval_every
+    if evaluations > MANY_EVALUATIONS and not config.run.quiet:
+        # allowed (a probe run may want it), but most likely a typo: one chunk and one evaluation per eval_every
+        print(f"[config] warning: eval_every={config.eval_every} gives {evaluations:,} evaluations of "
+              f"{config.eval_episodes} episodes each in total_steps={config.run.total_steps:,}, with one compiled-"
+              f"chunk call per evaluation, so evaluating will take longer than training. eval_every counts env "
+              f"steps (default {Config.eval_every:,})", file=sys.stderr)
     return config, hparams
+
+
+MANY_EVALUATIONS = 1000  # the paper's 750k steps at the default spacing evaluate 150 times
 
 
 def derive_coupled(merged: dict, explicit: set) -> list[str]:

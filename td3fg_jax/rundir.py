@@ -140,16 +140,12 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
     run_dir = overrides.get("run_dir", "")
     if not run_dir:
         raise ConfigError("resume=true needs run_dir=<the run folder to continue>")
-    path = layout.config_path(run_dir)
+    if not os.path.exists(layout.config_path(run_dir)):
+        raise nothing_to_resume(run_dir)
     try:
-        with open(path) as f:
-            stored = from_json(json.load(f))
-    except FileNotFoundError:
-        raise nothing_to_resume(run_dir) from None
-    except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path} is unreadable ({err}); cannot resume") from None
+        stored = stored_settings(run_dir)  # the same reading and checks as load_policy's and render's
     except ConfigError as err:
-        raise ConfigError(f"{path}: {err}; cannot resume") from None
+        raise ConfigError(f"{err}; cannot resume") from None
     return C.resolve(overrides, stored)
 
 

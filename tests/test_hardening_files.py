@@ -69,6 +69,12 @@ def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_poli
     assert (finished_run / "config.json").read_text() == "{"
 
 
+def test_a_config_json_that_is_a_folder_is_one_line_for_resume_not_a_traceback(tmp_path):
+    (tmp_path / "run" / "config.json").mkdir(parents=True)
+    with pytest.raises(C.ConfigError, match="config.json is unreadable .*Is a directory.*cannot resume"):
+        rundir.resolve(C.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true"]))
+
+
 def test_symbolic_links_in_a_run_folder_are_refused_and_never_written_through(finished_run, tmp_path):
     target = tmp_path / "precious.txt"
     target.write_text("keep me")

@@ -166,3 +166,13 @@ def test_an_interrupt_lost_in_a_finalizer_still_stops_the_run_at_the_next_chunk(
     finally:
         train.Trainer.run_chunk = original
         errors.clear_stop()
+
+
+def test_an_eval_every_that_means_thousands_of_evaluations_is_run_but_warned_about(capsys):
+    config, _ = resolve("eval_every=7")  # 100k steps: most likely a typo for 7000
+    assert config.eval_every == 7
+    warning = capsys.readouterr().err
+    assert "eval_every=7 gives 14,286 evaluations of 10 episodes" in warning and "counts env steps" in warning
+    resolve("eval_every=7000")
+    resolve("eval_every=7", "quiet=true")  # a sweep resolves each combination quietly
+    assert "warning" not in capsys.readouterr().err
