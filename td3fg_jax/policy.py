@@ -52,6 +52,9 @@ def load_actor(run_dir: str, seed_index: int = 0):
 
 def policy_of_run(run_dir: str, seed: int, which: str):
     """(env, jitted obs -> action, config) for a run's actor or generator."""
+    if which not in ("actor", "generator"):  # the render CLI checks its choices; the Python API comes here directly
+        raise PolicyError(f"policy={which!r}: choose actor (the latest checkpoint's) or generator (the frozen BC "
+                          "policy)")
     config = run_config(run_dir)
     index = 0 if seed < 0 else seed - config.seed
     if not 0 <= index < config.seeds:

@@ -462,6 +462,8 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
     np.testing.assert_allclose(np.asarray(policy.act(batch))[0], np.asarray(expected), rtol=1e-6)
     with pytest.raises(ValueError, match="deterministic"):
         policy.act(obs, deterministic=False)
+    with pytest.raises(ConfigError, match="policy='critic': choose actor .* or generator"):
+        td3fg_jax.load_policy(str(tmp_path / "api"), policy="critic")  # was silently the actor
     returns = policy.episode_returns(jax.random.PRNGKey(0), episodes=2)
     assert returns.shape == (2,) and np.all(np.isfinite(returns))
     table = history.table()  # tidy: one row per seed and evaluation, env steps as integers
