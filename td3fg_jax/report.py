@@ -28,6 +28,11 @@ class RunUnreadable(ValueError):
     """A run folder whose config.json or metrics cannot be read; the report skips it."""
 
 
+class ReportError(ValueError):
+    """A report that cannot be made as asked (nothing to summarise, a bad threshold); the command
+    prints it as one line and exits with 2, as the other commands do."""
+
+
 def load_run(folder: str) -> dict:
     """A run's config, per-seed evaluation curves, generator returns and whether it has finished.
     Raises RunUnreadable naming the file that is damaged."""
@@ -69,7 +74,7 @@ def parse_thresholds(text: str) -> dict | float | str:
             return float(text)
         return {env: float(value) for env, value in (item.split(":", 1) for item in text.split(","))}
     except ValueError:
-        raise SystemExit(f"error: threshold={text!r}: give `generator`, a number, or env:number,env:number") from None
+        raise ReportError(f"threshold={text!r}: give `generator`, a number, or env:number,env:number") from None
 
 
 def env_thresholds(runs: list[dict], spec) -> dict:
@@ -187,7 +192,7 @@ def _steps_cell(stat) -> str:
 def write_report(root: str, reps: int = 2000, out: str = "", threshold="generator") -> str:
     rows, engine, thresholds = summarise(root, reps, threshold)
     if not rows:
-        raise SystemExit(f"error: no run folders with metrics under {root}")
+        raise ReportError(f"no run folders with metrics under {root}")
     out = out or os.path.join(root, "report.md")
     reach_text = ("none (no threshold given and no run has a generator)" if not thresholds else
                   ", ".join(f"{env} {value:.1f}" for env, value in thresholds.items()))
@@ -295,7 +300,11 @@ def main(argv: list[str]) -> int:
         print(f"error: out={options.get('out', '')}: the folder {out_folder} does not exist or is not writable",
               file=sys.stderr)
         return 2
-    out = write_report(paths[0], reps, options.get("out", ""), parse_thresholds(options.get("threshold", "generator")))
+    try:
+        out = write_report(paths[0], reps, options.get("out", ""), parse_thresholds(options.get("threshold", "generator")))
+    except ReportError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     print(open(out).read())
     return 0
 

@@ -356,6 +356,15 @@ def test_report_skips_a_damaged_run_and_marks_unfinished_ones(tmp_path, capsys):
     assert shown.returncode == 0 and shown.stdout.startswith("usage: python -m td3fg_jax.report")
 
 
+def test_a_report_with_nothing_to_summarise_is_an_exception_not_an_exit_and_the_command_says_so(tmp_path, capsys):
+    with pytest.raises(report.ReportError, match="no run folders with metrics under"):
+        report.write_report(str(tmp_path))  # a library call: the caller's interpreter goes on
+    with pytest.raises(report.ReportError, match="threshold='fast'"):
+        report.parse_thresholds("fast")
+    assert report.main([str(tmp_path)]) == 2 and capsys.readouterr().err.startswith("error: no run folders")
+    assert report.main([str(tmp_path), "threshold=fast"]) == 2
+
+
 def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_tracebacks(tmp_path, monkeypatch, capfd,
                                                                                      caplog):
     """orbax logs a failed save from each of its worker threads (8 tracebacks, about 260 lines) before
