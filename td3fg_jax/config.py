@@ -496,8 +496,8 @@ def resolve(overrides: dict[str, Any], stored: tuple[Config, Hparams] | None = N
         # allowed (a probe run may want it), but most likely a typo: one chunk and one evaluation per eval_every
         print(f"[config] warning: eval_every={config.eval_every} gives {evaluations:,} evaluations of "
               f"{config.eval_episodes} episodes each in total_steps={config.run.total_steps:,}, with one compiled-"
-              f"chunk call per evaluation, so evaluating will take longer than training. eval_every counts env "
-              f"steps (default {Config.eval_every:,})", file=sys.stderr)
+              f"chunk call per evaluation, which will most likely cost more than the training itself. eval_every "
+              f"counts env steps (default {Config.eval_every:,})", file=sys.stderr)
     return config, hparams
 
 
