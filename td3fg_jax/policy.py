@@ -50,9 +50,12 @@ def load_actor(run_dir: str, seed_index: int = 0):
     return checkpoint.field_of_seed(ckpt_dir, step, like, seed_index), apply
 
 
+POLICIES = ("actor", "generator")  # what a run folder holds to play: its latest actor, its frozen generator
+
+
 def policy_of_run(run_dir: str, seed: int, which: str):
     """(env, jitted obs -> action, config) for a run's actor or generator."""
-    if which not in ("actor", "generator"):  # the render CLI checks its choices; the Python API comes here directly
+    if which not in POLICIES:  # the render CLI checks its choices; the Python API comes here directly
         raise PolicyError(f"policy={which!r}: choose actor (the latest checkpoint's) or generator (the frozen BC "
                           "policy)")
     config = run_config(run_dir)

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax import cli, config as C, demos as demo_io, envs, layout
-from td3fg_jax.policy import PolicyError, policy_of_run, run_config
+from td3fg_jax.policy import POLICIES, PolicyError, policy_of_run, run_config
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
 EXCLUDED_ROOT = {"ant": 2, "halfcheetah": 1, "walker2d": 1, "hopper": 1, "humanoid": 2, "humanoidstandup": 2,
@@ -45,7 +45,7 @@ class RenderConfig:
     run_dir: str = C.setting("", "the run whose policy to render")
     seed: int = C.setting(-1, "which seed of the run (-1 = its first)")
     policy: str = C.setting("actor", "actor (the latest checkpoint) or generator (the frozen BC policy)",
-                            ("actor", "generator"))
+                            POLICIES)
     episodes: int = C.setting(1, "deterministic episodes, one after another")
     demos: str = C.setting("", "render a demo dataset's trajectory instead of a policy")
     env: str = C.setting("", "the env of demos= (default: the dataset's metadata)")
