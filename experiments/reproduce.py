@@ -97,6 +97,12 @@ PAPER_ENVS = ("ant", "halfcheetah", "walker2d")
 RECIPE_METHODS = ("td3", "bc_finetune", "ddpgfd", "td3fg", "td3fg_noise", "ibrl")
 RECIPE_CONTROLS = ("td3fg_untrained_generator", "td3fg_delta_only")
 RECIPE_BUDGET = {"halfcheetah": 50_000, "walker2d": 100_000, "ant": 100_000}
+# The same exploration for every method, at the level where TD3 itself learns. `fast`'s ant value,
+# ou_sigma=0.1, was chosen for TD3fG, which ends level at 0.1 and 0.3 (634 and 641); our TD3 on ant
+# ends at 62 with seed 0 at 0.1 and at 502 (best 775) at 0.3 (RECIPE_SEARCH.md, ant_td3_rejax,
+# 2026-12-22). So the study gives every ant cell 0.3: at 0.1 the comparison would be TD3fG against a
+# handicapped TD3. The README's ant figures for `run env=ant` stay at fast's own 0.1.
+RECIPE_STUDY_VALUES = {"ant": ["ou_sigma=0.3"]}
 RECIPE = ""  # the recipe of --recipe; "" for the first study's settings
 
 
@@ -131,7 +137,7 @@ def schedule(env: str) -> list[str]:
         return [f"total_steps={PAPER_BUDGET}", "T1=600000", "T2=300000", "T3=300000"]
     steps = BUDGET[env]
     if RECIPE:  # the recipe places its schedules itself (its fractions, or its per-env values)
-        return [f"total_steps={steps}"]
+        return [f"total_steps={steps}", *RECIPE_STUDY_VALUES.get(env, [])]
     return [f"total_steps={steps}", f"T1={int(0.8 * steps)}", f"T2={int(0.4 * steps)}", f"T3={int(0.4 * steps)}"]
 
 
@@ -540,10 +546,13 @@ def settings_lines() -> list[str]:
 
         per_env = C.RECIPE_ENV_VALUES.get(RECIPE, {})
         env_lines = [f"  - on {env}, for every method alike: {listed(values)}" for env, values in per_env.items()]
+        study_lines = [f"  - on {env}, this study's own value for every method alike (`RECIPE_STUDY_VALUES`, in "
+                       f"place of the recipe's): {', '.join(values)}, the exploration at which TD3 itself learns "
+                       f"there (`benchmarks/RECIPE_SEARCH.md`, `ant_td3_rejax`)" for env, values in RECIPE_STUDY_VALUES.items()]
         return [seeds,
                 f"- **Recipe:** `recipe={RECIPE}` for every method alike: {listed(C.RECIPES[RECIPE])}; other settings "
                 f"are the package defaults (batch 256, OU noise theta 0.15, sigma 0.2, dt 0.01, c_bc 3, theta 0.2)"
-                + (", except its per-env values (`RECIPE_ENV_VALUES`):" if env_lines else "."), *env_lines,
+                + (", except its per-env values (`RECIPE_ENV_VALUES`):" if env_lines else "."), *env_lines, *study_lines,
                 f"- **Budget:** {', '.join(f'{e} {s:,}' for e, s in BUDGET.items())} env steps per seed "
                 f"(RECIPE_BUDGET: sized from `benchmarks/TIME_TO_RETURN.md`'s curves at this recipe), schedules "
                 f"T1 = 0.8, T2 = T3 = 0.4 of it unless a per-env value sets one.",

@@ -47,6 +47,8 @@ def test_recipe_cells_share_recipe_warmup_and_exploration(reproduce):
         for key in shared:
             seen.setdefault((cell["env"], key), set()).add(repr(values[key]))
     assert all(len(v) == 1 for v in seen.values()), seen
+    # ant explores at the level where TD3 itself learns there, not at fast's 0.1 (chosen for TD3fG)
+    assert seen[("ant", "ou_sigma")] == {repr(0.3)} and seen[("walker2d", "ou_sigma")] == {repr(0.3)}
     controls = {c["name"]: resolved(c) for c in cells if c["name"] in reproduce.RECIPE_CONTROLS}
     assert controls["td3fg_untrained_generator"][0].bc_steps == 0
     assert controls["td3fg_delta_only"][1].c_bc == 0
