@@ -46,9 +46,15 @@ def layout(tree) -> list[str]:
     return rows
 
 
-def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
-    return ocp.CheckpointManager(os.path.abspath(directory),
-                                 options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+@contextlib.contextmanager
+def _manager(directory: str, max_to_keep: int = 2):
+    """An orbax CheckpointManager over `directory`, with orbax's own logs unprinted while it is open:
+    every failure is reported by this module in one line, and a stray folder with a step's name
+    (an empty `600/`) would otherwise print orbax's "Metadata file does not exist" once per look."""
+    with orbax_errors_quiet(), ocp.CheckpointManager(
+            os.path.abspath(directory), options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep,
+                                                                            create=True)) as manager:
+        yield manager
 
 
 def _stored_leaves(tree) -> dict:
@@ -90,7 +96,7 @@ def save(directory: str, step: int, state, meta: dict) -> None:
     stored = _stored_leaves(state)
     meta = {**meta, "layout": layout(state), "digests": {key: digest(leaf) for key, leaf in stored.items()}}
     try:
-        with orbax_errors_quiet(), _manager(directory) as manager:
+        with _manager(directory) as manager:
             saved = manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(stored),
                                                                meta=ocp.args.JsonSave(meta)))
             manager.wait_until_finished()

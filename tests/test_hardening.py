@@ -175,6 +175,27 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path):
     assert same(resumed.state, straight.state) and len(history) == 4
 
 
+def test_stray_entries_under_checkpoints_are_left_alone_and_an_empty_step_folder_is_set_aside(tmp_path, caplog):
+    """A user's notes, a copied folder, or an empty folder named like a step (`600/`, newer than any
+    real one): the run goes on from its newest real checkpoint, the empty one is renamed out of
+    orbax's sight, the others stay as they were, and orbax prints nothing of its own."""
+    common = ["total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}"]
+    train.train(*small(*common))
+    folder = tmp_path / "checkpoints"
+    (folder / "junk").mkdir()
+    (folder / "notes.txt").write_text("mine")
+    (folder / "600").mkdir()
+    messages = []
+    trainer = train.Trainer.build(*small(*common, "resume=true"))
+    with caplog.at_level(logging.WARNING):
+        _, step = checkpoint.restore_newest_intact(str(folder), trainer.state, messages.append)
+    assert step == 400 and len(messages) == 2 and f"{folder}/600 is unreadable" in messages[0], messages
+    assert not [r for r in caplog.records if r.name == "absl"], [r.getMessage() for r in caplog.records]
+    assert (folder / "notes.txt").read_text() == "mine" and (folder / "junk").is_dir()
+    assert not (folder / "600").exists() and any(p.name.startswith("600.damaged-") for p in folder.iterdir())
+    assert checkpoint.all_steps(str(folder)) == [200, 400]
+
+
 def test_a_truncated_checkpoint_file_is_one_short_line_reported_once(tmp_path):
     """TensorStore's error for a cut file carries a 60-line spec; what the user reads is one line
     naming the checkpoint, said once, and then one line saying which checkpoint the run goes on from."""
