@@ -269,7 +269,8 @@ def _load_hdf5(path: str) -> Demos:
 
     file_path = os.path.join(path, "main_data.hdf5") if os.path.isdir(path) else path
     if not os.path.isfile(file_path):
-        raise DemoError(f"{path}: a Minari dataset folder must hold main_data.hdf5")
+        raise DemoError(f"{path}: a folder without main_data.hdf5, so not a Minari dataset. demos= takes an .npz "
+                        "or HDF5 file, or a Minari dataset folder (the one that holds main_data.hdf5)")
     try:
         with h5py.File(file_path, "r") as f:
             _check_hdf5_sizes(path, f)

@@ -563,6 +563,8 @@ def opened(config: Config, hparams: Hparams, state: FolderState):
 
 
 def last_checkpoint_text(ckpt_dir: str) -> str:
+    if not os.path.isdir(os.path.dirname(os.path.abspath(ckpt_dir))):  # the run folder itself could not be made
+        return "The run folder does not exist, so no checkpoint was written: choose a run_dir in a folder you can write to."
     try:
         step = checkpoint.latest_step(ckpt_dir)
     except Exception:  # an unreadable folder: say so rather than fail while reporting another failure

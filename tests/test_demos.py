@@ -218,5 +218,6 @@ def test_broken_hdf5_files_fail_cleanly(tmp_path):
         demo_io.load(str(tmp_path / "wrongdims.hdf5"), 4, 2)
     empty = tmp_path / "empty_minari"
     empty.mkdir()
-    with pytest.raises(demo_io.DemoError, match="main_data.hdf5"):
+    with pytest.raises(demo_io.DemoError, match="a folder without main_data.hdf5, so not a Minari dataset. demos= "
+                                                "takes an .npz or HDF5 file"):
         demo_io.load(str(empty))

@@ -176,3 +176,16 @@ def test_an_eval_every_that_means_thousands_of_evaluations_is_run_but_warned_abo
     resolve("eval_every=7000")
     resolve("eval_every=7", "quiet=true")  # a sweep resolves each combination quietly
     assert "warning" not in capsys.readouterr().err
+
+
+def test_a_run_dir_that_cannot_be_made_says_so_without_a_resume_hint(tmp_path, capsys):
+    """A run_dir under a file (or under /proc) cannot be created: the line says no checkpoint was written,
+    not "a resume restarts from step 0", which would send the user to resume a run that never was."""
+    from td3fg_jax import run
+
+    (tmp_path / "afile").write_text("")
+    code = run.main(["env=pointmass", "method=td3", "total_steps=200", "eval_every=200", "quiet=true",
+                     f"run_dir={tmp_path / 'afile' / 'run'}"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"could not write {tmp_path / 'afile' / 'run'}" in err, err
+    assert "The run folder does not exist, so no checkpoint was written" in err and "resume" not in err, err
