@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -354,6 +355,18 @@ def has_finished_row(rows: dict, cell: dict) -> bool:
     return rows.get((cell["env"], cell["name"]), ("", None))[1] is not None
 
 
+def first_study_machines(cells_here: list[dict]) -> str:
+    """The first study's header names the machines its cells ran on: those recorded with the cells,
+    else (every row kept from a machine that is gone) what the previous header said, not the
+    machine that happens to rewrite the file."""
+    recorded_here = [m for m in dict.fromkeys(machines(c) for c in cells_here) if m != "not recorded"]
+    if recorded_here:
+        return "; ".join(recorded_here)
+    text = open(OUT).read() if os.path.exists(OUT) else ""
+    earlier = re.search(r"Machine: (.*?)\. Last written", text)
+    return earlier.group(1) if earlier else machine.description()
+
+
 def previous_thresholds() -> dict[str, float]:
     """{env: threshold} from the results file's "Thresholds:" line, as first written."""
     text = open(OUT).read() if os.path.exists(OUT) else ""
@@ -429,7 +442,7 @@ def write_results() -> None:
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
              f"Made by `python experiments/reproduce.py{' --recipe ' + RECIPE if RECIPE else ''}` (resumable; rerun it to continue). "
              + (f"Written on {machine.description()}; each cell's machine is in its row (minutes compare only "
-                f"within one machine). " if RECIPE else f"Machine: {machine.description()}. ") +
+                f"within one machine). " if RECIPE else f"Machine: {first_study_machines([c for c, _ in runs])}. ") +
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "## Settings", "", *settings_lines(),
              "- **Evaluation:** deterministic, 5 episodes per seed every 5,000 env steps, and at step 0.",
@@ -515,7 +528,7 @@ def write_results() -> None:
             mine = [r for r in rows if r["cell"]["env"] == env and r["cell"]["name"] == method]
             earlier_final = kept.get((env, method), (None, None))[1]
             here = (f"{mine[0]['final']['iqm'][0]:.0f}" + ("" if status(mine[0]["cell"]) == "done" else " (running)")
-                    if mine else f"{earlier_final:.0f} (kept)" if earlier_final is not None else "-")
+                    if mine else f"{earlier_final:.1f} (kept)" if earlier_final is not None else "-")
             cells_text.append(f"{value:.0f} | {here}")
         lines.append(f"| {method} | " + " | ".join(cells_text) + " |")
     lines += ["", "Orderings, by final-return IQM (here) and final return (paper):", ""]

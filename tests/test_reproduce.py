@@ -202,7 +202,7 @@ def test_a_rewrite_keeps_the_row_of_a_cell_this_machine_has_no_record_of(reprodu
     assert row in text and running in text and "Hand-written." in text
     assert "Thresholds: halfcheetah 2142.3" in text  # fixed once written, with or without the td3fg cell's data
     assert "Kept from the previous results file" in text and "`td3`, `bc_finetune`" in text
-    assert "| td3 | 2376 | - | 5102 | 2275 (kept) |" in text  # a finished row counts in Table I
+    assert "| td3 | 2376 | - | 5102 | 2275.2 (kept) |" in text  # a finished row counts in Table I
     assert "| bc_finetune | 3961 | - | 5275 | - |" in text  # a cut-off one does not
     assert "Not started yet: `ddpgfd`" in text
 
@@ -220,7 +220,7 @@ def test_a_rerun_stopped_early_does_not_replace_the_finished_row(reproduce, tmp_
         text = out.read_text()
         assert row in text and "(running)" not in text.split("## Beside")[0]
         assert "Running again, their finished rows kept until the rerun finishes: `td3` (at 5,000 of 50,000" in text
-        assert "| td3 | 2376 | - | 5102 | 2275 (kept) |" in text
+        assert "| td3 | 2376 | - | 5102 | 2275.2 (kept) |" in text
     (tmp_path / "runs" / "halfcheetah" / "td3" / "_groups" / "group_00" / "DONE").write_text("")
     reproduce.write_results()  # finished: its own row replaces the kept one
     text = out.read_text()
@@ -237,3 +237,25 @@ def test_list_names_a_cell_known_only_by_its_row(reproduce, tmp_path, monkeypatc
     assert any(x.startswith("row only") and "halfcheetah/td3:" in x for x in lines)
     assert any(x.startswith("not started") and "halfcheetah/ddpgfd:" in x for x in lines)
     assert "runs it again and replaces the row" in lines[-1]
+
+
+def test_the_first_studys_header_keeps_the_machine_its_cells_ran_on(reproduce, tmp_path, monkeypatch):
+    """Rewritten on another machine with none of its cells' records (they were lost on 2026-12-21),
+    the first study's header still names the machine the rows came from, and Table I's column keeps
+    the kept rows' finals as printed, not rounded again (-132.5 had become -132 from -133)."""
+    out = tmp_path / "reproduction.md"
+    monkeypatch.setattr(reproduce, "RESULTS", str(tmp_path))
+    monkeypatch.setattr(reproduce, "OUT", str(out))
+    monkeypatch.setattr(reproduce, "RUNS", str(tmp_path / "runs"))
+    row = (TD3_ROW.replace("| td3 | td3 |", "| bc_finetune | bc_finetune |").replace("2275.2", "-132.5")
+           .replace(" 57.9 |", "").replace(" Xeon |", ""))
+    header = HEADER.replace(" minutes to threshold |", "").replace(" machine |", "")
+    out.write_text("\n".join(["# old", "", "Made by `python experiments/reproduce.py` (resumable; rerun it to "
+                              "continue). Machine: Intel(R) Xeon(R) Processor, 2 cores. Last written 2026-12-15.",
+                              "", "## halfcheetah", "", header, "|---|" * 13, row, "", "## Reading", "", "Mine."])
+                   + "\n")
+    for _ in range(2):
+        reproduce.write_results()
+        text = out.read_text()
+        assert "Machine: Intel(R) Xeon(R) Processor, 2 cores. Last written" in text, text[:300]
+        assert "| bc_finetune | 3961 | - | 5275 | -132.5 (kept) |" in text and "Mine." in text
