@@ -99,6 +99,7 @@ class Trainer:
         return np.concatenate([self.eval_returns(INITIAL_EVAL_INDEX - call, of_generator) for call in range(calls)],
                               axis=1)
 
+
 def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
                history: list[dict] | None = None, stop_after_chunks: int | None = None, meta: dict | None = None):
     """The impure outer loop: chunk, NaN check, evaluate, log, write outputs, checkpoint."""
