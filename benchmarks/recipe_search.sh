@@ -82,9 +82,17 @@ declare -A variant=(
   [norm_lr1e-3_l2]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 weight_decay=1e-4"
   [norm_lr1e-3_nets256-512-256]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 actor_hidden=256,512,256 critic_hidden=256,512,256"
   [norm_lr1e-3_batch512]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 batch_size=512"
+  # The lever the walker2d reading names (2026-12-22): SAC's exploration, where Brax's SAC reaches
+  # 1,000 on two of three seeds and TD3 (ours and rejax's) none. Our SAC learner (tanh-Gaussian actor,
+  # learned temperature, target entropy -0.5 per action dimension and initial temperature 1, as
+  # Brax's SAC), one actor step per critic step (policy_delay=1, as Brax's SAC) and observation
+  # normalisation on (as Brax's SAC ran), at fast's walker2d rate
+  # (Adam 3e-4): alone (method=td3 learner=sac: no demos) and with TD3fG's decaying BC term.
+  [walker2d_sac]="env=walker2d method=td3 learner=sac policy_delay=1 normalize_obs=true total_steps=100000 checkpoint_every=20000"
+  [walker2d_td3fg_sac]="env=walker2d learner=sac policy_delay=1 normalize_obs=true total_steps=100000 checkpoint_every=20000"
   [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac)
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
