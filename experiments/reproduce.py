@@ -204,8 +204,8 @@ RECORD_SUFFIXES = (".code", ".machine", ".seconds")
 
 def keep_record(cell: dict) -> None:
     """Copy what the results are computed from into the repository: each run folder's config.json
-    and per-seed metric CSVs, the cell's .code, .machine and .seconds, and DONE when it finished
-    (a few kB per cell). runs/ is scratch: on 2026-12-21 a new machine started without it, and three
+    and per-seed metric CSVs, the sweep's log.txt (where the BC pretraining's seconds are), the
+    cell's .code, .machine and .seconds, and DONE when it finished (a few kB per cell). runs/ is scratch: on 2026-12-21 a new machine started without it, and three
     finished cells of the fast study kept only their rows in the results file. Checkpoints and
     generators are not copied (a stopped cell on a new machine starts again)."""
     import shutil
@@ -223,6 +223,9 @@ def keep_record(cell: dict) -> None:
         shutil.copyfile(layout.config_path(folder), layout.config_path(copy))
         for seed, csv in layout.metric_csvs(folder).items():
             shutil.copyfile(csv, layout.metrics_csv(copy, seed))
+    sweep_log = os.path.join(cell["dir"], "log.txt")
+    if os.path.exists(sweep_log):
+        shutil.copyfile(sweep_log, os.path.join(fresh, "log.txt"))
     for suffix in RECORD_SUFFIXES:
         if os.path.exists(cell["dir"] + suffix):
             shutil.copyfile(cell["dir"] + suffix, os.path.join(fresh, "cell" + suffix))

@@ -139,6 +139,7 @@ def fake_cell(root, name, steps, returns, done):
         (run / "metrics" / f"seed_{seed}.csv").write_text("\n".join(lines) + "\n")
     (cell_dir / "_groups" / "group_00").mkdir(parents=True)
     (cell_dir / "sweep.json").write_text("{}")
+    (cell_dir / "log.txt").write_text("[sweep] BC pretraining of 5 generators: 272.0 s\n")
     if done:
         (cell_dir / "_groups" / "group_00" / "DONE").write_text("")
     for suffix, text in ((".code", "abc1234\n"), (".machine", "AMD EPYC 7B13, 2 cores\n"), (".seconds", "60.0\n30.0\n")):
@@ -170,6 +171,7 @@ def test_a_cells_committed_record_outlives_its_runs_folder(reproduce, tmp_path):
     assert len(runs) == 1 and runs[0]["finished"]
     assert [list(v) for v in runs[0]["curves"][1]] == [[0, 5000, 10000], [4, 5, 6]]
     assert not list((tmp_path / "records").rglob("checkpoints")) and not list((tmp_path / "records").rglob("*.new"))
+    assert (tmp_path / "records" / "halfcheetah" / "td3" / "log.txt").read_text().startswith("[sweep] BC pretraining")
 
 
 HEADER = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
