@@ -294,6 +294,22 @@ def _suggest(word: str, options) -> str:
     return f" Did you mean: {', '.join(close)}?" if close else ""
 
 
+def not_key_value_error(arg: str, fields: dict | None = None) -> ConfigError:
+    """The error for an argument without '=': `ant` is most likely env=ant (a value of a key with
+    choices), `--env` the start of `--env ant` (the key written apart from its value), and
+    anything else a misspelt key."""
+    fields = ALL_KEYS if fields is None else fields
+    word = arg.strip()
+    name = word.lstrip("-")
+    if name in fields:
+        hint = f" Write a key and its value as one word: {name}=VALUE."
+    else:
+        owners = [key for key, spec in fields.items()
+                  if word in (spec.metadata["choices"] or (("auto", *PRESETS) if spec is ALL_KEYS["method"] else ()))]
+        hint = f" Did you mean: {', '.join(f'{key}={word}' for key in owners)}?" if owners else _suggest(name, fields)
+    return ConfigError(f"expected key=value, got {arg!r}.{hint} Run with 'help' for every key.")
+
+
 # Names a researcher brings from the paper or from other TD3/SAC code (sfujim/TD3, Stable-Baselines3,
 # CleanRL, Brax, rejax), which spelling distance cannot map: the paper's alpha/beta/gamma are its
 # schedules, not SAC's temperature or the discount. Each hint names the keys that do the job.
@@ -409,7 +425,7 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
     overrides: dict[str, Any] = {}
     for arg in argv:
         if "=" not in arg:
-            raise ConfigError(f"expected key=value, got {arg!r}.{_suggest(arg, fields)} Run with 'help' for every key.")
+            raise not_key_value_error(arg, fields)
         key, text = arg.split("=", 1)
         key, text = key.strip().lstrip("-"), text.strip()  # the rule: spaces around a value never matter
         if key not in fields:

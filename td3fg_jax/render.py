@@ -51,6 +51,7 @@ class RenderConfig:
     env: str = C.setting("", "the env of demos= (default: the dataset's metadata)")
     episode: int = C.setting(0, "which trajectory of demos=")
     out: str = C.setting("", "output: .html (no OpenGL), .gif, .mp4 or .png (a strip of frames)")
+    overwrite: bool = C.setting(False, "replace an existing file at out (otherwise refused before any rollout)")
     frames: int = C.setting(4, ".png: frames in the strip")
     max_steps: int = C.setting(0, "draw only the first this many steps (0 = all); long episodes leave the floor")
     width: int = C.setting(320, "frame width in pixels")
@@ -216,8 +217,9 @@ def check_video_writer() -> None:
                           "needs neither") from None
 
 
-def check_output(out: str) -> None:
-    """The output's folder exists and can be written, checked before any rollout."""
+def check_output(out: str, overwrite: bool = False) -> None:
+    """The output's folder exists and can be written, and a file already there is the user's
+    unless overwrite=true: checked before any rollout."""
     folder = os.path.dirname(os.path.abspath(out))
     if not os.path.isdir(folder):
         raise RenderError(f"out={out}: the folder {folder} does not exist; create it or choose another out=")
@@ -225,6 +227,8 @@ def check_output(out: str) -> None:
         raise RenderError(f"out={out}: the folder {folder} is not writable; choose another out=")
     if os.path.isdir(out):
         raise RenderError(f"out={out} is a folder; give a file name")
+    if os.path.exists(out) and not overwrite:
+        raise RenderError(f"out={out} exists; give another out= or overwrite=true to replace it")
 
 
 def render(settings: RenderConfig) -> str:
@@ -234,7 +238,7 @@ def render(settings: RenderConfig) -> str:
         raise RenderError("give either run_dir= (a policy) or demos= (a dataset's trajectory)")
     if min(settings.width, settings.height, settings.frames, settings.episodes) <= 0 or settings.stride < 0:
         raise RenderError("width, height, frames and episodes must be positive and stride >= 0")
-    check_output(settings.out)
+    check_output(settings.out, settings.overwrite)
     # what to draw is the user's own input: a wrong folder or file is said before the machine's backend
     if settings.run_dir:
         try:
@@ -279,7 +283,9 @@ def render_final(trainer, history) -> str | None:
     finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.run.total_steps
     if not (config.run.render_final and finished and hasattr(trainer.env, "physics_env")):
         return None
-    out = render(RenderConfig(run_dir=config.run.run_dir, out=os.path.join(config.run.run_dir, layout.FINAL_HTML)))
+    # the run's own file: a resumed run that trained further draws its new final policy over it
+    out = render(RenderConfig(run_dir=config.run.run_dir, out=os.path.join(config.run.run_dir, layout.FINAL_HTML),
+                              overwrite=True))
     if not config.run.quiet:
         print(f"[run] final policy rendered: {out}")
     return out

@@ -60,7 +60,7 @@ def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
     fixed, axes, options = {}, [], {"sweep_dir": "", "memory_limit_gb": 0.0, "resume": False}
     for arg in argv:
         if "=" not in arg:
-            raise ConfigError(f"expected key=value, got {arg!r}")
+            raise C.not_key_value_error(arg, {**C.ALL_KEYS, **SWEEP_FIELDS})
         key, text = arg.split("=", 1)
         key, text = key.strip(), text.strip()
         if key in SWEEP_FIELDS:

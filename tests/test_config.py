@@ -45,6 +45,23 @@ def test_bad_values_are_refused_with_choices():
         C.parse_overrides(["ant"])
 
 
+def test_a_word_without_equals_is_answered_with_the_key_it_belongs_to():
+    """`run ant` means env=ant and `--env ant` is a key apart from its value; neither is a
+    misspelt key (difflib alone offered `wandb` for `ant`)."""
+    from td3fg_jax import sweep
+
+    for argv, hint in ((["ant"], "Did you mean: env=ant?"), (["fast"], "Did you mean: recipe=fast?"),
+                       (["td3fg_noise"], "Did you mean: method=td3fg_noise?"),
+                       (["--env", "ant"], "as one word: env=VALUE"), (["sedes"], "Did you mean: seeds")):
+        with pytest.raises(C.ConfigError, match=re.escape(hint)) as raised:
+            C.parse_overrides(argv)
+        assert "wandb" not in str(raised.value)
+        with pytest.raises(C.ConfigError, match=re.escape(hint)):
+            sweep.parse(argv)
+    with pytest.raises(C.ConfigError, match=re.escape("as one word: sweep_dir=VALUE")):
+        sweep.parse(["--sweep_dir"])
+
+
 def test_typed_values():
     overrides = C.parse_overrides(["T2=3e5", "total_steps=1e6", "actor_hidden=64-64", "generator_noise=true"])
     assert overrides == {"T2": 3e5, "total_steps": 1_000_000, "actor_hidden": (64, 64), "generator_noise": True}

@@ -33,6 +33,25 @@ def test_render_final_and_the_html_viewer(pendulum_run, tmp_path):
     assert "Brax visualizer" in out.read_text()
 
 
+def test_a_file_already_at_out_is_kept_unless_overwrite_is_given(pendulum_run, tmp_path, monkeypatch):
+    """The user's file at out= is refused before any rollout, as make_demos refuses one, and left
+    as it was; overwrite=true replaces it."""
+    out = tmp_path / "episode.html"
+    out.write_text("my notes")
+    real_rollout = render.rollout
+
+    def no_rollout(*args, **kwargs):
+        raise AssertionError("rolled out before checking out=")
+
+    monkeypatch.setattr(render, "rollout", no_rollout)
+    with pytest.raises(render.RenderError, match="exists; give another out= or overwrite=true"):
+        render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(out)))
+    assert out.read_text() == "my notes"
+    monkeypatch.setattr(render, "rollout", real_rollout)
+    render.render(render.RenderConfig(run_dir=str(pendulum_run), out=str(out), overwrite=True))
+    assert "Brax visualizer" in out.read_text()
+
+
 def test_frames_show_a_moving_body_or_name_the_missing_opengl(pendulum_run, tmp_path):
     """Through the command line, which picks OSMesa where it is installed: MuJoCo chooses its GL
     backend when imported, so a fresh process is the honest test."""
