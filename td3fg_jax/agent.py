@@ -42,6 +42,7 @@ class TrainState:
     reset_pool: Any = None  # envs.ResetPool with config.reset_pool > 0: the auto-resets' initial states
     obs_stats: Any = None  # running mean/std of the observations (normalize_obs=true), Brax's RunningStatisticsState
 
+
 # fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
 SAC_EXPLORATION_STREAM = 7
 

@@ -169,7 +169,6 @@ class RunOptions:
     wandb_project: str = _field("td3fg_jax", "W&B project name")
 
 
-
 @flax.struct.dataclass
 class Hparams:
     """Traced settings: stored as arrays in the TrainState, so they can be vmapped over."""
@@ -269,6 +268,7 @@ RECIPE_ENV_VALUES["quick"] = RECIPE_ENV_VALUES["fast"]
 def recipe_values(recipe: str, env: str) -> dict[str, Any]:
     """The settings `recipe` gives on `env`: its common values, then its values for that env."""
     return {**RECIPES[recipe], **RECIPE_ENV_VALUES.get(recipe, {}).get(env, {})}
+
 
 _PROGRAM_FIELDS = {f.name: f for f in dataclasses.fields(Config) if f.name != "run"}
 _RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunOptions)}

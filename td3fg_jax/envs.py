@@ -97,7 +97,6 @@ class BraxEnv(_BraxLikeEnv):
         self.action_size = int(self.physics_env.action_size)
 
 
-
 class PointMass:
     """A cheap 2-D point mass for smoke tests: drive the point to the origin; leaving the box terminates."""
 
@@ -149,7 +148,6 @@ class PlaygroundEnv(_BraxLikeEnv):
             raise ConfigError(f"{self.name} has dict observations {size}; only tasks with array observations fit "
                               "this trainer")
         self.observation_size, self.action_size = int(size), int(self.physics_env.action_size)
-
 
 
 def make(name: str, backend: str = "mjx"):

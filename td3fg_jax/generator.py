@@ -12,6 +12,7 @@ from td3fg_jax import bc, demos as demo_io
 from td3fg_jax.config import Config
 from td3fg_jax.rows import Rows, row_sharding, seed_group_size
 
+
 def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=None, log=print):
     """BC generators, one per row; `sharding` is the rows' (Trainer.build passes its own)."""
     sharding = sharding if sharding is not None else row_sharding(len(rows))

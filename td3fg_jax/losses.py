@@ -30,6 +30,7 @@ def actor_metrics(**values) -> dict:
     """The actor loss's metrics: ACTOR_LOSS_METRICS (zeros for the terms a method lacks) plus any extras."""
     return {**{name: jnp.zeros(()) for name in ACTOR_LOSS_METRICS}, **values}
 
+
 # fold_in streams of the target computation's key: the random critic subset, and soft IBRL's draw.
 TARGET_SUBSET_STREAM = 2
 IBRL_TARGET_STREAM = 1

@@ -6,6 +6,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+
 @jax.custom_vjp
 def bf16_matmul(x, kernel):
     """x @ kernel with both operands rounded to bf16, accumulated and returned in f32.

@@ -24,7 +24,6 @@ from td3fg_jax.rows import Rows
 TRACE_COUNTS: collections.Counter = collections.Counter()
 
 
-
 def enable_compilation_cache(path: str | None = None) -> None:
     path = path or os.environ.get("TD3FG_JAX_CACHE", os.path.expanduser("~/.cache/td3fg_jax/xla"))
     jax.config.update("jax_compilation_cache_dir", path)
@@ -53,8 +52,7 @@ def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
     iters, num_envs = config.iters_per_chunk, config.num_envs
     updates_per_iter = config.updates_per_iter
     warmup_iters = math.ceil(config.warmup_steps / num_envs)
-    env_step = vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool),
-                               in_axes=(0, 0, None))
+    env_step = vmap_rows(lambda s, a, pool: envs.step(env, s, a, config.episode_length, pool), in_axes=(0, 0, None))
 
     def one_seed(state: agent.TrainState, chunk_index):
         TRACE_COUNTS["chunk"] += 1

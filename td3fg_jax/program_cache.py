@@ -310,7 +310,7 @@ class ExportedProgram:
         function = getattr(self.jitted, "__wrapped__", self.jitted)
 
         def flat(*leaf_lists):
-            outputs = function(*[jax.tree.unflatten(t, l) for t, l in zip(trees, leaf_lists)])
+            outputs = function(*[jax.tree.unflatten(tree, leaves) for tree, leaves in zip(trees, leaf_lists)])
             out_leaves, out_tree = jax.tree.flatten(outputs)
             out_tree_box.append(out_tree)
             return out_leaves

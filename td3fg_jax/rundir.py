@@ -45,8 +45,6 @@ def default_run_dir(config: Config) -> str:
     return os.path.join("runs", f"{env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-
-
 class FolderLock:
     """An exclusive lock on FOLDER/.lock for as long as it is held (a context manager). The pid of
     the holder is written into the file so that a second process can name it."""
@@ -326,7 +324,6 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     plt.close(fig)
 
 
-
 def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
     path = layout.generator_returns_path(folder.path)
@@ -339,7 +336,6 @@ def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))
     with atomic_write(path) as f:
         json.dump(info, f, indent=2)
-
 
 
 def format_duration(seconds: float) -> str:
@@ -465,8 +461,6 @@ class TensorBoardLog:
     def close(self) -> None:
         for writer in self.writers.values():
             writer.close()
-
-
 
 
 class WandbLog:
