@@ -22,6 +22,10 @@ def pretrain_generators(config: Config, rows: Rows, env, demos, keys, sharding=N
                                       config.bc_chunk, seed_group_size(config, sharding))
     hp = rows.stacked_hparams()
     rate, decay = jnp.asarray(hp.bc_lr), jnp.asarray(hp.weight_decay)
+    shown = f"{counts.min():,}" if counts.min() == counts.max() else f"{counts.min():,}-{counts.max():,}"
+    log(f"[bc] pretraining the generator{'s' if len(rows) > 1 else ''} (behaviour cloning, {config.bc_steps:,} steps of "
+        f"{config.bc_batch_size}) on {shown} demo transitions{' per seed' if len(rows) > 1 else ''} from "
+        f"{config.demos or f'the shipped {config.env} demos'}; frozen from then on")
     start = time.time()
     for done in range(config.bc_chunk, config.bc_steps + 1, config.bc_chunk):
         states, loss = train_chunk(states, obs, actions, counts, rate, decay)

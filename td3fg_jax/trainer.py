@@ -238,8 +238,9 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
 def _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands, ckpt_dir, log,
                      stop_after_chunks):
     run_dir = config.run.run_dir
-    log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} "
-        f"({STARTING[state]})")
+    log(f"[run] {run_dir}: env={config.env} method={config.method} seeds={config.seeds} recipe={config.recipe}, "
+        f"{config.run.total_steps:,} env steps, evaluated every {config.eval_every:,} ({config.eval_episodes} "
+        f"episodes without exploration noise) ({STARTING[state]})")
     folders = [OutputFolder(run_dir, config, tuple(range(len(rows))), rows.seeds)]
 
     def record_command():  # once the restore has worked

@@ -132,6 +132,22 @@ def test_the_step0_evaluation_plays_generator_eval_episodes_for_the_actor_and_th
     assert len(set(generator[0].tolist())) > 2  # different episodes, not one repeated
 
 
+def test_the_generators_pretraining_first_says_what_it_learns_from(pointmass_demos):
+    """Before its step counter, one line names the BC run: steps, batch, how many demo transitions
+    and from which file (the shipped ones are named by env)."""
+    lines = []
+    config, hparams = small("method=td3fg", f"demos={pointmass_demos}", "seeds=2", "gen_trajectories=0",
+                            "gen_transitions=0")
+    train.Trainer.build(config, hparams, log=lines.append)
+    bc_lines = [line for line in lines if line.startswith("[bc]")]
+    from td3fg_jax import demos as demo_io
+    transitions = len(demo_io.load(pointmass_demos).observations)
+    assert bc_lines[0] == (f"[bc] pretraining the generators (behaviour cloning, {config.bc_steps:,} steps of "
+                           f"{config.bc_batch_size}) on {transitions:,} demo transitions per seed from "
+                           f"{pointmass_demos}; frozen from then on")
+    assert bc_lines[1].startswith("[bc] step ")
+
+
 def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_averaging():
     import numpy as np
 
