@@ -295,6 +295,31 @@ def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int, 
     return history
 
 
+def closing_lines(config: Config, history: list[dict]) -> list[str]:
+    """What a finished run says last: its final and best evaluation (per seed, or their range), its
+    generator's return, its training minutes, and where its curve, metrics and viewer are. Nothing
+    for a run that stopped early (its interruption says how to continue)."""
+    if not history or int(np.nanmax(history[-1]["env_steps"])) < config.run.total_steps:
+        return []
+    returns = np.array([np.asarray(h["eval_return"], np.float64) for h in history])  # [evals, seeds]
+    steps = np.array([int(np.nanmax(h["env_steps"])) for h in history])
+    minutes = sum(float(np.nanmax(h["wall_s"])) for h in history) / 60
+    final, best = returns[-1], returns.max(axis=0)
+    if len(final) == 1:
+        said = f"final evaluation {final[0]:,.0f} (best {best[0]:,.0f}, at {steps[returns[:, 0].argmax()]:,} env steps)"
+    else:
+        said = (f"final evaluation {final.min():,.0f} to {final.max():,.0f} over {len(final)} seeds (mean "
+                f"{final.mean():,.0f}; best {best.min():,.0f} to {best.max():,.0f})")
+    generator = np.asarray(history[0].get("generator_return", [np.nan]), np.float64)
+    if np.all(np.isfinite(generator)):
+        said += f"; the generator scored {generator.mean():,.0f}" + (" (mean over seeds)" if len(generator) > 1 else "")
+    run_dir = config.run.run_dir
+    return [f"[run] finished {config.run.total_steps:,} env steps in {minutes:.1f} training minutes: {said}",
+            f"[run] curve: {os.path.join(run_dir, layout.CURVE)}; per-evaluation metrics: "
+            f"{layout.metrics_csv(run_dir, '<n>' if config.seeds > 1 else config.seed)}; watch the policy: python -m td3fg_jax.render "
+            f"{shlex.quote(f'run_dir={run_dir}')} out=episode.html"]
+
+
 def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
     import matplotlib
 

@@ -250,6 +250,8 @@ def _train_in_folder(config, hparams, env, env_from_config, demos, generator, ro
     trainer, history = run_group(config, rows, run_dir, folders, log, env=env, cacheable=env_from_config, demos=demos,
                                  generator=generator, meta={"config": C.to_json(config, hparams)},
                                  after_restore=record_command, stop_after_chunks=stop_after_chunks)
+    for line in rundir.closing_lines(config, history):
+        log(line)
     return trainer, rundir.History(history, rows.seeds)
 
 

@@ -148,6 +148,33 @@ def test_the_generators_pretraining_first_says_what_it_learns_from(pointmass_dem
     assert bc_lines[1].startswith("[bc] step ")
 
 
+def test_a_finished_run_ends_with_its_result_and_where_to_look():
+    """The last lines: final and best evaluation, the generator's return, training minutes (the
+    chunks' wall_s, evaluation excluded), and the curve, metrics and viewer command; nothing for a
+    run that stopped before total_steps."""
+    import numpy as np
+
+    from td3fg_jax import rundir
+
+    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=10000", "run_dir=runs/x", "quiet=true"]))
+    entry = lambda steps, returns, wall, **extra: dict(env_steps=np.full(len(returns), steps),
+                                                       eval_return=np.array(returns), wall_s=np.full(len(returns), wall),
+                                                       **extra)
+    one = [entry(0, [5.0], 0.0, generator_return=np.array([900.0])), entry(10000, [700.0], 90.0),
+           entry(20000, [650.0], 30.0)]
+    first, where = rundir.closing_lines(config, one)
+    assert first == ("[run] finished 20,000 env steps in 2.0 training minutes: final evaluation 650 (best 700, "
+                     "at 10,000 env steps); the generator scored 900")
+    assert where == ("[run] curve: runs/x/curve.png; per-evaluation metrics: runs/x/metrics/seed_0.csv; watch the "
+                     "policy: python -m td3fg_jax.render run_dir=runs/x out=episode.html")
+    assert rundir.closing_lines(config, one[:2]) == []
+    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=10000", "seeds=2", "quiet=true"]))
+    two = [entry(0, [5.0, 6.0], 0.0), entry(10000, [700.0, 100.0], 60.0), entry(20000, [650.0, 300.0], 60.0)]
+    first, where = rundir.closing_lines(config, two)
+    assert "final evaluation 300 to 650 over 2 seeds (mean 475; best 300 to 700)" in first and "generator" not in first
+    assert "seed_<n>.csv" in where
+
+
 def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_averaging():
     import numpy as np
 
