@@ -88,9 +88,31 @@ def save(path: str, demos: Demos, compact: bool = False) -> None:
             os.remove(tmp)
 
 
-def _expand_compact(arrays: dict) -> None:
-    """Rebuild next_observations from observations and each episode's final observation."""
+TILING_ERROR = "episode boundaries do not tile the transitions (file truncated or corrupt?)"
+
+
+def tiles(starts: np.ndarray, lengths: np.ndarray, n: int) -> bool:
+    """Whether episodes [start, start + length) cover rows 0..n-1 in order, each once."""
+    starts, lengths = np.asarray(starts), np.asarray(lengths)
+    return (starts.ndim == 1 and starts.shape == lengths.shape and len(starts) > 0 and starts[0] == 0
+            and bool(np.all(lengths > 0)) and bool(np.all(starts[1:] == starts[:-1] + lengths[:-1]))
+            and starts[-1] + lengths[-1] == n)
+
+
+def _expand_compact(arrays: dict, path: str) -> None:
+    """Rebuild next_observations from observations and each episode's final observation, once the
+    episodes are known to tile the rows (a damaged boundary would otherwise index past the end)."""
+    if not np.issubdtype(arrays["observations"].dtype, np.floating):
+        raise DemoError(f"{path}: observations has dtype {arrays['observations'].dtype}, expected a float type")
     obs = arrays["observations"].astype(np.float32)
+    starts, lengths = arrays["episode_starts"].astype(np.int64), arrays["episode_lengths"].astype(np.int64)
+    if obs.ndim != 2:
+        raise DemoError(f"{path}: observations has shape {obs.shape}, expected (transitions, size)")
+    if len(starts) and not tiles(starts, lengths, len(obs)):
+        raise DemoError(f"{path}: {TILING_ERROR}")
+    if arrays["final_observations"].shape != (len(starts), obs.shape[1]):
+        raise DemoError(f"{path}: final_observations has shape {arrays['final_observations'].shape}, expected "
+                        f"({len(starts)}, {obs.shape[1]}): one per episode")
     next_obs = np.empty_like(obs)
     next_obs[:-1] = obs[1:]
     last = arrays["episode_starts"].astype(np.int64) + arrays["episode_lengths"].astype(np.int64) - 1
@@ -234,7 +256,7 @@ def _load_npz(path: str) -> Demos:
             if not isinstance(metadata, dict):
                 raise DemoError(f"{path}: metadata is a {type(metadata).__name__}, expected a JSON object")
         if "next_observations" not in arrays:
-            _expand_compact(arrays)
+            _expand_compact(arrays, path)
         arrays.pop("final_observations", None)
     except DemoError:
         raise
@@ -368,7 +390,7 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
     def fail(message):
         raise DemoError(f"{path}: {message}")
 
-    n = len(demos.rewards)
+    n = len(demos.observations)  # every per-transition array is measured against it
     if n == 0 or demos.num_episodes == 0:
         fail("the dataset is empty")
     for name in ("observations", "next_observations", "actions"):
@@ -402,9 +424,8 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
     starts, lengths = demos.episode_starts.astype(np.int64), demos.episode_lengths.astype(np.int64)
     if starts.shape != lengths.shape or demos.episode_returns.shape != starts.shape:
         fail("episode_starts, episode_lengths and episode_returns must have one entry per episode")
-    if starts[0] != 0 or np.any(lengths <= 0) or np.any(starts[1:] != starts[:-1] + lengths[:-1]) \
-            or starts[-1] + lengths[-1] != n:
-        fail("episode boundaries do not tile the transitions (file truncated or corrupt?)")
+    if not tiles(starts, lengths, n):
+        fail(TILING_ERROR)
     sums = np.add.reduceat(demos.rewards.astype(np.float64), starts)
     if not np.allclose(sums, demos.episode_returns, rtol=1e-4, atol=1e-3):
         fail("episode_returns do not match the summed rewards (file corrupt?)")

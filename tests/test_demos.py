@@ -121,6 +121,33 @@ def test_inconsistent_contents_are_refused(dataset, tmp_path):
         demo_io.load(broken(actions=data.actions.astype(np.int32)))
 
 
+def test_a_compact_files_damaged_boundaries_are_named_before_its_next_observations_are_rebuilt(dataset, tmp_path):
+    """A compact file (no next_observations) rebuilds them from the episode boundaries: damaged ones
+    used to index past the rows and surface as an IndexError; a short per-transition array was
+    blamed on the observations."""
+    _, data = dataset
+    target = str(tmp_path / "compact.npz")
+    demo_io.save(target, data, compact=True)
+    arrays = dict(np.load(target))
+    n = len(arrays["observations"])
+
+    def damaged(**changes):
+        path = str(tmp_path / "damaged.npz")
+        np.savez(path, **{**arrays, **changes})
+        return path
+
+    for changes in (dict(episode_starts=arrays["episode_starts"] + n), dict(episode_lengths=arrays["episode_lengths"] * 2),
+                    dict(episode_lengths=-arrays["episode_lengths"])):
+        with pytest.raises(demo_io.DemoError, match="episode boundaries do not tile the transitions"):
+            demo_io.load(damaged(**changes))
+    with pytest.raises(demo_io.DemoError, match=rf"rewards has shape \(10,\), expected \({n},\)"):
+        demo_io.load(damaged(rewards=arrays["rewards"][:10]))
+    with pytest.raises(demo_io.DemoError, match=r"observations has shape \(\d+,\), expected \(transitions, size\)"):
+        demo_io.load(damaged(observations=arrays["observations"][:, 0]))
+    with pytest.raises(demo_io.DemoError, match="final_observations has shape"):
+        demo_io.load(damaged(final_observations=arrays["final_observations"][:2]))
+
+
 def test_atomic_save_keeps_old_file_on_failure(dataset, tmp_path, monkeypatch):
     _, data = dataset
     target = str(tmp_path / "keep.npz")
