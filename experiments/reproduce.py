@@ -10,7 +10,9 @@ Each cell (env, method or control) is one `python -m td3fg_jax.sweep` with `seed
 folder is runs/reproduction/<env>/<cell>. A cell whose sweep has finished is skipped; one that was
 interrupted resumes from its last checkpoint (`resume=true`), so rerunning this command after a
 stop continues where it stopped. SIGTERM to this driver (`pkill -f experiments/reproduce.py`)
-pauses the study: the running sweep finishes its checkpoint write, and no further cell starts. After every cell, `experiments/results/reproduction.md` and the
+pauses the study: the running sweep finishes its checkpoint write, and no further cell starts. A
+cell is locked while a driver runs it, so the same command started twice stops at the first one's
+cell instead of timing two cells on one machine. After every cell, `experiments/results/reproduction.md` and the
 learning-curve PNGs beside it are rewritten from `td3fg_jax.report`'s statistics; with --commit
 they are also committed, so partial results are never lost. The reading of the results is kept
 from the existing file (its "## Reading" section is hand-written and survives a rewrite).
@@ -31,6 +33,8 @@ own warm-up, exploration and generator input hold for every method alike.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import os
 import re
 import signal
@@ -272,10 +276,43 @@ def stop_after_this_cell(number, frame) -> None:
         RUNNING["process"].send_signal(signal.SIGTERM)
 
 
+class CellBusy(Exception):
+    """Another driver is running this cell."""
+
+
+@contextlib.contextmanager
+def cell_lock(cell: dict):
+    """Hold `<cell dir>.driver.lock` while this driver runs the cell. Two drivers over disjoint cells
+    (`--only halfcheetah`, `--only walker2d`) run side by side; a second driver over the same queue
+    (the same command started again by mistake) meets the first one's cell and raises CellBusy
+    before it writes anything, instead of appending its seconds to that cell's clock and starting
+    the next cell beside it."""
+    os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
+    fd = os.open(cell["dir"] + ".driver.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 200).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise CellBusy(f"{cell['env']}/{cell['name']} is being run by another reproduce.py ({holder}); this one stops, "
+                       "so that the two do not share the machine. Wait for that one, or stop it (kill -TERM with its "
+                       "pid: it finishes its checkpoint first) and run this command again.") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}".encode())
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
 def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
-    state = status(cell)
-    if state == "done":
-        return True
+    with cell_lock(cell):  # first: the other driver may finish the cell while this one waits to look
+        state = status(cell)
+        return state == "done" or _run_cell(cell, state, code_version, time_limit)
+
+
+def _run_cell(cell: dict, state: str, code_version: str, time_limit: float) -> bool:
     os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
     log_path = cell["dir"] + ".out"
     started = time.time()
@@ -689,7 +726,11 @@ def main(argv: list[str]) -> int:
             left = args.time_limit - (time.time() - started) if args.time_limit else 0.0
             if args.time_limit and left <= 0:
                 break
-            ok = run_cell(cell, code_version, left)
+            try:
+                ok = run_cell(cell, code_version, left)
+            except CellBusy as busy:  # the other driver writes the results: this one leaves them alone
+                print(f"[reproduce] {busy}", file=sys.stderr, flush=True)
+                return 1
             keep_record(cell)
             write_results()
             if args.commit:

@@ -174,6 +174,29 @@ def test_a_cells_committed_record_outlives_its_runs_folder(reproduce, tmp_path):
     assert (tmp_path / "records" / "halfcheetah" / "td3" / "log.txt").read_text().startswith("[sweep] BC pretraining")
 
 
+def test_a_second_driver_meets_the_running_cell_and_stops_without_touching_its_records(reproduce, tmp_path, monkeypatch,
+                                                                                      capsys):
+    """The same study command started twice: the second finds the first one's cell locked and exits,
+    before it appends to that cell's .seconds/.code/.machine or starts the next cell beside it."""
+    cell = fake_cell(tmp_path, "td3", (0, 5000), ([1, 2],), done=False)
+    later = fake_cell(tmp_path, "ddpgfd", (0,), ([1],), done=False)
+    before = {suffix: open(cell["dir"] + suffix).read() for suffix in reproduce.RECORD_SUFFIXES}
+    started = []
+    monkeypatch.setattr(reproduce.subprocess, "Popen", lambda *a, **k: started.append(a) or pytest.fail("started a sweep"))
+    monkeypatch.setattr(reproduce, "cells", lambda: [cell, later])
+    monkeypatch.setattr(reproduce, "snapshot_package", lambda: "abc1234")
+    monkeypatch.setattr(reproduce.signal, "signal", lambda *args: None)  # the driver's SIGTERM handler stays its own
+    with reproduce.cell_lock(cell):
+        with pytest.raises(reproduce.CellBusy, match=r"halfcheetah/td3 is being run by another reproduce.py \(pid \d+"):
+            reproduce.run_cell(cell, "abc1234")
+        assert reproduce.main([]) == 1
+    assert "this one stops" in capsys.readouterr().err
+    assert {suffix: open(cell["dir"] + suffix).read() for suffix in reproduce.RECORD_SUFFIXES} == before
+    assert not started and not os.path.exists(later["dir"] + ".out")
+    with reproduce.cell_lock(cell):  # released: the next driver takes it
+        pass
+
+
 HEADER = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
           "steps to threshold, IQM | reached | minutes to threshold | wall | code | machine |")
 TD3_ROW = ("| td3 | td3 | 1 | 5 | 50,000 | - | 2275.2 [1486.3, 3731.8] | 2412.4 [1.0, 2.0] | 1.0 [1.0, 2.0] | 1 | 2/5 "
