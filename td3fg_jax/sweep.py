@@ -50,7 +50,10 @@ def refuse_repeated_keys(argv: list[str]) -> list[str]:
     for arg in argv:
         key = arg.split("=", 1)[0].strip()
         if key in seen:
-            raise ConfigError(f"{key} is given twice; give it once (commas separate the values of a swept key)")
+            spec = C.ALL_KEYS.get(key)
+            how = ("'/' separates the values of a swept size, like actor_hidden=64,64/256,256"
+                   if spec is not None and isinstance(spec.default, tuple) else "commas separate the values of a swept key")
+            raise ConfigError(f"{key} is given twice; give it once ({how})")
         seen.add(key)
     return argv
 

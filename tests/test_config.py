@@ -183,6 +183,16 @@ def test_method_auto_picks_td3fg_only_when_demos_exist(tmp_path):
         assert config.method == expected and config.bc_loss == ("decay" if expected == "td3fg" else "none")
 
 
+def test_a_key_given_twice_to_a_sweep_is_told_how_its_values_are_separated():
+    """Sizes are swept with '/', since ',' is inside one size (64,64)."""
+    from td3fg_jax import sweep
+
+    with pytest.raises(ConfigError, match="'/' separates the values of a swept size, like actor_hidden=64,64/256,256"):
+        sweep.refuse_repeated_keys(["actor_hidden=8,8", "actor_hidden=16,16"])
+    with pytest.raises(ConfigError, match="commas separate the values of a swept key"):
+        sweep.refuse_repeated_keys(["tau=0.005", "tau=0.01"])
+
+
 @pytest.mark.parametrize("argv, message", [
     (["num_envs=0"], "num_envs must be positive"),
     (["actor_hidden=-16"], "expected positive layer sizes"),
