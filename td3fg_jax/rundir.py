@@ -144,7 +144,15 @@ def resolve(overrides: dict) -> tuple[Config, Hparams]:
         stored = stored_settings(run_dir)  # the same reading and checks as load_policy's and render's
     except ConfigError as err:
         raise ConfigError(f"{err}; cannot resume") from None
-    return C.resolve(overrides, stored)
+    try:
+        return C.resolve(overrides, stored)
+    except ConfigError as err:
+        try:  # the keys given on this command, or the stored run itself?
+            C.resolve({"resume": True, "run_dir": run_dir, "quiet": True}, stored)
+        except ConfigError:
+            raise ConfigError(f"{layout.config_path(run_dir)} holds settings this version refuses, so the run cannot "
+                              f"resume (damaged, or written by another version): {err}") from None
+        raise
 
 
 def complete_message(config: Config) -> str | None:

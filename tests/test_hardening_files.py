@@ -57,6 +57,18 @@ def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key
     assert (finished_run / "config.json").read_text() == before  # nothing rewritten
 
 
+def test_a_stored_value_the_checks_refuse_is_blamed_on_the_file_and_a_given_one_on_the_command(finished_run):
+    """seeds=-1 in config.json has the right type, so only the config's checks catch it: the error
+    names the file (the user typed no seeds=). A bad key on the command line is not blamed on it."""
+    edit_config(finished_run, lambda b: b["config"].__setitem__("seeds", -1))
+    with pytest.raises(C.ConfigError, match="(?s)config.json holds settings this version refuses.*seeds must be positive"):
+        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
+    edit_config(finished_run, lambda b: b["config"].__setitem__("seeds", 1))
+    with pytest.raises(C.ConfigError, match="total_steps must be positive") as err:
+        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=-3"]))
+    assert "config.json" not in str(err.value)
+
+
 def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_policy(finished_run):
     (finished_run / "config.json").write_text("{")
     path = str(finished_run / "config.json")
