@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import fcntl
 import os
 import re
 import signal
@@ -45,7 +44,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from benchmarks import machine  # noqa: E402  (no jax import: the driver itself stays light)
-from td3fg_jax.files import hand_written_tail  # noqa: E402
+from td3fg_jax.files import LockHeld, exclusive_lock, hand_written_tail  # noqa: E402
 RUNS = os.path.join(ROOT, "runs", "reproduction")
 RESULTS = os.path.join(ROOT, "experiments", "results")
 OUT = os.path.join(RESULTS, "reproduction.md")
@@ -286,24 +285,16 @@ def cell_lock(cell: dict):
     (`--only halfcheetah`, `--only walker2d`) run side by side; a second driver over the same queue
     (the same command started again by mistake) meets the first one's cell and raises CellBusy
     before it writes anything, instead of appending its seconds to that cell's clock and starting
-    the next cell beside it."""
+    the next cell beside it. (The sweep itself holds `<cell dir>/.lock`.)"""
     os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
-    fd = os.open(cell["dir"] + ".driver.lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.read(fd, 200).decode(errors="replace").strip() or "another process"
-        os.close(fd)
-        raise CellBusy(f"{cell['env']}/{cell['name']} is being run by another reproduce.py ({holder}); this one stops, "
-                       "so that the two do not share the machine. Wait for that one, or stop it (kill -TERM with its "
-                       "pid: it finishes its checkpoint first) and run this command again.") from None
-    try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}".encode())
-        yield
-    finally:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        os.close(fd)
+        with exclusive_lock(cell["dir"] + ".driver.lock",
+                            f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"):
+            yield
+    except LockHeld as held:
+        raise CellBusy(f"{cell['env']}/{cell['name']} is being run by another reproduce.py ({held.holder}); this one "
+                       "stops, so that the two do not share the machine. Wait for that one, or stop it (kill -TERM "
+                       "with its pid: it finishes its checkpoint first) and run this command again.") from None
 
 
 def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:

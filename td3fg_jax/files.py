@@ -5,6 +5,8 @@ sees the old file or the whole new one."""
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import os
 import secrets
 
@@ -46,3 +48,38 @@ def rewrite_keeping_tail(path: str, generated: str, heading: str = "## Reading")
     tail = hand_written_tail(path, heading)
     with atomic_write(path) as f:
         f.write(generated + ("\n" + tail if tail else ""))
+
+
+class LockHeld(Exception):
+    """Another process holds the lock; `holder` is what it wrote into the lock file (its pid)."""
+
+    def __init__(self, path: str, holder: str):
+        super().__init__(f"{path} is held by {holder}")
+        self.path, self.holder = path, holder
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str, note: str = ""):
+    """Hold an exclusive fcntl.flock on the plain file `path` (created if absent; a symbolic link
+    there is refused with ELOOP) until the block ends; the kernel releases it if the process dies.
+    `note` (default: the pid) is written into the file, so that a second process, which gets
+    LockHeld at once instead of waiting, can name the holder."""
+    handle = open_no_follow(path, os.O_RDWR | os.O_CREAT, "r+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+            raise
+        raise LockHeld(path, holder) from None
+    try:
+        handle.seek(0)
+        handle.truncate()
+        handle.write(note or str(os.getpid()))
+        handle.flush()
+        yield
+    finally:
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()

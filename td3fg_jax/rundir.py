@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
-import fcntl
 import hashlib
 import json
 import os
@@ -26,7 +25,7 @@ import numpy as np
 
 from td3fg_jax import checkpoint, config as C, layout, losses
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
-from td3fg_jax.files import atomic_write, open_no_follow
+from td3fg_jax.files import LockHeld, atomic_write, exclusive_lock, open_no_follow
 from td3fg_jax.layout import FolderState
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 # One CSV column per metric (the temperature's own loss is not logged); older runs' files have
@@ -50,40 +49,24 @@ class FolderLock:
     the holder is written into the file so that a second process can name it."""
 
     def __init__(self, folder: str):
-        self.folder, self.path, self.file = folder, os.path.join(folder, layout.LOCK), None
+        self.folder, self.path, self.held = folder, os.path.join(folder, layout.LOCK), contextlib.ExitStack()
 
     def __enter__(self) -> "FolderLock":
         os.makedirs(self.folder, exist_ok=True)
         try:
-            handle = open_no_follow(self.path, os.O_RDWR | os.O_CREAT, "r+")
+            self.held.enter_context(exclusive_lock(self.path))
         except OSError as err:
             if err.errno == errno.ELOOP:
                 raise RunFolderError(f"{self.path} is a symbolic link; a run folder's lock is a plain file. Remove the "
                                      "link (nothing was written through it)") from None
             raise
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                handle.close()
-                raise
-            handle.seek(0)
-            holder = handle.read().strip() or "unknown"
-            handle.close()
-            raise RunFolderError(f"{self.folder} is already in use by pid {holder}: wait for it to finish or stop "
-                                 "it, then resume=true") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(str(os.getpid()))
-        handle.flush()
-        self.file = handle
+        except LockHeld as held:
+            raise RunFolderError(f"{self.folder} is already in use by pid {held.holder}: wait for it to finish or "
+                                 "stop it, then resume=true") from None
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.file is not None:
-            fcntl.flock(self.file, fcntl.LOCK_UN)
-            self.file.close()
-            self.file = None
+        self.held.close()
 
 
 def has_checkpoint(run_dir: str) -> bool:
