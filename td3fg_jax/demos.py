@@ -115,7 +115,7 @@ def _expand_compact(arrays: dict, path: str) -> None:
                         f"({len(starts)}, {obs.shape[1]}): one per episode")
     next_obs = np.empty_like(obs)
     next_obs[:-1] = obs[1:]
-    last = arrays["episode_starts"].astype(np.int64) + arrays["episode_lengths"].astype(np.int64) - 1
+    last = starts + lengths - 1
     next_obs[last] = arrays["final_observations"].astype(np.float32)
     arrays["next_observations"] = next_obs
 

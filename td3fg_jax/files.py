@@ -1,7 +1,9 @@
 """Writing into run folders that someone else may also be able to write to: every file is written
 to a fresh temporary name opened with O_EXCL | O_NOFOLLOW and then renamed over the target, so a
 planted symbolic link (at the target, or at a guessable temp name) is never followed, and a reader
-sees the old file or the whole new one."""
+sees the old file or the whole new one. And the lock a process holds on a folder or a study cell
+while it writes there (`exclusive_lock`), so that a second process is refused with the first one's
+name instead of writing beside it."""
 from __future__ import annotations
 
 import contextlib
