@@ -304,7 +304,6 @@ def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:
 
 
 def _run_cell(cell: dict, state: str, code_version: str, time_limit: float) -> bool:
-    os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
     log_path = cell["dir"] + ".out"
     started = time.time()
     with open(log_path, "a") as log:

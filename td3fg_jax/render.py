@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import cli, config as C, demos as demo_io, envs, layout
+from td3fg_jax import cli, config as C, demos as demo_io, envs, layout, rundir
 from td3fg_jax.policy import POLICIES, PolicyError, policy_of_run, run_config
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
@@ -280,8 +280,7 @@ def render_final(trainer, history) -> str | None:
     when the run asked for it (render_final=true), finished, and its env has a body to draw; the
     path written, or None. `run` and `td3fg_jax.train` call it after training."""
     config = trainer.config
-    finished = len(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.run.total_steps
-    if not (config.run.render_final and finished and hasattr(trainer.env, "physics_env")):
+    if not (config.run.render_final and rundir.finished(config, history) and hasattr(trainer.env, "physics_env")):
         return None
     # the run's own file: a resumed run that trained further draws its new final policy over it
     out = render(RenderConfig(run_dir=config.run.run_dir, out=os.path.join(config.run.run_dir, layout.FINAL_HTML),

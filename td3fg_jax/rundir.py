@@ -286,11 +286,16 @@ def read_history(folders: list[OutputFolder], total_rows: int, up_to_step: int, 
     return history
 
 
+def finished(config: Config, history: list[dict]) -> bool:
+    """Whether the history reaches total_steps (a run that stopped early does not)."""
+    return bool(history) and int(np.nanmax(history[-1]["env_steps"])) >= config.run.total_steps
+
+
 def closing_lines(config: Config, history: list[dict]) -> list[str]:
     """What a finished run says last: its final and best evaluation (per seed, or their range), its
     generator's return, its training minutes, and where its curve, metrics and viewer are. Nothing
     for a run that stopped early (its interruption says how to continue)."""
-    if not history or int(np.nanmax(history[-1]["env_steps"])) < config.run.total_steps:
+    if not finished(config, history):
         return []
     returns = np.array([np.asarray(h["eval_return"], np.float64) for h in history])  # [evals, seeds]
     steps = np.array([int(np.nanmax(h["env_steps"])) for h in history])
