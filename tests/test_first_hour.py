@@ -230,3 +230,29 @@ def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, point
     with pytest.raises(RenderError, match="env=pointmass has no body to draw"):
         exec(compile(render_cell, "quickstart.ipynb", "exec"), namespace)
     assert shown == []
+
+
+def test_python_m_td3fg_jax_lists_the_commands_and_names_the_one_meant_without_loading_jax():
+    """`python -m td3fg_jax env=ant` is a new user's first guess: it must not start a run of hours, nor
+    say only "No module named td3fg_jax.__main__"."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    from td3fg_jax import __main__ as entry
+
+    for name, _, _ in entry.COMMANDS:  # every listed command is a module that runs
+        spec = importlib.util.find_spec(f"td3fg_jax.{name}")
+        assert spec is not None and (spec.submodule_search_locations is None
+                                     or importlib.util.find_spec(f"td3fg_jax.{name}.__main__")), name
+    probe = "import sys, runpy; sys.argv = ['td3fg_jax', *sys.argv[1:]]\n" \
+            "try: runpy.run_module('td3fg_jax', run_name='__main__')\n" \
+            "except SystemExit as stop: print('jax' in sys.modules, stop.code)"
+    listed = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert "python -m td3fg_jax.make_demos" in listed.stdout and listed.stdout.strip().endswith("False 0")
+    meant = subprocess.run([sys.executable, "-c", probe, "env=ant", "x=a b"], capture_output=True, text=True, timeout=60)
+    assert meant.stdout.strip() == "False 2"
+    assert "did you mean: python -m td3fg_jax.run env=ant 'x=a b'" in meant.stderr
+    swept = subprocess.run([sys.executable, "-m", "td3fg_jax", "sweep", "env=ant"], capture_output=True, text=True,
+                           timeout=60)
+    assert swept.returncode == 2 and "did you mean: python -m td3fg_jax.sweep env=ant\n" in swept.stderr
