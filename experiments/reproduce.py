@@ -44,7 +44,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from benchmarks import machine  # noqa: E402  (no jax import: the driver itself stays light)
-from td3fg_jax.files import LockHeld, exclusive_lock, hand_written_tail  # noqa: E402
+from td3fg_jax.files import LockHeld, exclusive_lock, tail_of  # noqa: E402
 RUNS = os.path.join(ROOT, "runs", "reproduction")
 RESULTS = os.path.join(ROOT, "experiments", "results")
 OUT = os.path.join(RESULTS, "reproduction.md")
@@ -356,17 +356,20 @@ def wall_seconds(cell: dict) -> float:
     return sum(float(x) for x in open(path).read().split()) if os.path.exists(path) else 0.0
 
 
-def kept_reading() -> str:
-    return hand_written_tail(OUT) or "## Reading\n\n(Not written yet.)\n"
+def results_text() -> str:
+    """The results file as it is now ("" before the first write): what a rewrite keeps from it."""
+    return open(OUT).read() if os.path.exists(OUT) else ""
 
 
-def previous_rows() -> dict:
-    """{(env, cell name): (table line, final IQM)} of the results file as it is now, so that a rewrite
+def kept_reading(text: str) -> str:
+    return tail_of(text) or "## Reading\n\n(Not written yet.)\n"
+
+
+def previous_rows(text: str) -> dict:
+    """{(env, cell name): (table line, final IQM)} of the results file's `text`, so that a rewrite
     keeps the row of a cell whose records this machine lacks instead of dropping it."""
-    if not os.path.exists(OUT):
-        return {}
     found, env, columns = {}, None, []
-    for line in open(OUT).read().splitlines():
+    for line in text.splitlines():
         if line.startswith("## "):
             env, columns = line[3:].strip(), []
         elif line.startswith("| cell |"):
@@ -385,21 +388,19 @@ def has_finished_row(rows: dict, cell: dict) -> bool:
     return rows.get((cell["env"], cell["name"]), ("", None))[1] is not None
 
 
-def first_study_machines(cells_here: list[dict]) -> str:
+def first_study_machines(cells_here: list[dict], text: str) -> str:
     """The first study's header names the machines its cells ran on: those recorded with the cells,
     else (every row kept from a machine that is gone) what the previous header said, not the
     machine that happens to rewrite the file."""
     recorded_here = [m for m in dict.fromkeys(machines(c) for c in cells_here) if m != "not recorded"]
     if recorded_here:
         return "; ".join(recorded_here)
-    text = open(OUT).read() if os.path.exists(OUT) else ""
     earlier = re.search(r"Machine: (.*?)\. Last written", text)
     return earlier.group(1) if earlier else machine.description()
 
 
-def previous_thresholds() -> dict[str, float]:
+def previous_thresholds(text: str) -> dict[str, float]:
     """{env: threshold} from the results file's "Thresholds:" line, as first written."""
-    text = open(OUT).read() if os.path.exists(OUT) else ""
     line = next((x for x in text.splitlines() if x.startswith("Thresholds: ")), "")
     found = {}
     for item in filter(None, (x.strip() for x in line[len("Thresholds: "):].split(","))):
@@ -420,7 +421,8 @@ def write_results() -> None:
     from td3fg_jax import report
 
     all_cells = cells()
-    earlier = previous_rows()
+    text = results_text()  # read once: the rows, thresholds, machines and reading kept from it
+    earlier = previous_rows(text)
     runs, rows, rerunning = [], [], {}
     for cell in all_cells:
         folder_of_cell = source(cell)[0]
@@ -447,7 +449,7 @@ def write_results() -> None:
         runs += [(cell, run) for run in loaded]
     # The threshold, stated before any run: the mean step-0 return of the td3fg cell's generators.
     # Once written, a threshold stays: a td3fg cell run again (on a new machine) must not move it.
-    thresholds = previous_thresholds()
+    thresholds = previous_thresholds(text)
     for cell, run in runs:
         if cell["name"] == "td3fg" and run["generator"] and cell["env"] not in thresholds:
             thresholds[cell["env"]] = float(np.mean(list(run["generator"].values())))
@@ -472,7 +474,7 @@ def write_results() -> None:
     lines = ["# TD3fG against TD3, BC + fine-tune, DDPGfD and IBRL on Brax, from the shipped demos", "",
              f"Made by `python experiments/reproduce.py{' --recipe ' + RECIPE if RECIPE else ''}` (resumable; rerun it to continue). "
              + (f"Written on {machine.description()}; each cell's machine is in its row (minutes compare only "
-                f"within one machine). " if RECIPE else f"Machine: {first_study_machines([c for c, _ in runs])}. ") +
+                f"within one machine). " if RECIPE else f"Machine: {first_study_machines([c for c, _ in runs], text)}. ") +
              f"Last written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "## Settings", "", *settings_lines(),
              "- **Evaluation:** deterministic, 5 episodes per seed every 5,000 env steps, and at step 0.",
@@ -571,7 +573,7 @@ def write_results() -> None:
         if len(mine) > 1:
             lines.append(f"- {env}: here " + " > ".join(sorted(mine, key=mine.get, reverse=True)) + "; paper "
                          + " > ".join(sorted(paper, key=paper.get, reverse=True)) + ".")
-    lines += ["", kept_reading().rstrip(), ""]
+    lines += ["", kept_reading(text).rstrip(), ""]
     tmp = f"{OUT}.{os.getpid()}.tmp"  # two queues may write at once; the last complete file wins
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
@@ -693,7 +695,7 @@ def main(argv: list[str]) -> int:
                                                                                 c["stage"] == args.stage)
               and (not names or named(c, names))]
     if args.list:
-        rows, row_only = previous_rows(), False
+        rows, row_only = previous_rows(results_text()), False
         for cell in chosen:
             state = status(cell)
             if state == "not started" and has_finished_row(rows, cell):

@@ -38,9 +38,11 @@ def open_no_follow(path: str, flags: int, mode: str):
 def hand_written_tail(path: str, heading: str = "## Reading") -> str:
     """The part of a generated results file from its hand-written `heading` section on, or "" (no
     file, or no such section): what a rewrite of the generated part must keep."""
-    if not os.path.exists(path):
-        return ""
-    text = open(path).read()
+    return tail_of(open(path).read(), heading) if os.path.exists(path) else ""
+
+
+def tail_of(text: str, heading: str = "## Reading") -> str:
+    """hand_written_tail of a results file's text already read."""
     start = text.find("\n" + heading)
     return text[start + 1:] if start >= 0 else ""
 
