@@ -47,19 +47,10 @@ COST_AS = {"lr1e-3": "base", "c_bc30": "base", "c_bc_sweep": "base", "norm_lr1e-
 
 
 def variant_keys() -> dict[str, str]:
-    """Each variant's keys, as recipe_search.sh defines them (the script is the single source)."""
-    text = open(SCRIPT).read()
-    keys, order = {}, []
-    for line in text.splitlines():
-        line = line.strip()
-        if line.startswith("[") and "]=" in line:
-            name, value = line[1:].split("]=", 1)
-            keys[name] = value.strip('"')
-        if line.startswith("order=("):
-            order = line[len("order=("):-1].split()
-        if line.startswith("common="):
-            keys["_common"] = line.split("=", 1)[1].strip('"')
-    return {"_common": keys.pop("_common"), **{name: keys[name] for name in order}}
+    """Each variant's keys, as recipe_search.sh defines them (the script is the single source; its
+    `--keys` writes out the key groups its variants share), in the script's order, after "_common"."""
+    listed = subprocess.run(["bash", SCRIPT, "--keys"], capture_output=True, text=True, check=True).stdout
+    return dict(line.split("\t", 1) for line in listed.splitlines())
 
 
 def read_curves(folder: str) -> list[np.ndarray]:

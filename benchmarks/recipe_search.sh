@@ -9,6 +9,7 @@
 # benchmarks/recipe_search/<variant>/, which is what the report reads (committed, so the results
 # survive a new machine).
 # Usage: bash benchmarks/recipe_search.sh [VARIANT...]   (default: every variant, in the order below)
+#        bash benchmarks/recipe_search.sh --keys       (each variant's keys, written out; runs nothing)
 set -u
 cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
@@ -19,6 +20,13 @@ store=benchmarks/recipe_search
 # the variants below set where they use them.
 common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_every=5000 eval_episodes=5 checkpoint_every=10000 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 quiet=true"
 
+# Key groups the later variants share (expanded in place: each variant's keys file records them written out).
+# rejax's TD3 settings: i.i.d. Gaussian exploration (OU with theta = dt = 1 is sigma N(0,1)) kept for
+# the whole run, target noise 0.2 clipped at 0.5, at Adam 3e-4 on raw observations.
+gauss() { echo "ou_theta=1 ou_dt=1 ou_sigma=$1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5"; }
+rejax_rate="normalize_obs=false actor_lr=3e-4 critic_lr=3e-4"
+long="total_steps=100000 checkpoint_every=20000"
+
 declare -A variant=(
   [base]=""
   [norm]="normalize_obs=true"
@@ -27,15 +35,15 @@ declare -A variant=(
   [td3]="method=td3"
   [c_bc30]="c_bc=30"
   [c_bc_sweep]="SWEEP c_bc=10,30"
-  [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [envs20_utd0.25]="num_envs=20 updates_per_step=0.25 $long"
   [batch128]="batch_size=128"
   [norm_lr1e-3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3"
   # Levers on top of normalize_obs=true, the first lever that helped (coordinate ascent from there)
-  [norm_envs20_utd0.25]="normalize_obs=true num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [norm_envs20_utd0.25]="normalize_obs=true num_envs=20 updates_per_step=0.25 $long"
   [norm_c_bc30]="normalize_obs=true c_bc=30"
   [norm_td3]="normalize_obs=true method=td3"
   # The two levers that helped, together; and TD3 itself at that recipe
-  [norm_lr1e-3_envs20_utd0.25]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 num_envs=20 updates_per_step=0.25 total_steps=100000 checkpoint_every=20000"
+  [norm_lr1e-3_envs20_utd0.25]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 num_envs=20 updates_per_step=0.25 $long"
   [norm_lr1e-3_td3]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 method=td3"
   # run on 2026-12-17 as "norm_c_bc30" after recipe=fast had taken Adam 1e-3, so at 1e-3: named for what it ran
   [norm_lr1e-3_c_bc30]="normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 c_bc=30"
@@ -45,36 +53,36 @@ declare -A variant=(
   # ant_fast_c_bc_sweep ran before, and its stored config.json records what it ran.
   # ant, where recipe=fast at the paper's c_bc=3 ends far below its generator
   # (experiments/results/main_command_ant_fast.md): recipe=fast as it is now, c_bc 3 against 30
-  [ant_fast_c_bc_sweep]="SWEEP env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=3,30"
+  [ant_fast_c_bc_sweep]="SWEEP env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 $long c_bc=3,30"
   # two questions about that run, one row each: does a BC weight ten times larger again (c_bc=300,
   # BC all but alone until the weight decays) hold the actor on its generator's return, and is it
   # the rate (Adam 3e-4, recipe=fast's before 0580643) that takes ant's actor away from it
-  [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 total_steps=100000 checkpoint_every=20000 c_bc=300 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
-  [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 c_bc=30 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
+  [ant_fast_c_bc300]="env=ant normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 $long c_bc=300 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
+  [ant_lr3e-4_c_bc30]="env=ant normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 $long c_bc=30 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
   # walker2d, where recipe=fast ends near its generator (272) and Brax's SAC passes 3,000 in the same
   # 100k steps (TIME_TO_RETURN.md): the same rate question there, at the paper's c_bc
-  [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 total_steps=100000 checkpoint_every=20000 ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
+  [walker2d_lr3e-4]="env=walker2d normalize_obs=true actor_lr=3e-4 critic_lr=3e-4 $long ou_theta=0.15 ou_dt=0.01 ou_sigma=0.2 explore_noise_clip=0.6 T1=80000 target_noise=0.3 target_noise_clip=0.3"
   # Recipe gap or defect? On walker2d and ant rejax's TD3 learns where ours at recipe=fast does not
   # (TIME_TO_RETURN.md, seed 0: 1,372 and 803 against 260 and 168). Our TD3 at rejax's settings
   # (Adam 3e-4, no normalisation, i.i.d. Gaussian exploration 0.3 kept for the whole run: OU with
   # theta = dt = 1 is n = sigma N(0,1); target noise 0.2 clipped at 0.5), then recipe=fast with only
   # the exploration and target noise changed to those.
-  [walker2d_td3_rejax]="env=walker2d method=td3 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
-  [walker2d_td3_fast_gauss]="env=walker2d method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
-  [ant_td3_rejax]="env=ant method=td3 normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [walker2d_td3_rejax]="env=walker2d method=td3 $rejax_rate $(gauss 0.3) $long"
+  [walker2d_td3_fast_gauss]="env=walker2d method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 $(gauss 0.3) $long"
+  [ant_td3_rejax]="env=ant method=td3 $rejax_rate $(gauss 0.3) $long"
   # TD3fG at rejax's settings (the TD3 rows above): on walker2d and ant at 100k steps, and on
   # halfcheetah at the search's 50k (against base, norm and norm_lr1e-3)
-  [ant_td3fg_rejax]="env=ant normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
-  [walker2d_td3fg_rejax]="env=walker2d normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
-  [halfcheetah_td3fg_rejax]="normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5"
+  [ant_td3fg_rejax]="env=ant $rejax_rate $(gauss 0.3) $long"
+  [walker2d_td3fg_rejax]="env=walker2d $rejax_rate $(gauss 0.3) $long"
+  [halfcheetah_td3fg_rejax]="$rejax_rate $(gauss 0.3)"
   # the TD3 paper's exploration noise, 0.1, instead of rejax's 0.3 (with 0.3 the ant row's training
   # episodes are under 100 steps at 20k: the replay holds mostly falls)
-  [ant_td3fg_rejax_noise0.1]="env=ant normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [ant_td3fg_rejax_noise0.1]="env=ant $rejax_rate $(gauss 0.1) $long"
   # The lever RECIPE_SEARCH.md names for ant (2026-12-22): the actor started from the generator, with
   # TD3fG's decaying BC term (a change to what TD3fG is, reported as one), and BC + fine-tune beside it
   # at the same settings (the same start without the BC term).
-  [ant_td3fg_gen_init]="env=ant actor_init=generator normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
-  [ant_bc_finetune_rejax]="env=ant method=bc_finetune normalize_obs=false actor_lr=3e-4 critic_lr=3e-4 ou_theta=1 ou_dt=1 ou_sigma=0.1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [ant_td3fg_gen_init]="env=ant actor_init=generator $rejax_rate $(gauss 0.1) $long"
+  [ant_bc_finetune_rejax]="env=ant method=bc_finetune $rejax_rate $(gauss 0.1) $long"
   # The levers the search had only moved together (the paper recipe against fast), one at a time
   # against the recipe as it is on halfcheetah (norm_lr1e-3): the paper's tau, its L2, its
   # 256-512-256 networks, and a larger batch
@@ -88,11 +96,16 @@ declare -A variant=(
   # Brax's SAC), one actor step per critic step (policy_delay=1, as Brax's SAC) and observation
   # normalisation on (as Brax's SAC ran), at fast's walker2d rate
   # (Adam 3e-4): alone (method=td3 learner=sac: no demos) and with TD3fG's decaying BC term.
-  [walker2d_sac]="env=walker2d method=td3 learner=sac policy_delay=1 normalize_obs=true total_steps=100000 checkpoint_every=20000"
-  [walker2d_td3fg_sac]="env=walker2d learner=sac policy_delay=1 normalize_obs=true total_steps=100000 checkpoint_every=20000"
-  [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 ou_theta=1 ou_dt=1 ou_sigma=0.3 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5 total_steps=100000 checkpoint_every=20000"
+  [walker2d_sac]="env=walker2d method=td3 learner=sac policy_delay=1 normalize_obs=true $long"
+  [walker2d_td3fg_sac]="env=walker2d learner=sac policy_delay=1 normalize_obs=true $long"
+  [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 $(gauss 0.3) $long"
 )
 order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac)
+if [ "${1-}" = "--keys" ]; then  # every variant's keys, expanded, in order (what recipe_search.py reports)
+  printf '_common\t%s\n' "$common"
+  for name in "${order[@]}"; do printf '%s\t%s\n' "$name" "${variant[$name]}"; done
+  exit 0
+fi
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
