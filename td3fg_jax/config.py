@@ -290,8 +290,10 @@ def flat_settings(config: Config) -> dict[str, Any]:
 
 
 def _suggest(word: str, options) -> str:
-    close = difflib.get_close_matches(word, list(options), n=3, cutoff=0.5)
-    return f" Did you mean: {', '.join(close)}?" if close else ""
+    # by lower case: `ENV=ant` shares no letter with `env` as written, and keys and choices are lower case
+    by_lower = {str(option).lower(): option for option in options}
+    close = difflib.get_close_matches(word.lower(), list(by_lower), n=3, cutoff=0.5)
+    return f" Did you mean: {', '.join(str(by_lower[c]) for c in close)}?" if close else ""
 
 
 def not_key_value_error(arg: str, fields: dict | None = None) -> ConfigError:
@@ -304,9 +306,13 @@ def not_key_value_error(arg: str, fields: dict | None = None) -> ConfigError:
     if name in fields:
         hint = f" Write a key and its value as one word: {name}=VALUE."
     else:
-        owners = [key for key, spec in fields.items()
-                  if word in (spec.metadata["choices"] or (("auto", *PRESETS) if spec is ALL_KEYS["method"] else ()))]
-        hint = f" Did you mean: {', '.join(f'{key}={word}' for key in owners)}?" if owners else _suggest(name, fields)
+        def choices(spec):
+            return spec.metadata["choices"] or (("auto", *PRESETS) if spec is ALL_KEYS["method"] else ())
+
+        owners = [(key, choice) for key, spec in fields.items() for choice in choices(spec)
+                  if str(choice).lower() == word.lower()]  # `Ant` is env=ant too
+        hint = (f" Did you mean: {', '.join(f'{key}={choice}' for key, choice in owners)}?" if owners
+                else _suggest(name, fields))
     return ConfigError(f"expected key=value, got {arg!r}.{hint} Run with 'help' for every key.")
 
 

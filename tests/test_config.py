@@ -47,11 +47,13 @@ def test_bad_values_are_refused_with_choices():
 
 def test_a_word_without_equals_is_answered_with_the_key_it_belongs_to():
     """`run ant` means env=ant and `--env ant` is a key apart from its value; neither is a
-    misspelt key (difflib alone offered `wandb` for `ant`)."""
+    misspelt key (difflib alone offered `wandb` for `ant`). Capitals match by lower case (`ENV=ant`
+    and `ANT` got no suggestion, or `wandb`)."""
     from td3fg_jax import sweep
 
     for argv, hint in ((["ant"], "Did you mean: env=ant?"), (["fast"], "Did you mean: recipe=fast?"),
-                       (["td3fg_noise"], "Did you mean: method=td3fg_noise?"),
+                       (["td3fg_noise"], "Did you mean: method=td3fg_noise?"), (["ANT"], "Did you mean: env=ant?"),
+                       (["ENV=ant"], "Did you mean: env, "), (["METHOD=td3"], "Did you mean: method?"),
                        (["--env", "ant"], "as one word: env=VALUE"), (["sedes"], "Did you mean: seeds")):
         with pytest.raises(C.ConfigError, match=re.escape(hint)) as raised:
             C.parse_overrides(argv)
