@@ -11,6 +11,7 @@ import difflib
 import importlib.util
 import json
 import math
+import os
 import re
 import sys
 from typing import Any
@@ -30,9 +31,12 @@ class ConfigError(ValueError):
     """A bad key or value on the command line or in a stored config."""
 
 
-def setting(default, help: str, choices: tuple | None = None):
-    """A dataclass field that `parse_overrides` can read: its default, one line of help, its choices."""
-    return dataclasses.field(default=default, metadata={"help": help, "choices": choices})
+def setting(default, help: str, choices: tuple | None = None, path: bool = False):
+    """A dataclass field that `parse_overrides` can read: its default, one line of help, its choices.
+    A `path` value has a leading ~ expanded: the shell does not expand it inside quotes, nor Python
+    in td3fg_jax.train(run_dir="~/runs/x"), and a folder literally named ~ is one `rm -rf ~` away
+    from losing a home."""
+    return dataclasses.field(default=default, metadata={"help": help, "choices": choices, "path": path})
 
 
 _field = setting
@@ -76,7 +80,8 @@ class Config:
     replay_demo_trajectories: int = _field(10, "trajectories chosen for the replay region")
     replay_demo_transitions: int = _field(10_000, "size of the permanent demo region (transitions)")
     # Demonstrations and generator pretraining
-    demos: str = _field("", "path to a demo dataset (.npz, see README); empty = the shipped one for env, if any")
+    demos: str = _field("", "path to a demo dataset (.npz, see README); empty = the shipped one for env, if any",
+                        path=True)
     gen_select: str = _field("random", "which demo trajectories train the generator", ("random", "best"))
     gen_trajectories: int = _field(10, "trajectories that train the generator (0 = all)")
     gen_transitions: int = _field(640, "transitions drawn from them (0 = all of them)")
@@ -155,7 +160,7 @@ class RunOptions:
     generator_eval_episodes: int = _field(30, "episodes of the step-0 evaluation of the generator and the initial actor "
                                               "(rounded up to a multiple of eval_episodes): the generator's line and "
                                               "the report's threshold need more than a chunk's evaluation")
-    run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>")
+    run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>", path=True)
     resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
     quiet: bool = _field(False, "print nothing but errors")
     render_final: bool = _field(False, "at the end, write RUN/final.html: a deterministic episode of the first "
@@ -444,6 +449,8 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
         choices = spec.metadata["choices"]
         if key == "method" and fields is ALL_KEYS:
             choices = ("auto", *PRESETS)
+        if spec.metadata.get("path"):
+            text = os.path.expanduser(text)
         overrides[key] = _parse_value(key, text, spec.default, choices)
     return overrides
 

@@ -42,15 +42,15 @@ class RenderError(RuntimeError):
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    run_dir: str = C.setting("", "the run whose policy to render")
+    run_dir: str = C.setting("", "the run whose policy to render", path=True)
     seed: int = C.setting(-1, "which seed of the run (-1 = its first)")
     policy: str = C.setting("actor", "actor (the latest checkpoint) or generator (the frozen BC policy)",
                             POLICIES)
     episodes: int = C.setting(1, "deterministic episodes, one after another")
-    demos: str = C.setting("", "render a demo dataset's trajectory instead of a policy")
+    demos: str = C.setting("", "render a demo dataset's trajectory instead of a policy", path=True)
     env: str = C.setting("", "the env of demos= (default: the dataset's metadata)")
     episode: int = C.setting(0, "which trajectory of demos=")
-    out: str = C.setting("", "output: .html (no OpenGL), .gif, .mp4 or .png (a strip of frames)")
+    out: str = C.setting("", "output: .html (no OpenGL), .gif, .mp4 or .png (a strip of frames)", path=True)
     overwrite: bool = C.setting(False, "replace an existing file at out (otherwise refused before any rollout)")
     frames: int = C.setting(4, ".png: frames in the strip")
     max_steps: int = C.setting(0, "draw only the first this many steps (0 = all); long episodes leave the floor")

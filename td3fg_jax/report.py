@@ -278,8 +278,10 @@ def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
         print(USAGE)
         return 0
-    paths = [a for a in argv if "=" not in a]
+    paths = [os.path.expanduser(a) for a in argv if "=" not in a]  # ~ inside quotes, as config.setting(path=True)
     options = dict(a.split("=", 1) for a in argv if "=" in a)
+    if "out" in options:
+        options["out"] = os.path.expanduser(options["out"])
     unknown = set(options) - {"reps", "out", "threshold"}
     if len(paths) != 1 or unknown:
         print(USAGE if not unknown else f"error: unknown key(s) {sorted(unknown)}\n{USAGE}", file=sys.stderr)

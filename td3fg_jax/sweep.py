@@ -39,7 +39,7 @@ from td3fg_jax.files import atomic_write
 from td3fg_jax.rows import Rows
 
 SWEEP_FIELDS = {
-    "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>"),
+    "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>", path=True),
     "memory_limit_gb": _field(0.0, "refuse sweeps whose state exceeds this; 0 = the device's free memory"),
 }
 

@@ -189,3 +189,23 @@ def test_a_run_dir_that_cannot_be_made_says_so_without_a_resume_hint(tmp_path, c
     err = capsys.readouterr().err
     assert code == 2 and f"could not write {tmp_path / 'afile' / 'run'}" in err, err
     assert "The run folder does not exist, so no checkpoint was written" in err and "resume" not in err, err
+
+
+def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_tilde(tmp_path, monkeypatch, capsys):
+    """The shell leaves ~ alone inside quotes (run_dir="~/runs/x") and Python never expands it
+    (td3fg_jax.train(run_dir="~/runs/x")): a literal ./~ folder would be made, one `rm -rf ~` from
+    a lost home. Every path key expands it; other strings keep theirs."""
+    from td3fg_jax import render, report, sweep
+    from td3fg_jax.make_demos import pipeline
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for fields, key in ((None, "run_dir"), (None, "demos"), (sweep.SWEEP_FIELDS, "sweep_dir"),
+                        (render.FIELDS, "run_dir"), (render.FIELDS, "demos"), (render.FIELDS, "out"),
+                        (pipeline.FIELDS, "out"), (pipeline.FIELDS, "work_dir")):
+        assert C.parse_overrides([f"{key}=~/x"], fields)[key] == str(tmp_path / "x"), key
+    assert C.parse_overrides(["wandb_project=~x"])["wandb_project"] == "~x"
+    (tmp_path / "sweep").mkdir()
+    monkeypatch.chdir(tmp_path / "sweep")  # a report of ~/sweep must find the folder, not ./~/sweep
+    capsys.readouterr()
+    assert report.main(["~/sweep"]) == 2
+    assert "is not a folder" not in capsys.readouterr().err  # found, and refused for holding no runs
