@@ -262,9 +262,10 @@ class Algorithm:
         # 1. Sample a minibatch (online ring, plus the demo region if there is one)
         batch = self.sample(state, sample_key)
         # 2. Clipped double-Q target with target policy smoothing
-        target = loss.td3_target(state.critic_target, state.actor_target, batch, smoothing_key)
+        target, target_metrics = loss.td3_target(state.critic_target, state.actor_target, batch, smoothing_key)
         # 3. Critic step on both twins
         critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
+        critic_metrics = {**critic_metrics, **target_metrics}
         state = state.replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1)
 
         # 4. Delayed actor step (TD3 / TD3fG / Q-filter loss), then soft target updates

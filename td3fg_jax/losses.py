@@ -19,6 +19,9 @@ from td3fg_jax import networks
 # Every metric name the updates report, declared once: the chunk averages ACTOR_METRICS over actor
 # steps (the delayed ones), the rest over critic steps; rundir's CSV columns are built from them.
 CRITIC_METRICS = ("critic_loss", "q_mean", "target_mean")
+# IBRL only (absent, so nan in the CSVs, elsewhere): the share of the minibatch's bootstrap targets
+# that take the frozen generator's proposal, i.e. how much the critic still prefers the generator.
+IBRL_METRICS = ("ibrl_generator_share",)
 # Every TD3-family actor loss reports these, zero where its method has no such term, so that all
 # methods' CSVs have the same columns; SAC adds its entropy terms.
 ACTOR_LOSS_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep")
@@ -87,10 +90,11 @@ class Losses:
         return self.nets.target_critic or self.nets.critic
 
     def td3_target(self, critic_target, actor_target, batch, key):
-        """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)).
+        """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)) -> (y, metrics).
 
         IBRL ('hard' or 'soft'): the bootstrap uses whichever of the RL proposal and the frozen
-        generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them).
+        generator's proposal pi_BC(s') has the higher target Q (or a Boltzmann draw between them);
+        its metrics say how often that was the generator's (IBRL_METRICS; none otherwise).
         With a larger ensemble, the min runs over `target_subset` members drawn at random."""
         hp = self.hp
         next_action = self.nets.actor(actor_target, batch.next_obs)
@@ -99,14 +103,16 @@ class Losses:
         next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
         next_q = target_q(self.target_critic_fn(), critic_target, batch.next_obs, next_action,
                           jax.random.fold_in(key, TARGET_SUBSET_STREAM), self.target_subset)
+        metrics = {}
         if self.ibrl != "none":
             imitation_q = jnp.min(self.nets.critic(critic_target, batch.next_obs,
                                                    self.nets.generator(self.generator, batch.next_obs)), axis=0)
             use_imitation = choose_imitation(next_q, imitation_q, jax.random.fold_in(key, IBRL_TARGET_STREAM),
                                              self.ibrl, hp.ibrl_beta)
             next_q = jnp.where(use_imitation, imitation_q, next_q)
+            metrics["ibrl_generator_share"] = jnp.mean(use_imitation.astype(jnp.float32))
         # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
-        return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+        return batch.reward + hp.discount * (1.0 - batch.terminated) * next_q, metrics
 
     def sac_target(self, critic_target, actor, batch, key):
         """y = r + discount (1 - terminated) [min_{subset} Q'(s', a') - temperature log pi(a'|s')], a' ~ pi(s').

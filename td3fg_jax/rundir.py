@@ -31,7 +31,7 @@ WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 # One CSV column per metric (the temperature's own loss is not logged); older runs' files have
 # exactly these, in this order, which a resume checks.
 METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
-                  "train_episodes", *losses.CRITIC_METRICS, *losses.ACTOR_LOSS_METRICS,
+                  "train_episodes", *losses.CRITIC_METRICS, *losses.IBRL_METRICS, *losses.ACTOR_LOSS_METRICS,
                   *(m for m in losses.SAC_METRICS if m != "temperature_loss"), *WEIGHT_COLUMNS, "buffer_size", "wall_s")
 
 

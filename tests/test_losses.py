@@ -55,7 +55,8 @@ def losses_of(s, hp, weights=None, generator=None, **choices):
 
 def test_td3_target_and_critic_loss(setup):
     s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
-    target = losses_of(s, hp).td3_target(s["critic_target"], s["actor_target"], s["batch"], key)
+    target, metrics = losses_of(s, hp).td3_target(s["critic_target"], s["actor_target"], s["batch"], key)
+    assert metrics == {}  # IBRL's share of generator targets is IBRL's alone
     b = jax.tree.map(np.asarray, s["batch"])
     noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
     next_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)
@@ -122,8 +123,8 @@ def test_bc_loss_masked(setup):
 
 def test_ibrl_bootstrap_takes_the_higher_q_proposal(setup):
     s, hp, key = setup, Hparams(discount=0.9, target_noise=0.2, target_noise_clip=0.3), jax.random.PRNGKey(3)
-    target = losses_of(s, hp, generator=s["generator"], ibrl="hard").td3_target(s["critic_target"], s["actor_target"],
-                                                                                s["batch"], key)
+    target, metrics = losses_of(s, hp, generator=s["generator"], ibrl="hard").td3_target(
+        s["critic_target"], s["actor_target"], s["batch"], key)
     b = jax.tree.map(np.asarray, s["batch"])
     noise = np.clip(0.2 * np.asarray(jax.random.normal(key, (B, ACT)), np.float64), -0.3, 0.3)
     rl_action = np.clip(np_actor(s["actor_target"], b.next_obs) + noise, -1, 1)
@@ -133,6 +134,7 @@ def test_ibrl_bootstrap_takes_the_higher_q_proposal(setup):
     assert 0 < np.sum(q_il > q_rl) < B, "the fixture should make each proposal win somewhere"
     expected = b.reward + 0.9 * (1 - b.terminated) * np.maximum(q_rl, q_il)
     np.testing.assert_allclose(target, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(metrics["ibrl_generator_share"], np.mean(q_il > q_rl))  # what the CSV logs
 
 
 def test_ibrl_soft_choice_is_a_boltzmann_draw():

@@ -67,14 +67,15 @@ def test_ibrl_uses_a_good_generator_and_outgrows_a_bad_one():
     good = jax.tree.map(lambda x: x[None], perfect_generator((32, 32), ActionReward.best))
     trainer = Trainer.build(config, hparams, env=ActionReward(), generator_params=good)
     trainer.run_chunk(0)
-    trainer.run_chunk(1)
+    good_share = trainer.run_chunk(1)["ibrl_generator_share"]
     assert np.all(trainer.eval_returns(1) > 0.9999)  # the generator's action is exact; the actor's is not yet
     # a generator that is wrong: the critic learns to prefer the RL actor, which solves the task
     bad = jax.tree.map(lambda x: x[None], perfect_generator((32, 32), jnp.array([-0.9, 0.9])))
     trainer = Trainer.build(config, hparams, env=ActionReward(), generator_params=bad)
-    for i in range(4):
-        trainer.run_chunk(i)
+    bad_share = [trainer.run_chunk(i)["ibrl_generator_share"] for i in range(4)]
     assert np.all(trainer.eval_returns(3) > 0.98)
+    # the logged share of bootstrap targets taken from the generator says which one the critic prefers
+    assert np.all(good_share > 0.5) and np.all(bad_share[-1] < 0.2), (good_share, bad_share)
 
 
 def test_bf16_matmuls_still_solve_the_action_probe():
