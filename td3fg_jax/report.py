@@ -11,6 +11,7 @@ final-return IQMs follows, as in the paper's tables.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 
@@ -71,10 +72,17 @@ def parse_thresholds(text: str) -> dict | float | str:
         return text
     try:
         if ":" not in text:
-            return float(text)
-        return {env: float(value) for env, value in (item.split(":", 1) for item in text.split(","))}
+            values = {"": float(text)}
+        else:
+            pairs = [item.split(":", 1) for item in text.split(",")]
+            values = {env.strip(): float(value) for env, value in pairs}
     except ValueError:
         raise ReportError(f"threshold={text!r}: give `generator`, a number, or env:number,env:number") from None
+    if ":" in text and len(values) < len(pairs):
+        raise ReportError(f"threshold={text!r} gives an env twice: give each env's threshold once")
+    if not all(math.isfinite(v) for v in values.values()):
+        raise ReportError(f"threshold={text!r}: a threshold must be a finite return")
+    return values[""] if ":" not in text else values
 
 
 def env_thresholds(runs: list[dict], spec) -> dict:
@@ -268,10 +276,21 @@ def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
     return paths
 
 
-USAGE = ("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE] [threshold=generator|NUMBER|ENV:NUMBER,...]\n"
+USAGE = ("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE] [threshold=generator|NUMBER|ENV:NUMBER,...]"
+         " [overwrite=true]\n"
          "  DIR: a sweep folder or any folder of run folders; writes DIR/report.md (or FILE) and one PNG of\n"
          "  learning curves per env beside it. threshold sets the return whose first crossing 'steps to\n"
-         "  threshold' counts (default: per env, the median generator return of its runs).")
+         "  threshold' counts (default: per env, the median generator return of its runs). An earlier report\n"
+         "  is replaced; any other file at FILE is kept unless overwrite=true.")
+
+
+def earlier_report(path: str) -> bool:
+    """Whether the file at `path` is one this command wrote (it starts with its "# Report: " heading)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(10) == b"# Report: "
+    except OSError:
+        return False
 
 
 def main(argv: list[str]) -> int:
@@ -282,7 +301,7 @@ def main(argv: list[str]) -> int:
     options = dict(a.split("=", 1) for a in argv if "=" in a)
     if "out" in options:
         options["out"] = os.path.expanduser(options["out"])
-    unknown = set(options) - {"reps", "out", "threshold"}
+    unknown = set(options) - {"reps", "out", "threshold", "overwrite"}
     if len(paths) != 1 or unknown:
         print(USAGE if not unknown else f"error: unknown key(s) {sorted(unknown)}\n{USAGE}", file=sys.stderr)
         return 2
@@ -297,13 +316,26 @@ def main(argv: list[str]) -> int:
     if not 1 <= reps <= 1_000_000:
         print(f"error: reps={reps} must be between 1 and 1,000,000 bootstrap resamples", file=sys.stderr)
         return 2
-    out_folder = os.path.dirname(os.path.abspath(options.get("out", "") or os.path.join(paths[0], "report.md")))
+    if options.get("overwrite", "false") not in ("true", "false"):
+        print(f"error: overwrite={options['overwrite']!r}: give true or false", file=sys.stderr)
+        return 2
+    out_path = options.get("out", "") or os.path.join(paths[0], "report.md")
+    out_folder = os.path.dirname(os.path.abspath(out_path))
     if not os.path.isdir(out_folder) or not os.access(out_folder, os.W_OK):
         print(f"error: out={options.get('out', '')}: the folder {out_folder} does not exist or is not writable",
               file=sys.stderr)
         return 2
+    if os.path.isdir(out_path):
+        print(f"error: out={out_path} is a folder: give a file name, for example out={os.path.join(out_path, 'report.md')}",
+              file=sys.stderr)
+        return 2
+    if os.path.exists(out_path) and not earlier_report(out_path) and options.get("overwrite") != "true":
+        print(f"error: out={out_path} exists and is not an earlier report; it is kept. Give another out=, or "
+              "overwrite=true to replace it", file=sys.stderr)
+        return 2
     try:
-        out = write_report(paths[0], reps, options.get("out", ""), parse_thresholds(options.get("threshold", "generator")))
+        thresholds = parse_thresholds(options.get("threshold", "generator"))
+        out = write_report(paths[0], reps, options.get("out", ""), thresholds)
     except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

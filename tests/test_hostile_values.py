@@ -87,12 +87,25 @@ def test_make_demos_refuses_bad_values_before_any_work(args, message, capsys):
 
 
 def test_report_refuses_bad_reps_and_a_missing_out_folder(tmp_path, capsys):
+    """Refused before any work, each in one line: out= a folder was an IsADirectoryError traceback
+    after the whole report was computed, out= a file of the user's was replaced, and a threshold
+    given twice for one env or as nan was taken."""
     from td3fg_jax import report
 
+    notes = tmp_path / "notes.md"
+    notes.write_text("my notes\n")
+    (tmp_path / "old.md").write_text("# Report: somewhere\n")
     for args, message in ((["reps=0"], "reps=0 must be between"), (["reps=-5"], "reps=-5 must be between"),
-                          ([f"out={tmp_path}/missing/r.md"], "does not exist")):
+                          ([f"out={tmp_path}/missing/r.md"], "does not exist"),
+                          ([f"out={tmp_path}"], "is a folder: give a file name, for example out="),
+                          ([f"out={notes}"], "exists and is not an earlier report; it is kept"),
+                          ([f"out={notes}", "overwrite=yes"], "give true or false"),
+                          (["threshold=ant:1,ant:2"], "gives an env twice"), (["threshold=nan"], "must be a finite"),
+                          (["threshold=ant:inf"], "must be a finite"),
+                          ([f"out={notes}", "overwrite=true"], "no run folders"), ([f"out={tmp_path}/old.md"], "no run folders")):
         assert report.main([str(tmp_path), *args]) == 2
-        assert message in capsys.readouterr().err
+        assert message in capsys.readouterr().err, args
+    assert notes.read_text() == "my notes\n"
 
 
 def test_a_sweep_label_past_a_folder_names_limit_is_shortened_with_a_hash():
