@@ -174,6 +174,8 @@ def run(argv: list[str]) -> str:
     first = groups[0].config
     sweep_dir = options["sweep_dir"] or os.path.join(
         "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}")
+    if os.path.exists(sweep_dir) and not os.path.isdir(sweep_dir):
+        raise ConfigError(f"sweep_dir={sweep_dir} is a file, not a folder; choose another sweep_dir")
     plan_path = layout.sweep_plan_path(sweep_dir)
     record = {"argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
@@ -191,8 +193,11 @@ def run(argv: list[str]) -> str:
         raise train.Interrupted(f"interrupted: finished groups are kept, and the running group continues from its last "
                                 f"checkpoint. Continue with: {resume_command}") from None
     except OSError as err:
-        raise train.RunIOError(rundir.describe_os_error(err, f"Finished groups and checkpoints under {sweep_dir} are "
-                                                            f"kept; continue with: {resume_command}")) from None
+        kept = (f"Finished groups and checkpoints under {sweep_dir} are kept; continue with: {resume_command}"
+                if os.path.isdir(sweep_dir) else  # under a file, or where it may not be made: nothing to resume
+                "The sweep folder does not exist, so nothing was written: choose a sweep_dir in a folder you can "
+                "write to.")
+        raise train.RunIOError(rundir.describe_os_error(err, kept)) from None
     return sweep_dir
 
 

@@ -202,6 +202,15 @@ def test_a_run_dir_that_cannot_be_made_says_so_without_a_resume_hint(tmp_path, c
     err = capsys.readouterr().err
     assert code == 2 and f"could not write {tmp_path / 'afile' / 'run'}" in err, err
     assert "The run folder does not exist, so no checkpoint was written" in err and "resume" not in err, err
+    # a sweep_dir there, or a sweep_dir that is the file itself, named so; neither offers a resume
+    from td3fg_jax import sweep
+
+    for folder, message in ((tmp_path / "afile" / "sweep", "The sweep folder does not exist, so nothing was written"),
+                            (tmp_path / "afile", "is a file, not a folder; choose another sweep_dir")):
+        code = sweep.main(["env=pointmass", "method=td3", "total_steps=200", "eval_every=200", "quiet=true",
+                           "T3=100,200", f"sweep_dir={folder}"])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and "resume" not in err, err
 
 
 def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_tilde(tmp_path, monkeypatch, capsys):
