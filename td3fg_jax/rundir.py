@@ -44,6 +44,22 @@ def default_run_dir(config: Config) -> str:
     return os.path.join("runs", f"{env}_{config.method}_{time.strftime('%Y%m%d-%H%M%S')}")
 
 
+def claim_new_folder(path: str) -> str:
+    """Make `path`, or `path-2`, `path-3`, ... where it exists, and return the one made. For the
+    default folder names, which hold the start time to the second: seeds started side by side from
+    a shell loop (`for s in 0 1 2; do python -m td3fg_jax.run seed=$s & done`) get a folder each
+    instead of meeting in one. os.mkdir is atomic, so two processes never claim the same name."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    for attempt in range(1, 1000):
+        candidate = path if attempt == 1 else f"{path}-{attempt}"
+        try:
+            os.mkdir(candidate)
+            return candidate
+        except FileExistsError:
+            continue
+    raise RunFolderError(f"{path}: a thousand folders of that name exist; give run_dir= (or sweep_dir=)")
+
+
 class FolderLock:
     """An exclusive lock on FOLDER/.lock for as long as it is held (a context manager). The pid of
     the holder is written into the file so that a second process can name it."""

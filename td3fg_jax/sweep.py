@@ -172,8 +172,9 @@ def run(argv: list[str]) -> str:
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)
     first = groups[0].config
-    sweep_dir = options["sweep_dir"] or os.path.join(
-        "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}")
+    # a default name holds the start time to the second: two sweeps started together get one each
+    sweep_dir = options["sweep_dir"] or rundir.claim_new_folder(os.path.join(
+        "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}"))
     if os.path.exists(sweep_dir) and not os.path.isdir(sweep_dir):
         raise ConfigError(f"sweep_dir={sweep_dir} is a file, not a folder; choose another sweep_dir")
     plan_path = layout.sweep_plan_path(sweep_dir)

@@ -207,9 +207,11 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
     the env, the memory the state needs, the demos, and on resume the steps already done. The
     folder is then locked for the whole run."""
     enable_compilation_cache()
-    run_dir = config.run.run_dir or rundir.default_run_dir(config)
+    named = bool(config.run.run_dir)
+    run_dir = config.run.run_dir or rundir.default_run_dir(config)  # claimed below, once the checks have passed
     config = config.with_run(run_dir=run_dir)
-    state = rundir.check_run_dir(config, hparams)
+    # a default folder is new by construction (claim_new_folder), whatever started in the same second
+    state = rundir.check_run_dir(config, hparams) if named else FolderState.NEW
     complete = rundir.complete_message(config)
     if complete and not config.run.quiet:
         print(complete)
@@ -225,6 +227,9 @@ def train(config: Config, hparams: Hparams, env=None, demos=None, stop_after_chu
                                               (lambda m: None) if config.run.quiet else print)
     demos = demo_io.load_for(config, env, demos, generator)  # refused here, before the run folder is made
     try:
+        if not named:
+            run_dir = rundir.claim_new_folder(run_dir)
+            config, ckpt_dir = config.with_run(run_dir=run_dir), layout.checkpoints_dir(run_dir)
         with rundir.opened(config, hparams, state) as (log, commands):
             return _train_in_folder(config, hparams, env, env_from_config, demos, generator, rows, state, commands,
                                     ckpt_dir, log, stop_after_chunks)

@@ -154,6 +154,24 @@ def test_a_folder_in_use_is_refused_with_the_holders_pid(tmp_path):
         holder.wait()
 
 
+def test_runs_started_in_the_same_second_without_run_dir_get_a_folder_each(tmp_path, monkeypatch):
+    """The default folder name holds the start time to the second, so seeds started side by side from a
+    shell loop met in one folder: the second was refused as "in use by pid ..., then resume=true", or
+    told to resume the first one's run. Each start now claims its own folder (-2, -3, ...)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(rundir.time, "strftime", lambda fmt, *a: "20261223-180000")
+    folders = []
+    for seed in (0, 1):
+        trainer, _ = train.train(*small("total_steps=200", f"seed={seed}"))
+        folders.append(trainer.config.run.run_dir)
+    assert [os.path.basename(f) for f in folders] == ["pointmass_td3_20261223-180000", "pointmass_td3_20261223-180000-2"]
+    assert [json.load(open(os.path.join(f, "config.json")))["config"]["seed"] for f in folders] == [0, 1]
+    assert rundir.claim_new_folder(folders[0]) == folders[0] + "-3"  # os.mkdir: taken names are never reused
+    monkeypatch.setattr(sweep.time, "strftime", lambda fmt, *a: "20261223-180000")
+    made = [sweep.run([*CLI_SMALL, "total_steps=200", "checkpoint_every=200", "T3=100,200"]) for _ in range(2)]
+    assert made[1] == made[0] + "-2" and all(os.path.exists(os.path.join(m, "sweep.json")) for m in made)
+
+
 # ---- 4. checkpoint integrity
 
 def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path):
