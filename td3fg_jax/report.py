@@ -67,22 +67,19 @@ def steps_to_reach(steps: np.ndarray, returns: np.ndarray, threshold: float) -> 
 
 
 def parse_thresholds(text: str) -> dict | float | str:
-    """`generator`, a number for every env, or `env:number,env:number`."""
+    """`generator`, a number for every env, or `env:number,env:number` (each env once, finite)."""
     if text == "generator":
         return text
     try:
-        if ":" not in text:
-            values = {"": float(text)}
-        else:
-            pairs = [item.split(":", 1) for item in text.split(",")]
-            values = {env.strip(): float(value) for env, value in pairs}
+        pairs = ([(env.strip(), float(value)) for env, value in (item.split(":", 1) for item in text.split(","))]
+                 if ":" in text else [("", float(text))])
     except ValueError:
         raise ReportError(f"threshold={text!r}: give `generator`, a number, or env:number,env:number") from None
-    if ":" in text and len(values) < len(pairs):
+    if len({env for env, _ in pairs}) < len(pairs):
         raise ReportError(f"threshold={text!r} gives an env twice: give each env's threshold once")
-    if not all(math.isfinite(v) for v in values.values()):
+    if not all(math.isfinite(value) for _, value in pairs):
         raise ReportError(f"threshold={text!r}: a threshold must be a finite return")
-    return values[""] if ":" not in text else values
+    return dict(pairs) if ":" in text else pairs[0][1]
 
 
 def env_thresholds(runs: list[dict], spec) -> dict:
