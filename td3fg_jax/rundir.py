@@ -28,8 +28,8 @@ from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
 from td3fg_jax.files import LockHeld, atomic_write, exclusive_lock, open_no_follow
 from td3fg_jax.layout import FolderState
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
-# One CSV column per metric (the temperature's own loss is not logged); older runs' files have
-# exactly these, in this order, which a resume checks.
+# One CSV column per metric (the temperature's own loss is not logged). A resume reads a run's CSVs
+# by column name, so a file from before a column existed resumes, with that column nan in its rows.
 METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
                   "train_episodes", *losses.CRITIC_METRICS, *losses.IBRL_METRICS, *losses.ACTOR_LOSS_METRICS,
                   *(m for m in losses.SAC_METRICS if m != "temperature_loss"), *WEIGHT_COLUMNS, "buffer_size", "wall_s")

@@ -263,9 +263,17 @@ def test_resume_refuses_to_lose_history_or_steps_and_records_commands(tmp_path):
     with pytest.raises(rundir.RunFolderError, match="below the 400 env steps"):
         train.train(*small("total_steps=200", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     assert len(json.load(open(tmp_path / "config.json"))["commands"]) == 1  # failed resumes recorded nothing
+    # a CSV written before a metric column existed (as ibrl_generator_share did not before 9c13b1b)
+    header, *rows = [line.split(",") for line in kept.splitlines()]
+    dropped = header.index("q_pi")
+    csv.write_text("".join(",".join(x[:dropped] + x[dropped + 1:]) + "\n" for x in [header, *rows]))
     train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     stored = json.load(open(tmp_path / "config.json"))
     assert len(stored["commands"]) == 2 and stored["run"]["total_steps"] == 600
+    resumed = np.genfromtxt(csv, delimiter=",", names=True)
+    assert list(resumed.dtype.names) == list(rundir.METRIC_COLUMNS)  # the column is back, nan where it was not kept
+    assert np.isnan(resumed["q_pi"][:3]).all() and np.isfinite(resumed["q_pi"][3])
+    np.testing.assert_array_equal(resumed["eval_return"][:3], [float(x[header.index("eval_return")]) for x in rows])
 
 
 # ---- 7. sweep folders never collide
