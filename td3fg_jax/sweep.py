@@ -172,6 +172,9 @@ def run(argv: list[str]) -> str:
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)
     first = groups[0].config
+    if not options["sweep_dir"] and jax.process_count() > 1:
+        raise ConfigError("a sweep over several processes (jax.distributed) needs sweep_dir=: every process must "
+                          "name the same folder, and a default one is made per process")
     # a default name holds the start time to the second: two sweeps started together get one each
     sweep_dir = options["sweep_dir"] or rundir.claim_new_folder(os.path.join(
         "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}"))

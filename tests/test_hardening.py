@@ -170,6 +170,10 @@ def test_runs_started_in_the_same_second_without_run_dir_get_a_folder_each(tmp_p
     monkeypatch.setattr(sweep.time, "strftime", lambda fmt, *a: "20261223-180000")
     made = [sweep.run([*CLI_SMALL, "total_steps=200", "checkpoint_every=200", "T3=100,200"]) for _ in range(2)]
     assert made[1] == made[0] + "-2" and all(os.path.exists(os.path.join(m, "sweep.json")) for m in made)
+    # under jax.distributed each process would claim its own default folder: the sweep needs sweep_dir=
+    monkeypatch.setattr(sweep.jax, "process_count", lambda: 2)
+    with pytest.raises(ConfigError, match="needs sweep_dir="):
+        sweep.run([*CLI_SMALL, "total_steps=200", "T3=100,200"])
 
 
 # ---- 4. checkpoint integrity
