@@ -15,7 +15,7 @@
   that will not fit the device memory is refused with the estimate.
 - Several hosts or processes: set TD3FG_DISTRIBUTED=1 (with TD3FG_COORDINATOR, TD3FG_NUM_PROCESSES
   and TD3FG_PROCESS_ID, or a cluster JAX detects) on every process; jax.distributed.initialize()
-  runs first. Process 0 writes the shared files; see the README.
+  runs first. Process 0 writes the shared files, in the sweep_dir= that every process is given.
 """
 from __future__ import annotations
 
