@@ -11,6 +11,7 @@ final-return IQMs follows, as in the paper's tables.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
@@ -150,9 +151,9 @@ def configuration_name(run: dict, root: str) -> str:
     return relative if relative != "." else os.path.basename(os.path.abspath(run["folder"]))
 
 
-def summarise(root: str, reps: int = 2000, threshold="generator") -> tuple[list[dict], str, dict]:
-    """Rows of the table, the statistics engine's name, and the per-env thresholds used."""
-    runs, engine = [], ""
+def load_runs(root: str) -> list[dict]:
+    """Every run under `root` with at least one evaluation; a damaged one is skipped with a warning."""
+    runs = []
     for folder in find_runs(root):
         try:
             run = load_run(folder)
@@ -161,6 +162,13 @@ def summarise(root: str, reps: int = 2000, threshold="generator") -> tuple[list[
             continue
         if run["curves"]:
             runs.append(run)
+    return runs
+
+
+def summarise(root: str, reps: int = 2000, threshold="generator", runs: list[dict] | None = None
+              ) -> tuple[list[dict], str, dict]:
+    """Rows of the table, the statistics engine's name, and the per-env thresholds used."""
+    runs, engine = load_runs(root) if runs is None else runs, ""
     thresholds = env_thresholds(runs, threshold)
     rows = []
     for run in runs:
@@ -194,11 +202,26 @@ def _steps_cell(stat) -> str:
     return f"{point:,.0f} [{low:,.0f}, {high:,.0f}]"
 
 
-def write_report(root: str, reps: int = 2000, out: str = "", threshold="generator") -> str:
-    rows, engine, thresholds = summarise(root, reps, threshold)
-    if not rows:
+def png_paths(out: str, envs) -> list[str]:
+    """Where the report at `out` puts its learning-curve PNGs: beside it, named after it, one per env."""
+    stem = os.path.splitext(os.path.basename(out))[0]
+    return [os.path.join(os.path.dirname(os.path.abspath(out)), f"{stem}_{env}.png") for env in sorted(envs)]
+
+
+def write_report(root: str, reps: int = 2000, out: str = "", threshold="generator", overwrite: bool = False) -> str:
+    """Write the report on the runs under `root` to `out` (default root/report.md) and its PNGs
+    beside it. A file at a PNG's name that this command did not write is kept (ReportError, before
+    any statistics) unless `overwrite`."""
+    runs = load_runs(root)
+    if not runs:
         raise ReportError(f"no run folders with metrics under {root}")
     out = out or os.path.join(root, "report.md")
+    for png in png_paths(out, {run["env"] for run in runs}):
+        if os.path.isdir(png) or (os.path.lexists(png) and not overwrite and not png_is_ours(png, out)):
+            raise ReportError(f"{png}, where this report's {os.path.basename(png)} goes, "
+                              + ("is a folder" if os.path.isdir(png) else "is a file this command did not write; it is kept")
+                              + ". Give another out=" + ("" if os.path.isdir(png) else ", or overwrite=true to replace it"))
+    rows, engine, thresholds = summarise(root, reps, threshold, runs)
     reach_text = ("none (no threshold given and no run has a generator)" if not thresholds else
                   ", ".join(f"{env} {value:.1f}" for env, value in thresholds.items()))
     lines = [f"# Report: {root}", "",
@@ -240,6 +263,9 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
     return out
 
 
+PNG_MARK = "td3fg_jax.report"  # the PNG Software text of the curves this command writes
+
+
 def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
     """One PNG of learning curves per env, written as folder/<stem>_<env>.png."""
     import matplotlib
@@ -267,7 +293,8 @@ def plot_curves(folder: str, stem: str, rows: list[dict]) -> list[str]:
         ax.legend(fontsize=7)
         fig.tight_layout()
         path = os.path.join(folder, f"{stem}_{env}.png")
-        fig.savefig(path, dpi=110)
+        with atomic_write(path, "wb") as f:  # the mark lets a later report tell its own PNGs from a user's file
+            fig.savefig(f, format="png", dpi=110, metadata={"Software": PNG_MARK})
         plt.close(fig)
         paths.append(path)
     return paths
@@ -278,7 +305,56 @@ USAGE = ("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE] [threshol
          "  DIR: a sweep folder or any folder of run folders; writes DIR/report.md (or FILE) and one PNG of\n"
          "  learning curves per env beside it. threshold sets the return whose first crossing 'steps to\n"
          "  threshold' counts (default: per env, the median generator return of its runs). An earlier report\n"
-         "  is replaced; any other file at FILE is kept unless overwrite=true.")
+         "  and its PNGs are replaced; any other file at those names is kept unless overwrite=true.")
+
+
+def report_fields() -> dict:
+    """The command's keys, as config.setting fields, so that they are parsed, checked and listed as
+    every other command's are (a misspelt key gets a suggestion, a key given twice is refused, a
+    leading ~ is the home folder). Made on first use: config loads JAX, which a report does not need
+    until its command line is read."""
+    from td3fg_jax import config as C
+
+    @dataclasses.dataclass(frozen=True)
+    class ReportOptions:
+        folder: str = C.setting("", "a sweep folder or any folder of run folders (the one word without =)", path=True)
+        reps: int = C.setting(2000, "bootstrap resamples per interval (1 to 1,000,000)")
+        out: str = C.setting("", "the report file; empty = FOLDER/report.md. Its PNGs go beside it, named after it",
+                             path=True)
+        threshold: str = C.setting("generator", "the return that 'steps to threshold' counts: generator (per env, "
+                                                "the median generator return of its runs), a number, or "
+                                                "env:number,env:number")
+        overwrite: bool = C.setting(False, "replace a file at out= or at one of its PNGs' names that is not this "
+                                           "command's earlier output")
+
+    return {f.name: f for f in dataclasses.fields(ReportOptions)}
+
+
+def folder_word(arg: str, fields: dict) -> bool:
+    """Whether `arg` is the folder rather than a key: a word without =, or an existing path whose
+    part before = is no key (a sweep's combination folders are named like `T1=300.0`)."""
+    return "=" not in arg or (arg.split("=", 1)[0].strip().lstrip("-") not in fields
+                              and os.path.exists(os.path.expanduser(arg)))
+
+
+def png_is_ours(path: str, report_path: str) -> bool:
+    """Whether the PNG at `path` is one this command wrote: it carries PNG_MARK, or (written before
+    the mark existed) the earlier report at `report_path` links it."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as image:
+            if getattr(image, "text", {}).get("Software") == PNG_MARK:
+                return True
+    except Exception:  # noqa: BLE001 - any file that PIL cannot read as a PNG is not ours
+        pass
+    if not earlier_report(report_path):
+        return False
+    try:
+        with open(report_path, encoding="utf-8", errors="replace") as f:
+            return f"]({os.path.basename(path)})" in f.read(1_000_000)
+    except OSError:
+        return False
 
 
 def earlier_report(path: str) -> bool:
@@ -292,47 +368,48 @@ def earlier_report(path: str) -> bool:
 
 def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
-        print(USAGE)
+        from td3fg_jax import config as C
+
+        print(USAGE + "\nKeys:\n" + "\n".join(C.fields_help(report_fields())))
         return 0
-    paths = [os.path.expanduser(a) for a in argv if "=" not in a]  # ~ inside quotes, as config.setting(path=True)
-    options = dict(a.split("=", 1) for a in argv if "=" in a)
-    if "out" in options:
-        options["out"] = os.path.expanduser(options["out"])
-    unknown = set(options) - {"reps", "out", "threshold", "overwrite"}
-    if len(paths) != 1 or unknown:
-        print(USAGE if not unknown else f"error: unknown key(s) {sorted(unknown)}\n{USAGE}", file=sys.stderr)
-        return 2
-    if not os.path.isdir(paths[0]):
-        print(f"error: {paths[0]} is not a folder\n{USAGE}", file=sys.stderr)
-        return 2
+    from td3fg_jax import config as C
+
+    fields = report_fields()
+    folders = [arg for arg in argv if folder_word(arg, fields)]
     try:
-        reps = int(options.get("reps", 2000))
-    except ValueError:
-        print(f"error: reps={options['reps']!r} is not a whole number", file=sys.stderr)
+        options = C.parse_overrides([f"folder={arg}" for arg in folders[:1]] +
+                                    [arg for arg in argv if arg not in folders], fields)
+    except C.ConfigError as err:
+        print(f"error: {err}\n{USAGE}", file=sys.stderr)
+        return 2
+    folder, reps, out = options.get("folder", ""), options.get("reps", 2000), options.get("out", "")
+    if len(folders) > 1 or not folder:
+        given = f"got {len(folders)}: {', '.join(folders)}" if folders else "got none"
+        print(f"error: give one folder to report on ({given})\n{USAGE}", file=sys.stderr)
+        return 2
+    if not os.path.isdir(folder):
+        print(f"error: {folder} is not a folder\n{USAGE}", file=sys.stderr)
         return 2
     if not 1 <= reps <= 1_000_000:
         print(f"error: reps={reps} must be between 1 and 1,000,000 bootstrap resamples", file=sys.stderr)
         return 2
-    if options.get("overwrite", "false") not in ("true", "false"):
-        print(f"error: overwrite={options['overwrite']!r}: give true or false", file=sys.stderr)
-        return 2
-    out_path = options.get("out", "") or os.path.join(paths[0], "report.md")
+    out_path = out or os.path.join(folder, "report.md")
     out_folder = os.path.dirname(os.path.abspath(out_path))
     if not os.path.isdir(out_folder) or not os.access(out_folder, os.W_OK):
-        print(f"error: out={options.get('out', '')}: the folder {out_folder} does not exist or is not writable",
-              file=sys.stderr)
+        print(f"error: out={out}: the folder {out_folder} does not exist or is not writable", file=sys.stderr)
         return 2
     if os.path.isdir(out_path):
         print(f"error: out={out_path} is a folder: give a file name, for example out={os.path.join(out_path, 'report.md')}",
               file=sys.stderr)
         return 2
-    if os.path.exists(out_path) and not earlier_report(out_path) and options.get("overwrite") != "true":
+    overwrite = options.get("overwrite", False)
+    if os.path.exists(out_path) and not earlier_report(out_path) and not overwrite:
         print(f"error: out={out_path} exists and is not an earlier report; it is kept. Give another out=, or "
               "overwrite=true to replace it", file=sys.stderr)
         return 2
     try:
         thresholds = parse_thresholds(options.get("threshold", "generator"))
-        out = write_report(paths[0], reps, options.get("out", ""), thresholds)
+        out = write_report(folder, reps, out, thresholds, overwrite=overwrite)
     except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

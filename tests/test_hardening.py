@@ -407,6 +407,32 @@ def test_report_skips_a_damaged_run_and_marks_unfinished_ones(tmp_path, capsys):
     assert shown.returncode == 0 and shown.stdout.startswith("usage: python -m td3fg_jax.report")
 
 
+def test_a_report_keeps_a_users_file_at_its_png_names_and_reads_its_keys_as_the_other_commands(tmp_path, capsys):
+    """The PNGs beside a report were written over whatever held their names; a sweep combination's
+    folder (`T1=300.0`) was read as an unknown key; a misspelt key got no suggestion and a key
+    given twice silently took the later value."""
+    run = tmp_path / "T1=300.0"
+    train.train(*small("total_steps=400", "checkpoint_every=400", f"run_dir={run}"))
+    png = run / "report_pointmass.png"
+    png.write_bytes(b"my figure")
+    capsys.readouterr()
+    assert report.main([str(run), "reps=50"]) == 2
+    err = capsys.readouterr().err
+    assert "report_pointmass.png" in err and "it is kept" in err and "overwrite=true" in err
+    assert png.read_bytes() == b"my figure" and not (run / "report.md").exists()
+    assert report.main([str(run), "reps=50", "overwrite=true"]) == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    assert report.main([str(run), "reps=50"]) == 0  # its own PNG (marked) is replaced without asking
+    # a PNG from before the mark: the earlier report at out= links it, so it is the report's own
+    png.write_bytes(b"unmarked, linked from report.md")
+    assert report.main([str(run), "reps=50"]) == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    capsys.readouterr()
+    for args, message in ((["rep=50"], "Did you mean: reps?"), (["reps=50", "reps=60"], "reps is given twice"),
+                          ([str(tmp_path)], "give one folder to report on (got 2"),
+                          (["reps=50"], "give one folder to report on (got none)")):
+        assert report.main(args if args[0] == "reps=50" and len(args) == 1 else [str(run), *args]) == 2
+        assert message in capsys.readouterr().err, args
+
+
 def test_a_report_with_nothing_to_summarise_is_an_exception_not_an_exit_and_the_command_says_so(tmp_path, capsys):
     with pytest.raises(report.ReportError, match="no run folders with metrics under"):
         report.write_report(str(tmp_path))  # a library call: the caller's interpreter goes on

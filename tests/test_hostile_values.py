@@ -99,7 +99,7 @@ def test_report_refuses_bad_reps_and_a_missing_out_folder(tmp_path, capsys):
                           ([f"out={tmp_path}/missing/r.md"], "does not exist"),
                           ([f"out={tmp_path}"], "is a folder: give a file name, for example out="),
                           ([f"out={notes}"], "exists and is not an earlier report; it is kept"),
-                          ([f"out={notes}", "overwrite=yes"], "give true or false"),
+                          ([f"out={notes}", "overwrite=maybe"], "expected true or false"),
                           (["threshold=ant:1,ant:2"], "gives an env twice"), (["threshold=nan"], "must be a finite"),
                           (["threshold=ant:inf"], "must be a finite"),
                           ([f"out={notes}", "overwrite=true"], "no run folders"), ([f"out={tmp_path}/old.md"], "no run folders")):
@@ -223,7 +223,8 @@ def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_til
     monkeypatch.setenv("HOME", str(tmp_path))
     for fields, key in ((None, "run_dir"), (None, "demos"), (sweep.SWEEP_FIELDS, "sweep_dir"),
                         (render.FIELDS, "run_dir"), (render.FIELDS, "demos"), (render.FIELDS, "out"),
-                        (pipeline.FIELDS, "out"), (pipeline.FIELDS, "work_dir")):
+                        (pipeline.FIELDS, "out"), (pipeline.FIELDS, "work_dir"),
+                        (report.report_fields(), "folder"), (report.report_fields(), "out")):
         assert C.parse_overrides([f"{key}=~/x"], fields)[key] == str(tmp_path / "x"), key
     assert C.parse_overrides(["wandb_project=~x"])["wandb_project"] == "~x"
     (tmp_path / "sweep").mkdir()
