@@ -443,6 +443,11 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
             raise ConfigError(f"unknown config key {key!r}.{_unknown_key_help(key, fields)} Run with 'help' for every key.")
         if key in overrides and not later_wins:
             raise ConfigError(f"{key} is given twice ({key}={overrides[key]!r} and {arg!r}); give it once")
+        try:
+            text.encode("utf-8")
+        except UnicodeEncodeError:  # bytes the locale could not decode: every file that records the value would fail
+            raise ConfigError(f"{key}= holds bytes that are not UTF-8 text ({text.encode('utf-8', 'replace')!r}); "
+                              "the run records its settings as UTF-8 JSON: give a name in UTF-8") from None
         if not text and not isinstance(fields[key].default, str):
             raise ConfigError(f"{key}= needs a value ({default_note(key, fields[key].default)})")
         spec = fields[key]

@@ -49,6 +49,16 @@ def test_a_control_character_in_run_dir_is_refused():
         C.resolve({"run_dir": "runs/a\nb"})
 
 
+def test_bytes_that_are_not_utf8_in_a_value_are_refused_before_any_folder():
+    """A name in a non-UTF-8 encoding reaches Python as lone surrogates: the run made its folder,
+    then died in a UnicodeEncodeError traceback writing its log, leaving the folder behind."""
+    undecodable = b"runs/r\xffx".decode("utf-8", "surrogateescape")
+    for fields, key in ((None, "run_dir"), (None, "wandb_project"), (None, "demos")):
+        with pytest.raises(C.ConfigError, match=f"{key}= holds bytes that are not UTF-8 text"):
+            C.parse_overrides([f"{key}={undecodable}"], fields)
+    assert C.parse_overrides(["run_dir=runs/é"])["run_dir"] == "runs/é"
+
+
 def test_evaluation_and_bc_memory_are_estimated_before_allocating():
     env = envs.make("pointmass")
     for key, remedy in (("eval_episodes", "fewer eval_episodes"), ("bc_batch_size", "a smaller bc_batch_size")):
