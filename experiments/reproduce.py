@@ -287,14 +287,15 @@ def cell_lock(cell: dict):
     before it writes anything, instead of appending its seconds to that cell's clock and starting
     the next cell beside it. (The sweep itself holds `<cell dir>/.lock`.)"""
     os.makedirs(os.path.dirname(cell["dir"]), exist_ok=True)
-    try:
-        with exclusive_lock(cell["dir"] + ".driver.lock",
-                            f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"):
-            yield
-    except LockHeld as held:
-        raise CellBusy(f"{cell['env']}/{cell['name']} is being run by another reproduce.py ({held.holder}); this one "
-                       "stops, so that the two do not share the machine. Wait for that one, or stop it (kill -TERM "
-                       "with its pid: it finishes its checkpoint first) and run this command again.") from None
+    with contextlib.ExitStack() as held_while_running:
+        try:  # only taking the lock can mean another driver; a LockHeld from the cell's own work is its own error
+            held_while_running.enter_context(exclusive_lock(
+                cell["dir"] + ".driver.lock", f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"))
+        except LockHeld as held:
+            raise CellBusy(f"{cell['env']}/{cell['name']} is being run by another reproduce.py ({held.holder}); this "
+                           "one stops, so that the two do not share the machine. Wait for that one, or stop it (kill "
+                           "-TERM with its pid: it finishes its checkpoint first) and run this command again.") from None
+        yield
 
 
 def run_cell(cell: dict, code_version: str, time_limit: float = 0.0) -> bool:

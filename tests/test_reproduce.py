@@ -195,6 +195,10 @@ def test_a_second_driver_meets_the_running_cell_and_stops_without_touching_its_r
     assert not started and not os.path.exists(later["dir"] + ".out")
     with reproduce.cell_lock(cell):  # released: the next driver takes it
         pass
+    # a lock met inside the cell's own work (a folder another process holds) is not "another driver"
+    with pytest.raises(reproduce.LockHeld):
+        with reproduce.cell_lock(cell):
+            raise reproduce.LockHeld("some/other/.lock", "pid 1")
 
 
 HEADER = ("| cell | method | stage | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
