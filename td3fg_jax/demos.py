@@ -124,8 +124,10 @@ def load(path: str, obs_size: int | None = None, action_size: int | None = None,
     """Read (ours, D4RL or Minari, by the path) and validate; every problem names the file. With
     `env`, a dataset whose metadata names another env is refused."""
     if not path or not os.path.exists(path):
-        raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.make_demos env=ENV out=FILE` "
-                        f"and pass demos=FILE.")
+        shipped = f" Or leave demos= out to use the {env} demos that ship with td3fg_jax." if (
+            env and os.path.isfile(shipped_path(env))) else ""
+        raise DemoError(f"demo file not found: {path!r}. Make one with `python -m td3fg_jax.make_demos env={env or 'ENV'} "
+                        f"out=FILE` and pass demos=FILE.{shipped}")
     if os.path.isdir(path) or path.endswith((".hdf5", ".h5")):
         demos = _load_hdf5(path)
     else:

@@ -89,6 +89,14 @@ def test_corrupt_and_truncated_files(dataset, tmp_path):
         demo_io.load(str(tmp_path / "missing.npz"))
 
 
+def test_a_missing_demo_file_names_the_env_and_for_a_shipped_env_the_shipped_demos(tmp_path):
+    missing = str(tmp_path / "typo.npz")
+    with pytest.raises(demo_io.DemoError, match=r"make_demos env=ant out=FILE.*leave demos= out to use the ant demos"):
+        demo_io.load(missing, env="ant")
+    with pytest.raises(demo_io.DemoError, match=r"make_demos env=hopper out=FILE` and pass demos=FILE\.$"):
+        demo_io.load(missing, env="hopper")  # none ship for hopper: no such hint
+
+
 def test_a_text_file_is_named_as_not_a_demo_format(tmp_path):
     """numpy's own message for a text file speaks of pickled data and allow_pickle."""
     text = tmp_path / "notes.npz"
