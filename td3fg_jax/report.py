@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from td3fg_jax import config as C
 from td3fg_jax import layout
 from td3fg_jax.files import atomic_write
 
@@ -308,26 +309,23 @@ USAGE = ("usage: python -m td3fg_jax.report DIR [reps=2000] [out=FILE] [threshol
          "  and its PNGs are replaced; any other file at those names is kept unless overwrite=true.")
 
 
-def report_fields() -> dict:
+@dataclasses.dataclass(frozen=True)
+class ReportOptions:
     """The command's keys, as config.setting fields, so that they are parsed, checked and listed as
     every other command's are (a misspelt key gets a suggestion, a key given twice is refused, a
-    leading ~ is the home folder). Made on first use: config loads JAX, which a report does not need
-    until its command line is read."""
-    from td3fg_jax import config as C
+    leading ~ is the home folder)."""
 
-    @dataclasses.dataclass(frozen=True)
-    class ReportOptions:
-        folder: str = C.setting("", "a sweep folder or any folder of run folders (the one word without =)", path=True)
-        reps: int = C.setting(2000, "bootstrap resamples per interval (1 to 1,000,000)")
-        out: str = C.setting("", "the report file; empty = FOLDER/report.md. Its PNGs go beside it, named after it",
-                             path=True)
-        threshold: str = C.setting("generator", "the return that 'steps to threshold' counts: generator (per env, "
-                                                "the median generator return of its runs), a number, or "
-                                                "env:number,env:number")
-        overwrite: bool = C.setting(False, "replace a file at out= or at one of its PNGs' names that is not this "
-                                           "command's earlier output")
+    folder: str = C.setting("", "a sweep folder or any folder of run folders (the one word without =)", path=True)
+    reps: int = C.setting(2000, "bootstrap resamples per interval (1 to 1,000,000)")
+    out: str = C.setting("", "the report file; empty = FOLDER/report.md. Its PNGs go beside it, named after it",
+                         path=True)
+    threshold: str = C.setting("generator", "the return that 'steps to threshold' counts: generator (per env, the "
+                                            "median generator return of its runs), a number, or env:number,env:number")
+    overwrite: bool = C.setting(False, "replace a file at out= or at one of its PNGs' names that is not this "
+                                       "command's earlier output")
 
-    return {f.name: f for f in dataclasses.fields(ReportOptions)}
+
+FIELDS = {f.name: f for f in dataclasses.fields(ReportOptions)}
 
 
 def folder_word(arg: str, fields: dict) -> bool:
@@ -368,17 +366,12 @@ def earlier_report(path: str) -> bool:
 
 def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
-        from td3fg_jax import config as C
-
-        print(USAGE + "\nKeys:\n" + "\n".join(C.fields_help(report_fields())))
+        print(USAGE + "\nKeys:\n" + "\n".join(C.fields_help(FIELDS)))
         return 0
-    from td3fg_jax import config as C
-
-    fields = report_fields()
-    folders = [arg for arg in argv if folder_word(arg, fields)]
+    folders = [arg for arg in argv if folder_word(arg, FIELDS)]
     try:
         options = C.parse_overrides([f"folder={arg}" for arg in folders[:1]] +
-                                    [arg for arg in argv if arg not in folders], fields)
+                                    [arg for arg in argv if arg not in folders], FIELDS)
     except C.ConfigError as err:
         print(f"error: {err}\n{USAGE}", file=sys.stderr)
         return 2

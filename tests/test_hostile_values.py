@@ -234,7 +234,7 @@ def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_til
     for fields, key in ((None, "run_dir"), (None, "demos"), (sweep.SWEEP_FIELDS, "sweep_dir"),
                         (render.FIELDS, "run_dir"), (render.FIELDS, "demos"), (render.FIELDS, "out"),
                         (pipeline.FIELDS, "out"), (pipeline.FIELDS, "work_dir"),
-                        (report.report_fields(), "folder"), (report.report_fields(), "out")):
+                        (report.FIELDS, "folder"), (report.FIELDS, "out")):
         assert C.parse_overrides([f"{key}=~/x"], fields)[key] == str(tmp_path / "x"), key
     assert C.parse_overrides(["wandb_project=~x"])["wandb_project"] == "~x"
     (tmp_path / "sweep").mkdir()
