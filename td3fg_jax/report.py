@@ -218,10 +218,11 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
         raise ReportError(f"no run folders with metrics under {root}")
     out = out or os.path.join(root, "report.md")
     for png in png_paths(out, {run["env"] for run in runs}):
-        if os.path.isdir(png) or (os.path.lexists(png) and not overwrite and not png_is_ours(png, out)):
-            raise ReportError(f"{png}, where this report's {os.path.basename(png)} goes, "
-                              + ("is a folder" if os.path.isdir(png) else "is a file this command did not write; it is kept")
-                              + ". Give another out=" + ("" if os.path.isdir(png) else ", or overwrite=true to replace it"))
+        if os.path.isdir(png):
+            raise ReportError(f"{png}, where this report's curves go, is a folder: give another out=")
+        if os.path.lexists(png) and not overwrite and not png_is_ours(png, out):
+            raise ReportError(f"{png}, where this report's curves go, exists and is not a report's; it is kept. "
+                              "Give another out=, or overwrite=true to replace it")
     rows, engine, thresholds = summarise(root, reps, threshold, runs)
     reach_text = ("none (no threshold given and no run has a generator)" if not thresholds else
                   ", ".join(f"{env} {value:.1f}" for env, value in thresholds.items()))
