@@ -211,16 +211,18 @@ def png_paths(out: str, envs) -> list[str]:
 
 def write_report(root: str, reps: int = 2000, out: str = "", threshold="generator", overwrite: bool = False) -> str:
     """Write the report on the runs under `root` to `out` (default root/report.md) and its PNGs
-    beside it. A file at a PNG's name that this command did not write is kept (ReportError, before
-    any statistics) unless `overwrite`."""
+    beside it. A file at `out` or at a PNG's name that this command did not write is kept
+    (ReportError, before any statistics) unless `overwrite`."""
+    out = out or os.path.join(root, "report.md")
+    check_out(out, overwrite)
     runs = load_runs(root)
     if not runs:
         raise ReportError(f"no run folders with metrics under {root}")
-    out = out or os.path.join(root, "report.md")
+    earlier_text = read_earlier_report(out)
     for png in png_paths(out, {run["env"] for run in runs}):
         if os.path.isdir(png):
             raise ReportError(f"{png}, where this report's curves go, is a folder: give another out=")
-        if os.path.lexists(png) and not overwrite and not png_is_ours(png, out):
+        if os.path.lexists(png) and not overwrite and not png_is_ours(png, earlier_text):
             raise ReportError(f"{png}, where this report's curves go, exists and is not a report's; it is kept. "
                               "Give another out=, or overwrite=true to replace it")
     rows, engine, thresholds = summarise(root, reps, threshold, runs)
@@ -336,9 +338,21 @@ def folder_word(arg: str, fields: dict) -> bool:
                               and os.path.exists(os.path.expanduser(arg)))
 
 
-def png_is_ours(path: str, report_path: str) -> bool:
+def check_out(out: str, overwrite: bool) -> None:
+    """Refuse an `out` that cannot take the report, or that holds a file of the user's (ReportError)."""
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+        raise ReportError(f"out={out}: the folder {folder} does not exist or is not writable")
+    if os.path.isdir(out):
+        raise ReportError(f"out={out} is a folder: give a file name, for example out={os.path.join(out, 'report.md')}")
+    if os.path.lexists(out) and not overwrite and read_earlier_report(out) is None:
+        raise ReportError(f"out={out} exists and is not an earlier report; it is kept. Give another out=, or "
+                          "overwrite=true to replace it")
+
+
+def png_is_ours(path: str, earlier_text: str | None) -> bool:
     """Whether the PNG at `path` is one this command wrote: it carries PNG_MARK, or (written before
-    the mark existed) the earlier report at `report_path` links it."""
+    the mark existed) the earlier report, whose text is `earlier_text`, links it."""
     try:
         from PIL import Image
 
@@ -347,22 +361,18 @@ def png_is_ours(path: str, report_path: str) -> bool:
                 return True
     except Exception:  # noqa: BLE001 - any file that PIL cannot read as a PNG is not ours
         pass
-    if not earlier_report(report_path):
-        return False
-    try:
-        with open(report_path, encoding="utf-8", errors="replace") as f:
-            return f"]({os.path.basename(path)})" in f.read(1_000_000)
-    except OSError:
-        return False
+    return earlier_text is not None and f"]({os.path.basename(path)})" in earlier_text
 
 
-def earlier_report(path: str) -> bool:
-    """Whether the file at `path` is one this command wrote (it starts with its "# Report: " heading)."""
+def read_earlier_report(path: str) -> str | None:
+    """The text of the report this command wrote at `path` (its first 1 MB), or None when the file
+    there is missing or not one (it does not start with the "# Report: " heading)."""
     try:
         with open(path, "rb") as f:
-            return f.read(10) == b"# Report: "
+            text = f.read(1_000_000)
     except OSError:
-        return False
+        return None
+    return text.decode("utf-8", errors="replace") if text.startswith(b"# Report: ") else None
 
 
 def main(argv: list[str]) -> int:
@@ -387,27 +397,14 @@ def main(argv: list[str]) -> int:
     if not 1 <= reps <= 1_000_000:
         print(f"error: reps={reps} must be between 1 and 1,000,000 bootstrap resamples", file=sys.stderr)
         return 2
-    out_path = out or os.path.join(folder, "report.md")
-    out_folder = os.path.dirname(os.path.abspath(out_path))
-    if not os.path.isdir(out_folder) or not os.access(out_folder, os.W_OK):
-        print(f"error: out={out}: the folder {out_folder} does not exist or is not writable", file=sys.stderr)
-        return 2
-    if os.path.isdir(out_path):
-        print(f"error: out={out_path} is a folder: give a file name, for example out={os.path.join(out_path, 'report.md')}",
-              file=sys.stderr)
-        return 2
-    overwrite = options.get("overwrite", False)
-    if os.path.exists(out_path) and not earlier_report(out_path) and not overwrite:
-        print(f"error: out={out_path} exists and is not an earlier report; it is kept. Give another out=, or "
-              "overwrite=true to replace it", file=sys.stderr)
-        return 2
     try:
         thresholds = parse_thresholds(options.get("threshold", "generator"))
-        out = write_report(folder, reps, out, thresholds, overwrite=overwrite)
+        out = write_report(folder, reps, out, thresholds, overwrite=options.get("overwrite", False))
     except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(open(out).read())
+    with open(out, encoding="utf-8") as f:
+        print(f.read())
     return 0
 
 

@@ -436,6 +436,11 @@ def test_a_report_keeps_a_users_file_at_its_png_names_and_reads_its_keys_as_the_
 def test_a_report_with_nothing_to_summarise_is_an_exception_not_an_exit_and_the_command_says_so(tmp_path, capsys):
     with pytest.raises(report.ReportError, match="no run folders with metrics under"):
         report.write_report(str(tmp_path))  # a library call: the caller's interpreter goes on
+    notes = tmp_path / "notes.md"
+    notes.write_text("my notes\n")
+    with pytest.raises(report.ReportError, match="exists and is not an earlier report; it is kept"):
+        report.write_report(str(tmp_path), out=str(notes))  # out= is checked in the library too, first
+    assert notes.read_text() == "my notes\n"
     with pytest.raises(report.ReportError, match="threshold='fast'"):
         report.parse_thresholds("fast")
     assert report.main([str(tmp_path)]) == 2 and capsys.readouterr().err.startswith("error: no run folders")
