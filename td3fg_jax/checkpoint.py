@@ -22,6 +22,7 @@ import signal
 import threading
 import time
 import warnings
+import zipfile
 
 import jax
 from jax.experimental import multihost_utils
@@ -365,15 +366,28 @@ def generator_from_checkpoint(ckpt_dir: str, like):
 def save_actor_file(path: str, params) -> None:
     """An actor's params as a flat .npz keyed by tree path, written atomically (no pickle)."""
     flat = {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, **flat)
-    os.replace(tmp, path)
+    with atomic_write(path, "wb") as f:
+        np.savez(f, **flat)
 
 
 def load_actor_file(path: str, like):
-    with np.load(path) as blob:
-        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]]
-        return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(blob[p]) for p in paths])
+    """The actor saved at `path`, shaped like `like`; CheckpointError naming the file when it is
+    damaged or holds another network (the pipeline remakes a deleted snapshot)."""
+    expected = jax.tree_util.tree_flatten_with_path(like)[0]
+    try:
+        with np.load(path, allow_pickle=False) as blob:
+            leaves = [np.asarray(blob[jax.tree_util.keystr(p)]) for p, _ in expected]
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such actor file") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise CheckpointError(f"{path}: not a readable actor file ({type(err).__name__}: {err}). Delete it and run "
+                              "the same command again to remake it") from None
+    for (p, want), got in zip(expected, leaves):
+        if got.shape != np.shape(want):
+            raise CheckpointError(f"{path}: {jax.tree_util.keystr(p)} has shape {got.shape}, this network needs "
+                                  f"{np.shape(want)} (saved with other settings). Delete it and run the same command "
+                                  "again to remake it, or use the settings it was made with")
+    return jax.tree.unflatten(jax.tree.structure(like), [jnp.asarray(x) for x in leaves])
 
 
 @contextlib.contextmanager

@@ -91,7 +91,7 @@ def test_pipeline_with_a_sac_expert(tmp_path):
 PPO = "num_envs=8 batch_size=8 num_minibatches=2 unroll_length=5 policy_hidden=16 value_hidden=16"
 
 
-def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path):
+def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path, capsys):
     """Brax's PPO through the pipeline on pointmass: 80 env steps per update, a snapshot every 2 updates."""
     work = tmp_path / "expert"
     argv = ["env=pointmass", "episode_length=50", "snapshot_every=160", "expert_learner=ppo", "episodes=4",
@@ -117,6 +117,14 @@ def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path):
     action = np.asarray(actor(params, obs))
     assert np.all(np.abs(action) <= 1.0) and np.array_equal(action, np.asarray(actor(params, obs)))
     assert ppo_expert.PPOConfig().steps_per_update == 1024 * 32 * 5
+    # a damaged snapshot was a BadZipFile traceback; it is one line naming the file and the fix
+    with open(demo_pipeline.snapshot_file(str(work), 160), "r+b") as f:
+        f.truncate(100)
+    capsys.readouterr()
+    assert demo_pipeline.main([*argv, "expert_steps=320", f"out={tmp_path / 'c.npz'}"]) == 2
+    err = capsys.readouterr().err
+    assert "actor_0000160.npz: not a readable actor file" in err and "Delete it" in err and "Traceback" not in err
+    assert not (tmp_path / "c.npz").exists()
 
 
 def test_ppo_expert_errors_name_the_key(capsys):
