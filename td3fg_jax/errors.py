@@ -43,8 +43,8 @@ class BackendUnavailable(RuntimeError):
 
 def check_backend() -> None:
     """Start JAX's backend now, before any folder or file is made, so that a JAX_PLATFORMS naming a
-    backend this machine lacks is one line with the fix instead of a traceback from inside JAX
-    (for `cuda` without its plugin, a bare AssertionError)."""
+    backend this machine lacks, or 64-bit mode switched on, is one line with the fix instead of a
+    traceback from inside JAX (for `cuda` without its plugin, a bare AssertionError)."""
     import jax
 
     try:
@@ -56,6 +56,12 @@ def check_backend() -> None:
             f"JAX could not start the backend JAX_PLATFORMS={asked!r} asks for: {reason}. Unset JAX_PLATFORMS "
             "(or set it to cpu) to run on this machine's CPU; for an NVIDIA GPU, install JAX's CUDA plugin into "
             "this environment first: pip install -c constraints.txt 'jax[cuda12]'") from None
+    if jax.config.jax_enable_x64:
+        # checked here, before any folder is made: in 64-bit mode the chunk's traced branches get
+        # float64 on one side and float32 on the other, a TypeError traceback from inside lax.cond
+        raise BackendUnavailable(
+            "JAX's 64-bit mode is on (JAX_ENABLE_X64 or jax_enable_x64): td3fg_jax's programs, buffers and "
+            "checkpoints are float32 and do not run in it. Unset JAX_ENABLE_X64 (or set it to 0) for this command")
 
 
 class RunIOError(RuntimeError):

@@ -508,6 +508,18 @@ def test_a_backend_this_machine_lacks_is_one_line_with_the_fix_and_no_folder(tmp
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("module, folder_key", [("td3fg_jax.run", "run_dir"), ("td3fg_jax.sweep", "sweep_dir")])
+def test_jax_64_bit_mode_is_one_line_with_the_fix_and_no_folder(tmp_path, module, folder_key):
+    """JAX_ENABLE_X64=1 (set globally by some scientific set-ups) was a TypeError traceback from
+    inside lax.cond after the run folder was made."""
+    done = subprocess.run([sys.executable, "-m", module, *CLI_SMALL, "total_steps=400", f"{folder_key}={tmp_path / 'run'}"],
+                          capture_output=True, text=True, env={**ENV, "JAX_ENABLE_X64": "1"}, timeout=300)
+    assert done.returncode == 2, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert "64-bit mode is on" in done.stderr and "Unset JAX_ENABLE_X64" in done.stderr
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_quiet_run_prints_nothing_at_all(tmp_path):
     """quiet=true means no output but errors: not MJX's "Failed to import warp" either, which MJX
     prints on import (the observation statistics bring in Brax's running_statistics)."""
