@@ -10,7 +10,8 @@
   CPU, or N GPUs). Rows are padded with repeats of row 0 to a multiple of the device count.
 - Each combination gets a run folder with the same outputs as `run` (config.json, metrics per seed,
   curve.png); each group checkpoints as a whole, and an interrupted sweep resumes with
-  `resume=true sweep_dir=...`, skipping finished groups.
+  `resume=true sweep_dir=...`, skipping finished groups; with a larger total_steps it runs a
+  finished sweep further (the one key, with quiet, a resume may change).
 - Before compiling, the state's size is computed from shapes alone (jax.eval_shape) and a sweep
   that will not fit the device memory is refused with the estimate.
 - Several hosts or processes: set TD3FG_DISTRIBUTED=1 (with TD3FG_COORDINATOR, TD3FG_NUM_PROCESSES
@@ -205,6 +206,43 @@ def run(argv: list[str]) -> str:
     return sweep_dir
 
 
+# Keys a resumed sweep may give otherwise: how it is shown, and how far it runs (never shorter).
+RESUME_MAY_CHANGE = ("quiet", "total_steps")
+
+
+def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
+    """ConfigError naming every setting in which this command differs from the sweep stored in
+    sweep_dir (its sweep.json), but for RESUME_MAY_CHANGE; a total_steps below the stored one is
+    refused too (a sweep runs further on a resume, never shorter)."""
+    differences = []
+    old_fixed, new_fixed = stored["fixed"], record["fixed"]
+    for key in sorted(set(old_fixed) | set(new_fixed)):
+        old, new = old_fixed.get(key, "(not given)"), new_fixed.get(key, "(not given)")
+        if old != new and key not in RESUME_MAY_CHANGE:
+            differences.append(f"{key}: {old} there, {new} here")
+    old_axes, new_axes = dict((k, v) for k, v in stored["axes"]), dict((k, v) for k, v in record["axes"])
+    for key in sorted(set(old_axes) | set(new_axes)):
+        if old_axes.get(key) != new_axes.get(key):
+            differences.append(f"swept {key}: {old_axes.get(key, 'not swept')} there, {new_axes.get(key, 'not swept')} here")
+    old_total, new_total = old_fixed.get("total_steps"), new_fixed.get("total_steps")
+    if old_total is not None and new_total is not None and new_total < old_total:
+        differences.append(f"total_steps: {old_total} there, {new_total} here (a resume may run further, not shorter)")
+    if not differences and stored["groups"] != record["groups"]:
+        differences.append("its combinations are grouped otherwise")
+    if differences:
+        raise ConfigError(f"resume=true: the sweep in {sweep_dir} was started with other settings ("
+                          + "; ".join(differences) + f"). Continue it with its own: python -m td3fg_jax.sweep "
+                          f"{shlex.join(a for a in stored['argv'] if not a.startswith('resume='))} resume=true "
+                          "(a larger total_steps= runs it further), or choose a new sweep_dir")
+
+
+def runs_further(group_dir: str, config) -> bool:
+    """Whether a finished group has fewer env steps than this command's total_steps (a resume that
+    runs the sweep further)."""
+    done = checkpoint.latest_step(layout.checkpoints_dir(group_dir))
+    return done is not None and done < config.run.total_steps
+
+
 def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
                 primary: bool) -> None:
     existed = os.path.exists(plan_path)
@@ -215,9 +253,11 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             raise ConfigError(f"{sweep_dir} already holds a sweep; pass resume=true to continue it")
         with open(plan_path) as f:
             stored = json.load(f)
-        if stored["groups"] != record["groups"] or stored["fixed"] != record["fixed"]:
-            raise ConfigError(f"resume=true: the sweep in {sweep_dir} was started with different settings "
-                              f"({' '.join(stored['argv'])})")
+        refuse_other_settings(sweep_dir, stored, record)
+        if primary and stored["fixed"] != record["fixed"]:  # runs further (total_steps) or is shown otherwise
+            with atomic_write(plan_path) as f:
+                json.dump({**record, "commands": [*stored.get("commands", [stored["argv"]]), record["argv"]]}, f,
+                          indent=2)
     elif options["resume"]:
         raise ConfigError(f"resume=true but {plan_path} does not exist")
     elif foreign:
@@ -236,7 +276,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
     try:
         for index, group in enumerate(groups):
             group_dir = layout.group_home(sweep_dir, index)
-            if os.path.exists(os.path.join(group_dir, "DONE")):
+            if os.path.exists(os.path.join(group_dir, "DONE")) and not runs_further(group_dir, group.config):
                 log(f"[sweep] group {index} already finished; skipped")
                 continue
             os.makedirs(group_dir, exist_ok=True)

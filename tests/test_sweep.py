@@ -94,6 +94,30 @@ def test_interrupted_sweep_reruns_only_unfinished_groups(tmp_path):
     assert len(table(tmp_path / "batch_size=32" / "metrics" / "seed_1.csv")) == 3  # step 0 and 2 chunks
 
 
+def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names_what_else_differs(tmp_path):
+    """A resume with a larger total_steps was refused ("started with different settings", without
+    saying which), where a run's resume goes on; and the refusal did not name the difference."""
+    common = [a for a in BASE if not a.startswith("total_steps")] + ["seeds=2", "T1=300,900"]
+    sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'whole'}"])
+    sweep.run([*common, "total_steps=400", f"sweep_dir={tmp_path / 'extended'}"])
+    without = lambda prefix: [a for a in common if not a.startswith(prefix)]
+    for argv, message in (([*common, "total_steps=200"], "total_steps: 400 there, 200 here"),
+                          ([*without("T1="), "T1=300", "total_steps=600"],
+                           r"T1: \(not given\) there, 300.0 here; swept T1: \[300.0, 900.0\] there, not swept here"),
+                          ([*without("batch_size="), "batch_size=16", "total_steps=600"], "batch_size: 32 there, 16 here")):
+        with pytest.raises(ConfigError, match=message):
+            sweep.run([*argv, f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
+    sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
+    for name in ("T1=300.0", "T1=900.0"):
+        for seed in (0, 1):
+            whole, extended = (table(tmp_path / d / name / "metrics" / f"seed_{seed}.csv") for d in ("whole", "extended"))
+            assert len(extended) == 4  # step 0 and three chunks
+            for column in ("eval_return", "critic_loss", "q_mean", "alpha"):
+                np.testing.assert_array_equal(whole[column], extended[column])
+    log = open(tmp_path / "extended" / "log.txt").read()
+    assert "already finished; skipped" not in log.split("total_steps=600")[-1]
+
+
 def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):
     before = program.TRACE_COUNTS["chunk"]
     with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
