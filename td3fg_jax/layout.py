@@ -74,6 +74,23 @@ def sweep_plan_path(sweep_dir: str) -> str:
     return os.path.join(sweep_dir, SWEEP_PLAN)
 
 
+def read_sweep_plan(sweep_dir: str) -> dict:
+    """sweep.json: the sweep's command (argv), fixed keys, swept axes and groups of combination
+    folders. ValueError says what is wrong with a damaged file; OSError when it cannot be read."""
+    with open(sweep_plan_path(sweep_dir), "rb") as f:
+        try:
+            plan = json.loads(f.read())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"not JSON: {err}") from None
+    kinds = {"argv": list, "fixed": dict, "axes": list, "groups": list}
+    wrong = [key for key, kind in kinds.items() if not isinstance(plan, dict) or not isinstance(plan.get(key), kind)]
+    if not wrong and not all(isinstance(axis, list) and len(axis) == 2 for axis in plan["axes"]):
+        wrong = ["axes"]
+    if wrong:
+        raise ValueError(f"no valid {', '.join(wrong)}")
+    return plan
+
+
 def group_home(sweep_dir: str, index: int) -> str:
     """Where sweep group `index` keeps its checkpoints, generator and log."""
     return os.path.join(sweep_dir, GROUPS, f"group_{index:02d}")

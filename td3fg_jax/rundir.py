@@ -122,8 +122,11 @@ def checkpoint_home(run_dir: str, seeds: int) -> tuple[str, int]:
     sweep_dir, name = os.path.split(os.path.abspath(run_dir))
     plan = layout.sweep_plan_path(sweep_dir)
     if os.path.exists(plan):
-        with open(plan) as f:
-            groups = json.load(f)["groups"]
+        try:
+            groups = layout.read_sweep_plan(sweep_dir)["groups"]
+        except (ValueError, OSError) as err:
+            raise RunFolderError(f"{plan} is damaged ({err}): it says where the checkpoints of the sweep's "
+                                 f"combination {name} live. Restore it from a backup") from None
         for index, labels in enumerate(groups):
             if name in labels:
                 return layout.group_home(sweep_dir, index), labels.index(name) * seeds

@@ -251,8 +251,12 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
     if existed:
         if not options["resume"]:
             raise ConfigError(f"{sweep_dir} already holds a sweep; pass resume=true to continue it")
-        with open(plan_path) as f:
-            stored = json.load(f)
+        try:
+            stored = layout.read_sweep_plan(sweep_dir)
+        except (ValueError, OSError) as err:
+            raise ConfigError(f"{plan_path} is damaged ({err}). It records what the sweep ran, so the sweep cannot be "
+                              "resumed without it: restore it from a backup, or start the sweep in a new sweep_dir; "
+                              "nothing was changed") from None
         refuse_other_settings(sweep_dir, stored, record)
         if primary and stored["fixed"] != record["fixed"]:  # runs further (total_steps) or is shown otherwise
             with atomic_write(plan_path) as f:

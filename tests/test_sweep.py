@@ -116,6 +116,18 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
                 np.testing.assert_array_equal(whole[column], extended[column])
     log = open(tmp_path / "extended" / "log.txt").read()
     assert "already finished; skipped" not in log.split("total_steps=600")[-1]
+    # a damaged sweep.json was a JSONDecodeError or KeyError traceback, on a resume and on loading a combination
+    from td3fg_jax import policy
+    from td3fg_jax.rundir import RunFolderError
+
+    plan = tmp_path / "extended" / "sweep.json"
+    for damaged, problem in (('{"argv": [', "not JSON"), ('{"argv": []}', "no valid fixed, axes, groups"),
+                             (b"\xff\xfe", "not JSON")):
+        plan.write_bytes(damaged.encode() if isinstance(damaged, str) else damaged)
+        with pytest.raises(ConfigError, match=f"sweep.json is damaged \\({problem}.*restore it from a backup"):
+            sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
+        with pytest.raises(RunFolderError, match=f"sweep.json is damaged \\({problem}.*combination T1=300.0"):
+            policy.load_actor(str(tmp_path / "extended" / "T1=300.0"), 0)
 
 
 def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):
