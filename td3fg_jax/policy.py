@@ -69,8 +69,14 @@ def policy_of_run(run_dir: str, seed: int, which: str):
         home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
         rows = config.seeds
         if home != run_dir:  # a sweep's group holds the generators of all its combinations' rows
-            with open(layout.generator_returns_path(home)) as f:
-                rows = len(json.load(f)["bc_mse_per_seed"])
+            record = layout.generator_returns_path(home)
+            try:
+                with open(record) as f:
+                    rows = len(json.load(f)["bc_mse_per_seed"])
+            except (OSError, ValueError, KeyError, TypeError) as err:
+                raise PolicyError(f"{record} is missing or damaged ({type(err).__name__}: {err}): it says how many "
+                                  "generators the sweep group saved; policy=actor still loads this combination's "
+                                  "actor") from None
         like = generator_like(config, env, Rows(tuple(range(rows)), (C.Hparams(),) * rows))
         params = checkpoint.load_generator(home, like)
         if params is None:

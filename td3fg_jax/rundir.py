@@ -367,10 +367,12 @@ def plot_curve(folder: OutputFolder, history: list[dict]) -> None:
 def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
     path = layout.generator_returns_path(folder.path)
-    info = {}
-    if os.path.exists(path):
+    try:
         with open(path) as f:
             info = json.load(f)
+        info = info if isinstance(info, dict) else {}
+    except (OSError, ValueError):  # missing or damaged: written again from what this run knows (its digests
+        info = {}  # go with it; checkpoint.load_generator reads a record without them as unverified, as before)
     info["generator_return_per_seed"] = {str(seed): mean for seed, (mean, _) in returns.items()}
     info["generator_return_std_per_seed"] = {str(seed): std for seed, (_, std) in returns.items()}
     info["generator_return"] = float(np.mean([mean for mean, _ in returns.values()]))

@@ -526,3 +526,16 @@ def test_a_quiet_run_prints_nothing_at_all(tmp_path):
     done = cli("td3fg_jax.run", *CLI_SMALL, "total_steps=400", "normalize_obs=true", f"run_dir={tmp_path / 'run'}")
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout == "" and done.stderr == ""
+
+
+def test_a_damaged_generator_record_is_written_again_not_a_traceback(tmp_path):
+    """generator.json cut short (a run restarting from step 0 reads it back to merge the
+    generator's returns) was a JSONDecodeError traceback at the step-0 evaluation."""
+    from td3fg_jax import rundir
+
+    record = tmp_path / "generator.json"
+    for damaged in ('{"bc_mse_per_seed": [0.1', "[1, 2]"):
+        record.write_text(damaged)
+        rundir.write_generator_returns(rundir.OutputFolder(str(tmp_path), None, (0,), (0,)), {0: (12.5, 1.5)})
+        stored = json.loads(record.read_text())
+        assert stored["generator_return"] == 12.5 and stored["generator_return_per_seed"] == {"0": 12.5}
