@@ -226,7 +226,7 @@ def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
             differences.append(f"swept {key}: {old_axes.get(key, 'not swept')} there, {new_axes.get(key, 'not swept')} here")
     old_total, new_total = old_fixed.get("total_steps"), new_fixed.get("total_steps")
     if old_total is not None and new_total is not None and new_total < old_total:
-        differences.append(f"total_steps: {old_total} there, {new_total} here (a resume may run further, not shorter)")
+        differences.append(f"total_steps: {old_total} there, {new_total} here, and a resume may run further, not shorter")
     if not differences and stored["groups"] != record["groups"]:
         differences.append("its combinations are grouped otherwise")
     if differences:
@@ -238,8 +238,11 @@ def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
 
 def runs_further(group_dir: str, config) -> bool:
     """Whether a finished group has fewer env steps than this command's total_steps (a resume that
-    runs the sweep further)."""
+    runs the sweep further); ConfigError for a total_steps below what the group has done."""
     done = checkpoint.latest_step(layout.checkpoints_dir(group_dir))
+    if done is not None and done > config.run.total_steps:
+        raise ConfigError(f"total_steps={config.run.total_steps:,} is below the {done:,} env steps the sweep's "
+                          f"group in {group_dir} has done; give total_steps={done:,} or more")
     return done is not None and done < config.run.total_steps
 
 
@@ -280,7 +283,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
     try:
         for index, group in enumerate(groups):
             group_dir = layout.group_home(sweep_dir, index)
-            if os.path.exists(os.path.join(group_dir, "DONE")) and not runs_further(group_dir, group.config):
+            if not runs_further(group_dir, group.config) and os.path.exists(os.path.join(group_dir, "DONE")):
                 log(f"[sweep] group {index} already finished; skipped")
                 continue
             os.makedirs(group_dir, exist_ok=True)
