@@ -193,7 +193,7 @@ def run(argv: list[str]) -> str:
                       + f" {shlex.quote(f'sweep_dir={sweep_dir}')} resume=true")
     try:
         with lock:
-            _run_groups(sweep_dir, plan_path, record, groups, fixed, options, primary)
+            _run_groups(sweep_dir, plan_path, record, groups, fixed, axes, options, primary)
     except KeyboardInterrupt:
         raise train.Interrupted(f"interrupted: finished groups are kept, and the running group continues from its last "
                                 f"checkpoint. Continue with: {resume_command}") from None
@@ -236,6 +236,18 @@ def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
                           "(a larger total_steps= runs it further), or choose a new sweep_dir")
 
 
+def as_first_planned(first_fixed: dict, fixed: dict, axes: list, groups: list) -> list[Group]:
+    """The groups of a sweep run further: resolved with the total_steps it was first planned with,
+    so that what derives from it (recipe=fast's T1-T3, fractions of the run) stays as it ran, and
+    the new total_steps (from `groups`, this command's plan) only as how far each group runs. A
+    run's resume keeps its stored settings the same way."""
+    first = {key: value for key, value in fixed.items() if key != "total_steps"}
+    if "total_steps" in first_fixed:
+        first["total_steps"] = first_fixed["total_steps"]
+    total_steps = groups[0].config.run.total_steps
+    return [Group(group.config.with_run(total_steps=total_steps), group.combos) for group in plan(first, axes)]
+
+
 def runs_further(group_dir: str, config) -> bool:
     """Whether a finished group has fewer env steps than this command's total_steps (a resume that
     runs the sweep further); ConfigError for a total_steps below what the group has done."""
@@ -246,8 +258,8 @@ def runs_further(group_dir: str, config) -> bool:
     return done is not None and done < config.run.total_steps
 
 
-def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, options: dict,
-                primary: bool) -> None:
+def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, axes: list,
+                options: dict, primary: bool) -> None:
     existed = os.path.exists(plan_path)
     foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != layout.LOCK]
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
@@ -261,10 +273,13 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                               "resumed without it: restore it from a backup, or start the sweep in a new sweep_dir; "
                               "nothing was changed") from None
         refuse_other_settings(sweep_dir, stored, record)
+        first_fixed = stored.get("first_fixed", stored["fixed"])
+        if first_fixed.get("total_steps") != fixed.get("total_steps"):
+            groups = as_first_planned(first_fixed, fixed, axes, groups)
         if primary and stored["fixed"] != record["fixed"]:  # runs further (total_steps) or is shown otherwise
             with atomic_write(plan_path) as f:
-                json.dump({**record, "commands": [*stored.get("commands", [stored["argv"]]), record["argv"]]}, f,
-                          indent=2)
+                json.dump({**record, "first_fixed": first_fixed,
+                           "commands": [*stored.get("commands", [stored["argv"]]), record["argv"]]}, f, indent=2)
     elif options["resume"]:
         raise ConfigError(f"resume=true but {plan_path} does not exist")
     elif foreign:

@@ -130,6 +130,22 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
             policy.load_actor(str(tmp_path / "extended" / "T1=300.0"), 0)
 
 
+def test_a_sweep_run_further_keeps_the_schedules_it_was_first_planned_with():
+    """recipe=fast places T1-T3 at fractions of total_steps: a sweep run further re-planned them
+    from the new total (alpha, the OU weight, came back mid-run), where a run's resume keeps them."""
+    argv = ["recipe=fast", "env=pointmass", "eval_every=200", "checkpoint_every=200", "warmup_steps=100",
+            "total_steps=800", "actor_lr=1e-3,3e-4"]
+    fixed, axes, _ = sweep.parse(argv)
+    groups = sweep.plan(fixed, axes)
+    assert [hp.T1 for _, _, hp in groups[0].combos] == [640.0, 640.0]
+    further = sweep.as_first_planned({"total_steps": 400}, fixed, axes, groups)
+    assert [(hp.T1, hp.T3) for _, _, hp in further[0].combos] == [(320.0, 160.0)] * 2
+    assert further[0].config.run.total_steps == 800 and [c[0] for c in further[0].combos] == ["actor_lr=0.001",
+                                                                                             "actor_lr=0.0003"]
+    # first planned at the recipe's own total_steps (100k, not in sweep.json's keys)
+    assert sweep.as_first_planned({}, fixed, axes, groups)[0].combos[0][2].T1 == 80_000.0
+
+
 def test_sweep_that_does_not_fit_is_refused_before_compiling(tmp_path):
     before = program.TRACE_COUNTS["chunk"]
     with pytest.raises(ConfigError, match=r"needs about [0-9.]+ GB"):
