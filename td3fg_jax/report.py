@@ -214,11 +214,11 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
     beside it. A file at `out` or at a PNG's name that this command did not write is kept
     (ReportError, before any statistics) unless `overwrite`."""
     out = out or os.path.join(root, "report.md")
-    check_out(out, overwrite)
+    earlier_text = read_earlier_report(out)  # read once: it decides for out= and for every PNG
+    check_out(out, overwrite, earlier_text)
     runs = load_runs(root)
     if not runs:
         raise ReportError(f"no run folders with metrics under {root}")
-    earlier_text = read_earlier_report(out)
     for png in png_paths(out, {run["env"] for run in runs}):
         if os.path.isdir(png):
             raise ReportError(f"{png}, where this report's curves go, is a folder: give another out=")
@@ -338,14 +338,15 @@ def folder_word(arg: str, fields: dict) -> bool:
                               and os.path.exists(os.path.expanduser(arg)))
 
 
-def check_out(out: str, overwrite: bool) -> None:
-    """Refuse an `out` that cannot take the report, or that holds a file of the user's (ReportError)."""
+def check_out(out: str, overwrite: bool, earlier_text: str | None) -> None:
+    """Refuse an `out` that cannot take the report, or that holds a file of the user's (ReportError);
+    `earlier_text`: read_earlier_report(out)."""
     folder = os.path.dirname(os.path.abspath(out))
     if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
         raise ReportError(f"out={out}: the folder {folder} does not exist or is not writable")
     if os.path.isdir(out):
         raise ReportError(f"out={out} is a folder: give a file name, for example out={os.path.join(out, 'report.md')}")
-    if os.path.lexists(out) and not overwrite and read_earlier_report(out) is None:
+    if os.path.lexists(out) and not overwrite and earlier_text is None:
         raise ReportError(f"out={out} exists and is not an earlier report; it is kept. Give another out=, or "
                           "overwrite=true to replace it")
 

@@ -220,7 +220,7 @@ def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
         old, new = old_fixed.get(key, "(not given)"), new_fixed.get(key, "(not given)")
         if old != new and key not in RESUME_MAY_CHANGE:
             differences.append(f"{key}: {old} there, {new} here")
-    old_axes, new_axes = dict((k, v) for k, v in stored["axes"]), dict((k, v) for k, v in record["axes"])
+    old_axes, new_axes = dict(stored["axes"]), dict(record["axes"])
     for key in sorted(set(old_axes) | set(new_axes)):
         if old_axes.get(key) != new_axes.get(key):
             differences.append(f"swept {key}: {old_axes.get(key, 'not swept')} there, {new_axes.get(key, 'not swept')} here")
