@@ -572,11 +572,16 @@ def check_run_dir(config: Config, hparams: Hparams) -> FolderState:
                                  "other settings. Pass resume=true to restart it with its own settings, or choose "
                                  "another run_dir.")
     if state == FolderState.RESUMABLE:
-        done = checkpoint.latest_step(layout.checkpoints_dir(run_dir))
-        if done is not None and config.run.total_steps < done:
-            raise RunFolderError(f"total_steps={config.run.total_steps:,} is below the {done:,} env steps this run has "
-                                 f"already done; give total_steps={done:,} or more")
+        refuse_shorter(config.run.total_steps, checkpoint.latest_step(layout.checkpoints_dir(run_dir)), "this run")
     return state
+
+
+def refuse_shorter(total_steps: int, done: int | None, whose: str) -> None:
+    """RunFolderError where a resume's total_steps is below the env steps already done (`done`, from
+    the latest checkpoint; None where there is none): a run or a sweep resumes further, never shorter."""
+    if done is not None and total_steps < done:
+        raise RunFolderError(f"total_steps={total_steps:,} is below the {done:,} env steps {whose} has already done; "
+                             f"give total_steps={done:,} or more")
 
 
 @contextlib.contextmanager

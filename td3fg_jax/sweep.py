@@ -212,8 +212,8 @@ RESUME_MAY_CHANGE = ("quiet", "total_steps")
 
 def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
     """ConfigError naming every setting in which this command differs from the sweep stored in
-    sweep_dir (its sweep.json), but for RESUME_MAY_CHANGE; a total_steps below the stored one is
-    refused too (a sweep runs further on a resume, never shorter)."""
+    sweep_dir (its sweep.json), but for RESUME_MAY_CHANGE (a total_steps below what a group has done
+    is refused by rundir.refuse_shorter, from the groups' checkpoints)."""
     differences = []
     old_fixed, new_fixed = stored["fixed"], record["fixed"]
     for key in sorted(set(old_fixed) | set(new_fixed)):
@@ -224,9 +224,6 @@ def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
     for key in sorted(set(old_axes) | set(new_axes)):
         if old_axes.get(key) != new_axes.get(key):
             differences.append(f"swept {key}: {old_axes.get(key, 'not swept')} there, {new_axes.get(key, 'not swept')} here")
-    old_total, new_total = old_fixed.get("total_steps"), new_fixed.get("total_steps")
-    if old_total is not None and new_total is not None and new_total < old_total:
-        differences.append(f"total_steps: {old_total} there, {new_total} here, and a resume may run further, not shorter")
     if not differences and stored["groups"] != record["groups"]:
         differences.append("its combinations are grouped otherwise")
     if differences:
@@ -248,21 +245,12 @@ def as_first_planned(first_fixed: dict, fixed: dict, axes: list, groups: list) -
     return [Group(group.config.with_run(total_steps=total_steps), group.combos) for group in plan(first, axes)]
 
 
-def runs_further(group_dir: str, config) -> bool:
-    """Whether a finished group has fewer env steps than this command's total_steps (a resume that
-    runs the sweep further); ConfigError for a total_steps below what the group has done."""
-    done = checkpoint.latest_step(layout.checkpoints_dir(group_dir))
-    if done is not None and done > config.run.total_steps:
-        raise ConfigError(f"total_steps={config.run.total_steps:,} is below the {done:,} env steps the sweep's "
-                          f"group in {group_dir} has done; give total_steps={done:,} or more")
-    return done is not None and done < config.run.total_steps
-
-
 def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, axes: list,
                 options: dict, primary: bool) -> None:
     existed = os.path.exists(plan_path)
     foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != layout.LOCK]
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
+    done_steps = [None] * len(groups)  # env steps each group has done: none in a new sweep
     if existed:
         if not options["resume"]:
             raise ConfigError(f"{sweep_dir} already holds a sweep; pass resume=true to continue it")
@@ -276,6 +264,12 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
         first_fixed = stored.get("first_fixed", stored["fixed"])
         if first_fixed.get("total_steps") != fixed.get("total_steps"):
             groups = as_first_planned(first_fixed, fixed, axes, groups)
+        # every group is checked before any trains or sweep.json is rewritten
+        done_steps = [checkpoint.latest_step(layout.checkpoints_dir(layout.group_home(sweep_dir, index)))
+                      for index in range(len(groups))]
+        for index, done in enumerate(done_steps):
+            rundir.refuse_shorter(groups[index].config.run.total_steps, done,
+                                  f"group {index} of the sweep in {sweep_dir}")
         if primary and stored["fixed"] != record["fixed"]:  # runs further (total_steps) or is shown otherwise
             with atomic_write(plan_path) as f:
                 json.dump({**record, "first_fixed": first_fixed,
@@ -298,7 +292,8 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
     try:
         for index, group in enumerate(groups):
             group_dir = layout.group_home(sweep_dir, index)
-            if not runs_further(group_dir, group.config) and os.path.exists(os.path.join(group_dir, "DONE")):
+            runs_further = done_steps[index] is not None and done_steps[index] < group.config.run.total_steps
+            if not runs_further and os.path.exists(os.path.join(group_dir, "DONE")):
                 log(f"[sweep] group {index} already finished; skipped")
                 continue
             os.makedirs(group_dir, exist_ok=True)

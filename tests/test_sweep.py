@@ -101,12 +101,14 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
     sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'whole'}"])
     sweep.run([*common, "total_steps=400", f"sweep_dir={tmp_path / 'extended'}"])
     without = lambda prefix: [a for a in common if not a.startswith(prefix)]
-    for argv, message in (([*common, "total_steps=200"], "total_steps: 400 there, 200 here"),
+    for argv, message in (([*common, "total_steps=200"], "total_steps=200 is below the 400 env steps group 0 of the sweep"),
                           ([*without("T1="), "T1=300", "total_steps=600"],
                            r"T1: \(not given\) there, 300.0 here; swept T1: \[300.0, 900.0\] there, not swept here"),
                           ([*without("batch_size="), "batch_size=16", "total_steps=600"], "batch_size: 32 there, 16 here")):
+        kept = (tmp_path / "extended" / "sweep.json").read_text()
         with pytest.raises(ConfigError, match=message):
             sweep.run([*argv, f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
+        assert (tmp_path / "extended" / "sweep.json").read_text() == kept  # refused before anything is written
     sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
     for name in ("T1=300.0", "T1=900.0"):
         for seed in (0, 1):
