@@ -1,4 +1,5 @@
 """Sweeps: one compile for traced values, equality with separate runs, devices, resume, memory, report."""
+import json
 import os
 import subprocess
 import sys
@@ -130,6 +131,25 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
             sweep.run([*common, "total_steps=600", f"sweep_dir={tmp_path / 'extended'}", "resume=true"])
         with pytest.raises(RunFolderError, match=f"sweep.json is damaged \\({problem}.*combination T1=300.0"):
             policy.load_actor(str(tmp_path / "extended" / "T1=300.0"), 0)
+
+
+def test_a_sweep_combinations_generator_with_the_groups_record_damaged_is_one_policy_error(tmp_path, pointmass_demos):
+    """The group's generator.json says how many generators it saved; damaged, loading a
+    combination's generator was a JSONDecodeError traceback from policy_of_run."""
+    from td3fg_jax import layout, policy
+
+    argv = [a for a in BASE if not a.startswith(("total_steps", "method"))]
+    sweep.run([*argv, "method=td3fg", f"demos={pointmass_demos}", "total_steps=200", "seeds=2", "T1=300,900", f"sweep_dir={tmp_path}"])
+    combination = str(tmp_path / "T1=900.0")
+    _, act, _ = policy.policy_of_run(combination, 1, "generator")
+    record = layout.generator_returns_path(layout.group_home(str(tmp_path), 0))
+    with open(record) as f:
+        assert len(json.load(f)["bc_mse_per_seed"]) == 4  # two combinations of two seeds
+    with open(record, "w") as f:
+        f.write('{"bc_mse_per_seed": ')
+    with pytest.raises(policy.PolicyError, match="generator.json is missing or damaged.*policy=actor still loads"):
+        policy.policy_of_run(combination, 1, "generator")
+    policy.policy_of_run(combination, 1, "actor")
 
 
 def test_a_sweep_run_further_keeps_the_schedules_it_was_first_planned_with():
