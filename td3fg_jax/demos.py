@@ -410,6 +410,11 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
             fail(f"{name} has shape {array.shape}, expected ({n},)")
         if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
             fail(f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)")
+        # a flag of 0.5 or 2 went into the replay as is and scaled the bootstrap: (1 - 0.5) or (1 - 2)
+        if name != "rewards" and array.dtype != np.bool_ and not np.isin(array, (0, 1)).all():
+            odd = np.unique(array[~np.isin(array, (0, 1))])[:3]
+            fail(f"{name} holds values other than 0 and 1 ({', '.join(map(str, odd))}): it is one flag per "
+                 "transition, true or false")
     with np.errstate(over="ignore"):
         if not np.all(np.isfinite(demos.rewards.astype(np.float32))):
             fail("rewards contain NaN or inf, or values past float32's range (the trainer's precision)")

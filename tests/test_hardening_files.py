@@ -168,6 +168,8 @@ def test_demo_values_are_validated_at_the_trainers_precision_and_type(tmp_path):
     cases = [(dict(observations=big, next_observations=big), "past float32's range"),
              (dict(rewards=np.array(["1.0"] * 20)), "rewards has dtype"),
              (dict(terminals=np.array(["no"] * 20)), "terminals has dtype"),
+             (dict(terminals=np.full(20, 0.5)), r"terminals holds values other than 0 and 1 \(0.5\)"),
+             (dict(timeouts=np.arange(20) % 3), r"timeouts holds values other than 0 and 1 \(2\)"),
              (dict(metadata=json.dumps([1, 2])), "metadata is a list")]
     for index, (changes, message) in enumerate(cases):
         with pytest.raises(demo_io.DemoError, match=message):
