@@ -740,7 +740,10 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
                 isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
                 if kind is tuple else isinstance(value, (int, float)) and not isinstance(value, bool))
         if not good or (kind is int and isinstance(value, float) and not value.is_integer()):
-            raise ConfigError(f"stored config has {name}={value!r}, not a {kind.__name__} ({default_note(name, spec.default)})")
+            expected = {bool: "true or false", str: "text", tuple: "a list of whole numbers", int: "a whole number",
+                        float: "a number"}[kind]
+            raise ConfigError(f"stored config has {name}={value!r}, where {expected} belongs: it was edited or damaged; "
+                              "restore the value from the run's command list (its \"commands\")")
         return ("true" if value else "false") if kind is bool else ",".join(map(str, value)) if kind is tuple \
             else repr(value) if kind is float else str(value)
 

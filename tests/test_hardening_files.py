@@ -40,9 +40,9 @@ def edit_config(folder, edit):
 @pytest.mark.parametrize("edit, message", [
     (lambda b: b["config"].pop("batch_size"), "lacks batch_size"),
     (lambda b: b["hparams"].__setitem__("actor_lr", float("nan")), "actor_lr='nan': expected a finite number"),
-    (lambda b: b["config"].__setitem__("batch_size", "32"), "batch_size='32', not a int"),
-    (lambda b: b["config"].__setitem__("actor_hidden", [16, None]), "actor_hidden=.16, None., not a tuple"),
-    (lambda b: b["config"].__setitem__("seeds", True), "seeds=True, not a int"),
+    (lambda b: b["config"].__setitem__("batch_size", "32"), "batch_size='32', where a whole number belongs"),
+    (lambda b: b["config"].__setitem__("actor_hidden", [16, None]), "actor_hidden=.16, None., where a list of whole numbers belongs"),
+    (lambda b: b["config"].__setitem__("seeds", True), "seeds=True, where a whole number belongs"),
     (lambda b: b.__setitem__("config", [1, 2]), "no 'config' and 'hparams' sections"),
 ])
 def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key(finished_run, edit, message):
