@@ -393,7 +393,8 @@ def main(argv: list[str]) -> int:
         print(f"error: give one folder to report on ({given})\n{USAGE}", file=sys.stderr)
         return 2
     if not os.path.isdir(folder):
-        print(f"error: {folder} is not a folder\n{USAGE}", file=sys.stderr)
+        what = "is a file, not a folder" if os.path.exists(folder) else "does not exist"
+        print(f"error: {folder} {what}\n{USAGE}", file=sys.stderr)
         return 2
     if not 1 <= reps <= 1_000_000:
         print(f"error: reps={reps} must be between 1 and 1,000,000 bootstrap resamples", file=sys.stderr)

@@ -241,4 +241,5 @@ def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_til
     monkeypatch.chdir(tmp_path / "sweep")  # a report of ~/sweep must find the folder, not ./~/sweep
     capsys.readouterr()
     assert report.main(["~/sweep"]) == 2
-    assert "is not a folder" not in capsys.readouterr().err  # found, and refused for holding no runs
+    assert "no run folders with metrics under" in capsys.readouterr().err  # found, and refused for holding no runs
+    assert report.main([str(tmp_path / "elsewhere")]) == 2 and "elsewhere does not exist" in capsys.readouterr().err
