@@ -269,9 +269,29 @@ def _load_npz(path: str) -> Demos:
     return Demos(metadata=metadata, **{k: arrays[k] for k in REQUIRED})
 
 
+def odd_flag_values(array) -> str | None:
+    """The first few values of a per-transition flag that are neither 0 nor 1 (None where there are
+    none): a flag of 0.5 or 2 went into the replay as is and scaled the bootstrap, (1 - 0.5) or (1 - 2)."""
+    array = np.asarray(array)
+    if array.dtype == np.bool_ or not np.issubdtype(array.dtype, np.number):
+        return None  # a non-number dtype is refused by validate, with its dtype
+    odd = ~np.isin(array, (0, 1))
+    return ", ".join(map(str, np.unique(array[odd])[:3])) if odd.any() else None
+
+
+def as_flags(path, **flags) -> list[np.ndarray]:
+    """Each named flag array as booleans; DemoError for values other than 0 and 1."""
+    for name, array in flags.items():
+        odd = odd_flag_values(array)
+        if odd is not None:
+            raise DemoError(f"{path}: {name} holds values other than 0 and 1 ({odd}): it is one flag per transition, "
+                            "true or false")
+    return [np.asarray(array).astype(bool) for array in flags.values()]
+
+
 def _from_flat(path, obs, actions, rewards, next_obs, terminals, timeouts, metadata) -> Demos:
     """Episodes from per-transition flags; a trailing unflagged episode counts as truncated."""
-    terminals, timeouts = np.asarray(terminals).astype(bool), np.asarray(timeouts).astype(bool)
+    terminals, timeouts = as_flags(path, terminals=terminals, timeouts=timeouts)
     n = len(rewards)
     ends = np.nonzero(terminals | timeouts)[0]
     if len(ends) == 0 or ends[-1] != n - 1:
@@ -326,7 +346,7 @@ def _read_d4rl(path, f) -> Demos:
         # as D4RL's own qlearning_dataset does; the transition before each becomes a truncated end.
         if len(obs) != len(rewards):
             raise DemoError(f"{path}: observations has {len(obs)} rows but rewards has {len(rewards)}")
-        terminals, timeouts = np.asarray(terminals, bool), np.asarray(timeouts, bool).copy()
+        terminals, timeouts = as_flags(path, terminals=terminals, timeouts=timeouts)
         n = len(obs)
         next_obs = np.concatenate([obs[1:], obs[-1:]])
         next_obs[terminals] = obs[terminals]  # never bootstrapped from
@@ -410,11 +430,9 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
             fail(f"{name} has shape {array.shape}, expected ({n},)")
         if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
             fail(f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)")
-        # a flag of 0.5 or 2 went into the replay as is and scaled the bootstrap: (1 - 0.5) or (1 - 2)
-        if name != "rewards" and array.dtype != np.bool_ and not np.isin(array, (0, 1)).all():
-            odd = np.unique(array[~np.isin(array, (0, 1))])[:3]
-            fail(f"{name} holds values other than 0 and 1 ({', '.join(map(str, odd))}): it is one flag per "
-                 "transition, true or false")
+        odd = odd_flag_values(array) if name != "rewards" else None
+        if odd is not None:
+            fail(f"{name} holds values other than 0 and 1 ({odd}): it is one flag per transition, true or false")
     with np.errstate(over="ignore"):
         if not np.all(np.isfinite(demos.rewards.astype(np.float32))):
             fail("rewards contain NaN or inf, or values past float32's range (the trainer's precision)")
