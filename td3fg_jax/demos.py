@@ -280,8 +280,12 @@ def odd_flag_values(array) -> str | None:
 
 
 def as_flags(path, **flags) -> list[np.ndarray]:
-    """Each named flag array as booleans; DemoError for values other than 0 and 1."""
+    """Each named flag array as booleans; DemoError for values other than 0 and 1, or for a dtype that
+    is neither numbers nor booleans (numpy reads any non-empty string as true)."""
     for name, array in flags.items():
+        dtype = np.asarray(array).dtype
+        if not (dtype == np.bool_ or np.issubdtype(dtype, np.number)):
+            raise DemoError(f"{path}: {name} has dtype {dtype}, expected numbers (or booleans for flags)")
         odd = odd_flag_values(array)
         if odd is not None:
             raise DemoError(f"{path}: {name} holds values other than 0 and 1 ({odd}): it is one flag per transition, "

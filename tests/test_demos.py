@@ -211,15 +211,19 @@ def test_hand_made_d4rl_file_without_next_observations(tmp_path):
     np.testing.assert_array_equal(loaded.timeouts, [0, 1, 0, 0])
     np.testing.assert_array_equal(loaded.terminals, [0, 0, 0, 1])
     # float flags as D4RL writes them are taken; a flag of 0.5 was read as true
-    for name, flags, taken in (("terminals", [0, 0, 0, 0, 1.0, 0], True), ("terminals", [0, 0, 0, 0, 0.5, 0], False),
-                               ("timeouts", [0, 0, 2, 0, 0, 0], False)):
+    # and strings, which numpy reads as true, are refused by dtype
+    for name, flags, taken, message in (
+            ("terminals", np.array([0, 0, 0, 0, 1.0, 0], np.float32), True, ""),
+            ("terminals", np.array([0, 0, 0, 0, 0.5, 0], np.float32), False, "terminals holds values other than 0 and 1"),
+            ("timeouts", np.array([0, 0, 2, 0, 0, 0], np.float32), False, "timeouts holds values other than 0 and 1"),
+            ("terminals", np.array([b"0"] * 4 + [b"1", b"0"]), False, "terminals has dtype")):
         with h5py.File(tmp_path / "hand.hdf5", "a") as f:
             del f[name]
-            f[name] = np.array(flags, np.float32)
+            f[name] = flags
         if taken:
             np.testing.assert_array_equal(demo_io.load(str(tmp_path / "hand.hdf5"), 4, 2).terminals, [0, 0, 0, 1])
         else:
-            with pytest.raises(demo_io.DemoError, match=f"{name} holds values other than 0 and 1"):
+            with pytest.raises(demo_io.DemoError, match=message):
                 demo_io.load(str(tmp_path / "hand.hdf5"), 4, 2)
             with h5py.File(tmp_path / "hand.hdf5", "a") as f:
                 del f[name]
