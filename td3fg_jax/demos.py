@@ -269,27 +269,28 @@ def _load_npz(path: str) -> Demos:
     return Demos(metadata=metadata, **{k: arrays[k] for k in REQUIRED})
 
 
-def odd_flag_values(array) -> str | None:
-    """The first few values of a per-transition flag that are neither 0 nor 1 (None where there are
-    none): a flag of 0.5 or 2 went into the replay as is and scaled the bootstrap, (1 - 0.5) or (1 - 2)."""
+def flag_problem(name: str, array) -> str | None:
+    """What is wrong with a per-transition flag array (None where nothing is): a dtype that is neither
+    numbers nor booleans (numpy reads any non-empty string as true), or values other than 0 and 1 (a
+    flag of 0.5 or 2 went into the replay as is and scaled the bootstrap, (1 - 0.5) or (1 - 2))."""
     array = np.asarray(array)
-    if array.dtype == np.bool_ or not np.issubdtype(array.dtype, np.number):
-        return None  # a non-number dtype is refused by validate, with its dtype
+    if array.dtype == np.bool_:
+        return None
+    if not np.issubdtype(array.dtype, np.number):
+        return f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)"
     odd = ~np.isin(array, (0, 1))
-    return ", ".join(map(str, np.unique(array[odd])[:3])) if odd.any() else None
+    if odd.any():
+        return (f"{name} holds values other than 0 and 1 ({', '.join(map(str, np.unique(array[odd])[:3]))}): it is "
+                "one flag per transition, true or false")
+    return None
 
 
 def as_flags(path, **flags) -> list[np.ndarray]:
-    """Each named flag array as booleans; DemoError for values other than 0 and 1, or for a dtype that
-    is neither numbers nor booleans (numpy reads any non-empty string as true)."""
+    """Each named flag array as booleans; DemoError naming the file for a flag_problem."""
     for name, array in flags.items():
-        dtype = np.asarray(array).dtype
-        if not (dtype == np.bool_ or np.issubdtype(dtype, np.number)):
-            raise DemoError(f"{path}: {name} has dtype {dtype}, expected numbers (or booleans for flags)")
-        odd = odd_flag_values(array)
-        if odd is not None:
-            raise DemoError(f"{path}: {name} holds values other than 0 and 1 ({odd}): it is one flag per transition, "
-                            "true or false")
+        problem = flag_problem(name, array)
+        if problem is not None:
+            raise DemoError(f"{path}: {problem}")
     return [np.asarray(array).astype(bool) for array in flags.values()]
 
 
@@ -434,9 +435,9 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
             fail(f"{name} has shape {array.shape}, expected ({n},)")
         if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
             fail(f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)")
-        odd = odd_flag_values(array) if name != "rewards" else None
-        if odd is not None:
-            fail(f"{name} holds values other than 0 and 1 ({odd}): it is one flag per transition, true or false")
+        problem = flag_problem(name, array) if name != "rewards" else None
+        if problem is not None:
+            fail(problem)
     with np.errstate(over="ignore"):
         if not np.all(np.isfinite(demos.rewards.astype(np.float32))):
             fail("rewards contain NaN or inf, or values past float32's range (the trainer's precision)")
