@@ -269,15 +269,23 @@ def _load_npz(path: str) -> Demos:
     return Demos(metadata=metadata, **{k: arrays[k] for k in REQUIRED})
 
 
-def flag_problem(name: str, array) -> str | None:
-    """What is wrong with a per-transition flag array (None where nothing is): a dtype that is neither
-    numbers nor booleans (numpy reads any non-empty string as true), or values other than 0 and 1 (a
-    flag of 0.5 or 2 went into the replay as is and scaled the bootstrap, (1 - 0.5) or (1 - 2))."""
+def dtype_problem(name: str, array) -> str | None:
+    """A per-transition array (rewards, flags) whose dtype is neither numbers nor booleans (numpy
+    reads any non-empty string as true); None where it is one of them."""
     array = np.asarray(array)
-    if array.dtype == np.bool_:
+    if np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_:
         return None
-    if not np.issubdtype(array.dtype, np.number):
-        return f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)"
+    return f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)"
+
+
+def flag_problem(name: str, array) -> str | None:
+    """What is wrong with a per-transition flag array (None where nothing is): a dtype_problem, or
+    values other than 0 and 1 (a flag of 0.5 or 2 went into the replay as is and scaled the
+    bootstrap, (1 - 0.5) or (1 - 2))."""
+    array = np.asarray(array)
+    problem = dtype_problem(name, array)
+    if problem is not None or array.dtype == np.bool_:
+        return problem
     odd = ~np.isin(array, (0, 1))
     if odd.any():
         return (f"{name} holds values other than 0 and 1 ({', '.join(map(str, np.unique(array[odd])[:3]))}): it is "
@@ -433,9 +441,7 @@ def validate(demos: Demos, path: str, obs_size: int | None, action_size: int | N
         array = getattr(demos, name)
         if array.shape != (n,):
             fail(f"{name} has shape {array.shape}, expected ({n},)")
-        if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
-            fail(f"{name} has dtype {array.dtype}, expected numbers (or booleans for flags)")
-        problem = flag_problem(name, array) if name != "rewards" else None
+        problem = dtype_problem(name, array) if name == "rewards" else flag_problem(name, array)
         if problem is not None:
             fail(problem)
     with np.errstate(over="ignore"):
