@@ -439,6 +439,9 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
             raise not_key_value_error(arg, fields)
         key, text = arg.split("=", 1)
         key, text = key.strip().lstrip("-"), text.strip()  # the rule: spaces around a value never matter
+        if not key:  # `=3`: a value that lost its key
+            raise ConfigError(f"{arg!r} has no key before '=': write a key and its value as one word, "
+                              "like seeds=3 (no spaces around '=')")
         if key not in fields:
             raise ConfigError(f"unknown config key {key!r}.{_unknown_key_help(key, fields)} Run with 'help' for every key.")
         if key in overrides and not later_wins:

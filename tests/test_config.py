@@ -43,6 +43,8 @@ def test_bad_values_are_refused_with_choices():
         C.parse_overrides(["generator_noise=maybe"])
     with pytest.raises(C.ConfigError, match="key=value"):
         C.parse_overrides(["ant"])
+    with pytest.raises(C.ConfigError, match="no key before '='"):
+        C.parse_overrides(["=3"])
 
 
 def test_a_word_without_equals_is_answered_with_the_key_it_belongs_to():

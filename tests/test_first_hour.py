@@ -187,6 +187,15 @@ def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_avera
     assert "best T1=900 400.0, worst T1=300 15.0" in line and "2 combinations" in line
 
 
+def tiny_keywords(demos: str, run_dir: str) -> str:
+    """Python keyword arguments for a TD3fG run of seconds on pointmass: what the examples below run
+    in place of their own sizes."""
+    return (f'env="pointmass", method="td3fg", demos={demos!r}, seeds=2, actor_hidden=(16, 16), '
+            'critic_hidden=(16, 16), generator_hidden=(16, 16), batch_size=32, episode_length=50, eval_every=200, '
+            'total_steps=400, checkpoint_every=200, warmup_steps=100, eval_episodes=2, buffer_size=1000, '
+            f'bc_steps=200, bc_chunk=100, quiet=True, run_dir={run_dir!r}')
+
+
 @pytest.mark.heavy
 def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, pointmass_demos):
     """experiments/quickstart.ipynb, every code cell in order, with its settings cell swapped for a
@@ -214,11 +223,7 @@ def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, point
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs").mkdir()
     namespace = {}
-    tiny = (f'settings = dict(env="pointmass", method="td3fg", demos={pointmass_demos!r}, seeds=2, '
-            'actor_hidden=(16, 16), critic_hidden=(16, 16), generator_hidden=(16, 16), batch_size=32, '
-            'episode_length=50, eval_every=200, total_steps=400, checkpoint_every=200, warmup_steps=100, '
-            'eval_episodes=2, buffer_size=1000, bc_steps=200, bc_chunk=100, quiet=True, '
-            'run_dir="runs/notebook_quick")')
+    tiny = f'settings = dict({tiny_keywords(pointmass_demos, "runs/notebook_quick")})'
     *cells, render_cell = [tiny, *code[1:]]
     for source in cells:
         exec(compile(source, "quickstart.ipynb", "exec"), namespace)
@@ -230,6 +235,30 @@ def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path, monkeypatch, point
     with pytest.raises(RenderError, match="env=pointmass has no body to draw"):
         exec(compile(render_cell, "quickstart.ipynb", "exec"), namespace)
     assert shown == []
+
+
+@pytest.mark.heavy
+def test_the_readmes_python_example_runs_as_written_but_for_its_size(tmp_path, monkeypatch, pointmass_demos):
+    """The README's "From Python" block, its train() call swapped for a tiny pointmass run: every
+    name it uses is imported or defined in it, and train, history.table, load_policy, the raw env's
+    reset, policy(obs) and episode_returns keep the shapes it promises."""
+    import re
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read()
+    block = re.search(r"From Python, with the same keys:\n\n```python\n(.*?)```", readme, re.S).group(1)
+    call = 'td3fg_jax.train(env="halfcheetah", recipe="quick", seeds=2)'
+    assert block.count(call) == 1
+    tiny = f'td3fg_jax.train({tiny_keywords(pointmass_demos, "runs/readme")})'
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    namespace = {}
+    exec(compile(block.replace(call, tiny), "README.md", "exec"), namespace)
+    assert sorted(set(namespace["table"]["seed"])) == [0, 1]
+    assert namespace["action"].shape == (namespace["env"].action_size,)
+    assert np.asarray(namespace["returns"]).shape == (5,) and np.all(np.isfinite(namespace["returns"]))
 
 
 def test_python_m_td3fg_jax_lists_the_commands_and_names_the_one_meant_without_loading_jax():
