@@ -248,9 +248,12 @@ def test_the_readmes_python_example_runs_as_written_but_for_its_size(tmp_path, m
 
     matplotlib.use("Agg")
     readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read()
-    block = re.search(r"From Python, with the same keys:\n\n```python\n(.*?)```", readme, re.S).group(1)
+    found = re.search(r"From Python, with the same keys:\n\n```python\n(.*?)```", readme, re.S)
+    assert found, ("README.md no longer has the line 'From Python, with the same keys:' followed by a "
+                   "```python block; this test runs that block, so update the pattern with the README")
+    block = found.group(1)
     call = 'td3fg_jax.train(env="halfcheetah", recipe="quick", seeds=2)'
-    assert block.count(call) == 1
+    assert block.count(call) == 1, f"the README's Python example should call {call} exactly once"
     tiny = f'td3fg_jax.train({tiny_keywords(pointmass_demos, "runs/readme")})'
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs").mkdir()
