@@ -302,12 +302,21 @@ def stored_cell(store: str, env: str, agent: str, seed: int) -> str:
     return os.path.join(store, env, agent, f"seed_{seed}.json")
 
 
-def git_commit() -> str:
+def git_commit(root: str = ROOT) -> str:
+    """HEAD's short hash, with "+dirty" when the code a cell imports (any .py file of td3fg_jax/ or
+    benchmarks/, tracked or not, or pyproject.toml) differs from it: a record then says that its
+    commit is not the whole story. Results files rewritten by a running benchmark do not count."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", root, *args], capture_output=True, text=True, check=True).stdout
+
     try:
-        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
+        head = git("rev-parse", "--short", "HEAD").strip()
+        changed = git("status", "--porcelain", "--untracked-files=all", "--", "td3fg_jax", "benchmarks",
+                      "pyproject.toml").splitlines()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    code = [line for line in changed if line.rstrip().endswith((".py", "pyproject.toml"))]
+    return head + ("+dirty" if code else "")
 
 
 # ---- the driver and the report

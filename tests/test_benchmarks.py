@@ -133,6 +133,35 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     assert [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")] == [row]
 
 
+def test_time_to_return_cell_commit_says_when_the_code_differs_from_head(tmp_path):
+    """A cell's record names the commit it ran, marked +dirty when a .py file it imports was edited
+    or added after it; the results files a running benchmark rewrites leave it clean."""
+    import subprocess
+
+    from benchmarks import time_to_return as ttr
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    for name in ("td3fg_jax/trainer.py", "benchmarks/TIME_TO_RETURN.md", "tests/test_x.py"):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    head = ttr.git_commit(str(tmp_path))
+    assert len(head) >= 7 and "+" not in head
+    (tmp_path / "benchmarks/TIME_TO_RETURN.md").write_text("rewritten\n")
+    (tmp_path / "tests/test_x.py").write_text("x = 2\n")
+    assert ttr.git_commit(str(tmp_path)) == head
+    (tmp_path / "benchmarks/new_helper.py").write_text("y = 1\n")
+    assert ttr.git_commit(str(tmp_path)) == head + "+dirty"
+    (tmp_path / "benchmarks/new_helper.py").unlink()
+    (tmp_path / "td3fg_jax/trainer.py").write_text("x = 2\n")
+    assert ttr.git_commit(str(tmp_path)) == head + "+dirty"
+    assert ttr.git_commit(str(tmp_path / "not_a_repo")) == "unknown"
+
+
 def test_time_to_return_driver_skips_the_cells_already_stored(tmp_path, monkeypatch):
     """A stored (committed) cell is never run again, on any machine: the driver starts a process only
     for the cells missing from the store, and copies each finished cell's result into it."""
