@@ -406,7 +406,7 @@ def report(store: str, out: str, command: str) -> None:
     lines = ["# Time to a return", "",
              "Cells come from `python benchmarks/time_to_return.py [envs=...] [agents=...] [seeds=N]` over several "
              f"invocations (one cell after another, one seed per process; each row's `code` and `machine` say where its "
-             f"cells ran); this file was last written by `{command.strip()}`. Thresholds and budgets "
+             f"cells ran; a `+dirty` code is that commit with its Python files edited); this file was last written by `{command.strip()}`. Thresholds and budgets "
              "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
              "generator's BC pretraining; evaluation is excluded and reported apart. Written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
