@@ -275,7 +275,8 @@ def report(out: str) -> None:
              title="halfcheetah: recipe=fast TD3fG, one lever at a time")
     by_time.set(xlabel="estimated training minutes, one seed (a model: see the text)",
                 title="the same, against estimated minutes (timed variants)")
-    axis.legend(fontsize=7, ncol=2)
+    if axis.get_legend_handles_labels()[0]:  # a store holding only other envs' rows draws no curve here
+        axis.legend(fontsize=7, ncol=2)
     figure.tight_layout()
     figure.savefig(os.path.join(HERE, "recipe_search_halfcheetah.png"), dpi=90)
     plt.close(figure)
