@@ -396,6 +396,28 @@ def short_machine(machine: str) -> str:
     return machine.split(",")[0]
 
 
+def pooled_returns(rows, thresholds) -> list[str]:
+    """Per agent with cells on several machines: its seeds' final and best returns and env steps to
+    each threshold, pooled over machines (the table's rows split them by machine for the minutes)."""
+    by_agent = {}
+    for agent, runs_of in rows:
+        by_agent.setdefault(agent, []).append(runs_of)
+    texts = []
+    for agent, groups in by_agent.items():
+        if len(groups) < 2:
+            continue
+        runs_of = [c for group in groups for c in group]
+        reach = []
+        for t in thresholds:
+            steps = [h[1] / 1000 for h in (time_to(c["curve"], t) for c in runs_of) if h]
+            reach.append(f"{t:,.0f} reached by {len(steps)}/{len(runs_of)}"
+                         + (f" in {fmt_interval(steps, digits=1)}k steps" if steps else ""))
+        texts.append(f"`{agent}` {len(runs_of)} seeds on {len(groups)} machines: final "
+                     f"{fmt_interval([c['curve'][-1][2] for c in runs_of])}, best "
+                     f"{fmt_interval([max(v for _, _, v in c['curve']) for c in runs_of])}, " + ", ".join(reach))
+    return texts
+
+
 def report(store: str, out: str, command: str) -> None:
     import matplotlib
 
@@ -455,6 +477,11 @@ def report(store: str, out: str, command: str) -> None:
         if generators:
             lines += ["", "Generator return (step 0, TD3fG cells): " + "; ".join(
                 f"`{agent}` {fmt_interval(values)}" for agent, values in generators.items()) + "."]
+        pooled = pooled_returns(rows, thresholds)
+        if pooled:
+            lines += ["", "Over all machines, for agents whose seeds ran on more than one (a return at a given env step "
+                      "does not depend on a machine's speed, so seeds pool here; minutes stay per machine above): "
+                      + "; ".join(pooled) + "."]
         machines = sorted({c["machine"] for _, rs in rows for c in rs})
         lines += ["", f"Machine{'s (rows on different machines are not comparable in minutes)' if len(machines) > 1 else ''}: "
                   f"{'; '.join(machines)}.", "", f"![{env}](time_to_return_{env}.png)", ""]

@@ -108,6 +108,9 @@ def test_time_to_return_reads_cells_and_times_thresholds_from_training_seconds(t
     ttr.report(str(tmp_path), str(out), "python benchmarks/time_to_return.py")
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ours_fast_td3fg")]
     assert len(rows) == 2 and row in rows and "not comparable in minutes" in out.read_text()
+    # returns and env steps do not depend on the machine: its three seeds pool in one line
+    assert ("`ours_fast_td3fg` 3 seeds on 2 machines: final 2700 [2500, 3100], best 2700 [2500, 3100], "
+            "1,908 reached by 3/3 in 6.7 [5.0, 10.0]k steps, 3,000 reached by 1/3 in 10.0k steps" in out.read_text())
     # the paper recipe's generator is reported apart from the fast recipe's, never pooled with it
     paper = tmp_path / "halfcheetah" / "ours_paper_td3fg"
     paper.mkdir()
