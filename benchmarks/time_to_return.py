@@ -430,7 +430,9 @@ def report(store: str, out: str, command: str) -> None:
              f"invocations (one cell after another, one seed per process; each row's `code` and `machine` say where its "
              f"cells ran; a `+dirty` code is that commit with its Python files edited); this file was last written by `{command.strip()}`. Thresholds and budgets "
              "are fixed in the script before the runs. Training minutes include compilation and, for TD3fG, the "
-             "generator's BC pretraining; evaluation is excluded and reported apart. Written "
+             "generator's BC pretraining; evaluation is excluded and reported apart. A value in brackets is "
+             "the 95% bootstrap interval of the mean over seeds (for two or three seeds it comes out as their "
+             "lowest and highest value). Written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              "Agents:", *[f"- `{name}`: {text}" for name, text in AGENTS.items()], ""]
     for env in ENVS:
