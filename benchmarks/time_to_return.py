@@ -396,25 +396,30 @@ def short_machine(machine: str) -> str:
     return machine.split(",")[0]
 
 
-def pooled_returns(rows, thresholds) -> list[str]:
+def final_return(cell) -> float:
+    return cell["curve"][-1][2]
+
+
+def best_return(cell) -> float:
+    return max(v for _, _, v in cell["curve"])
+
+
+def pooled_returns(runs_by_agent: dict, thresholds) -> list[str]:
     """Per agent with cells on several machines: its seeds' final and best returns and env steps to
     each threshold, pooled over machines (the table's rows split them by machine for the minutes)."""
-    by_agent = {}
-    for agent, runs_of in rows:
-        by_agent.setdefault(agent, []).append(runs_of)
     texts = []
-    for agent, groups in by_agent.items():
-        if len(groups) < 2:
+    for agent, runs_of in runs_by_agent.items():
+        machines = len({c["machine"] for c in runs_of})
+        if machines < 2:
             continue
-        runs_of = [c for group in groups for c in group]
         reach = []
         for t in thresholds:
             steps = [h[1] / 1000 for h in (time_to(c["curve"], t) for c in runs_of) if h]
             reach.append(f"{t:,.0f} reached by {len(steps)}/{len(runs_of)}"
                          + (f" in {fmt_interval(steps, digits=1)}k steps" if steps else ""))
-        texts.append(f"`{agent}` {len(runs_of)} seeds on {len(groups)} machines: final "
-                     f"{fmt_interval([c['curve'][-1][2] for c in runs_of])}, best "
-                     f"{fmt_interval([max(v for _, _, v in c['curve']) for c in runs_of])}, " + ", ".join(reach))
+        texts.append(f"`{agent}` {len(runs_of)} seeds on {machines} machines: final "
+                     f"{fmt_interval([final_return(c) for c in runs_of])}, best "
+                     f"{fmt_interval([best_return(c) for c in runs_of])}, " + ", ".join(reach))
     return texts
 
 
@@ -437,9 +442,11 @@ def report(store: str, out: str, command: str) -> None:
              "Agents:", *[f"- `{name}`: {text}" for name, text in AGENTS.items()], ""]
     for env in ENVS:
         # one row per agent and machine: minutes are compared within a machine, never across
-        rows = [(agent, [c for c in cells[(env, agent)] if c["machine"] == machine])
-                for agent in REPORT_ORDER if (env, agent) in cells
-                for machine in sorted({c["machine"] for c in cells[(env, agent)]})]
+        runs_by_agent = {agent: sorted(cells[(env, agent)], key=lambda c: c["machine"])  # stable: seeds in order
+                         for agent in REPORT_ORDER if (env, agent) in cells}
+        rows = [(agent, [c for c in runs if c["machine"] == machine])
+                for agent, runs in runs_by_agent.items()
+                for machine in sorted({c["machine"] for c in runs})]
         if not rows:
             lines += [f"## {env}", "", "No cell finished yet.", ""]
             continue
@@ -451,8 +458,8 @@ def report(store: str, out: str, command: str) -> None:
                   " | training min | ms per env step | eval min | first chunk s | load at start/end | code | machine |",
                   "|---|---|---|---|" + "---|" * len(thresholds) + "---|---|---|---|---|---|---|"]
         for agent, runs_of in rows:
-            finals = [c["curve"][-1][2] for c in runs_of]
-            bests = [max(v for _, _, v in c["curve"]) for c in runs_of]
+            finals = [final_return(c) for c in runs_of]
+            bests = [best_return(c) for c in runs_of]
             cells_text = []
             for t in thresholds:
                 hits = [time_to(c["curve"], t) for c in runs_of]
@@ -471,15 +478,13 @@ def report(store: str, out: str, command: str) -> None:
                          f"{fmt_interval([c['first_chunk_s'] for c in runs_of])} | {loads} | {commits} | "
                          f"{short_machine(runs_of[0]['machine'])} |")
         # per agent: the paper recipe's generator (640 demo transitions) is not the fast recipe's (every demo)
-        generators = {}  # an agent's rows on several machines pool into one list
-        for agent, rs in rows:
-            generators.setdefault(agent, []).extend(c["generator_return"] for c in rs
-                                                     if c.get("generator_return") is not None)
+        generators = {agent: [c["generator_return"] for c in runs if c.get("generator_return") is not None]
+                      for agent, runs in runs_by_agent.items()}  # every machine's seeds of an agent
         generators = {agent: values for agent, values in generators.items() if values}
         if generators:
             lines += ["", "Generator return (step 0, TD3fG cells): " + "; ".join(
                 f"`{agent}` {fmt_interval(values)}" for agent, values in generators.items()) + "."]
-        pooled = pooled_returns(rows, thresholds)
+        pooled = pooled_returns(runs_by_agent, thresholds)
         if pooled:
             lines += ["", "Over all machines, for agents whose seeds ran on more than one (a return at a given env step "
                       "does not depend on a machine's speed, so seeds pool here; minutes stay per machine above): "
