@@ -26,6 +26,7 @@ common="env=halfcheetah recipe=fast method=td3fg seeds=2 total_steps=50000 eval_
 gauss() { echo "ou_theta=1 ou_dt=1 ou_sigma=$1 explore_noise_clip=2 T1=1e9 target_noise=0.2 target_noise_clip=0.5"; }
 rejax_rate="normalize_obs=false actor_lr=3e-4 critic_lr=3e-4"
 long="total_steps=100000 checkpoint_every=20000"
+crossq="batchrenorm=true adam_b1=0.5 policy_delay=3 normalize_obs=false actor_lr=1e-3 critic_lr=1e-3"
 
 declare -A variant=(
   [base]=""
@@ -99,8 +100,22 @@ declare -A variant=(
   [walker2d_sac]="env=walker2d method=td3 learner=sac policy_delay=1 normalize_obs=true $long"
   [walker2d_td3fg_sac]="env=walker2d learner=sac policy_delay=1 normalize_obs=true $long"
   [ant_td3_fast_gauss]="env=ant method=td3 normalize_obs=true actor_lr=1e-3 critic_lr=1e-3 $(gauss 0.3) $long"
+  # Sample-efficient critics, one lever at a time against recipe=fast's TD3 on each env (walker2d
+  # and ant: the *_td3_rejax rows are recipe=fast there; halfcheetah: norm_lr1e-3_td3 at 100k).
+  # LayerNorm after every hidden layer of the critics (RLPD's), then of the actor too.
+  [walker2d_td3_ln]="env=walker2d method=td3 $rejax_rate $(gauss 0.3) critic_layernorm=true $long"
+  # CrossQ as its paper runs TD3 with it (BatchRenorm in actor and critics, no target networks, the
+  # joint forward pass, Adam 1e-3 with beta1 0.5, policy delay 3), at our 256-256 widths first
+  [walker2d_td3_crossq]="env=walker2d method=td3 $crossq $(gauss 0.3) $long"
+  [ant_td3_crossq]="env=ant method=td3 $crossq $(gauss 0.1) $long"
+  [halfcheetah_td3_crossq]="method=td3 $crossq $long"
+  [walker2d_td3fg_crossq]="env=walker2d $crossq $(gauss 0.3) $long"
+  [ant_td3fg_crossq]="env=ant $crossq $(gauss 0.1) $long"
+  [halfcheetah_td3fg_crossq]="$crossq $long"
+  # SimBa's residual critic (2 blocks of width 256, LayerNorm) at recipe=fast's walker2d values
+  [walker2d_td3_simba]="env=walker2d method=td3 $rejax_rate $(gauss 0.3) critic_residual=true $long"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac walker2d_td3_ln walker2d_td3_crossq ant_td3_crossq halfcheetah_td3_crossq walker2d_td3fg_crossq ant_td3fg_crossq halfcheetah_td3fg_crossq walker2d_td3_simba)
 if [ "${1-}" = "--keys" ]; then  # every variant's keys, expanded, in order (what recipe_search.py reports)
   printf '_common\t%s\n' "$common"
   for name in "${order[@]}"; do printf '%s\t%s\n' "$name" "${variant[$name]}"; done

@@ -41,6 +41,10 @@ class TrainState:
     temperature_opt: Any = None
     reset_pool: Any = None  # envs.ResetPool with config.reset_pool > 0: the auto-resets' initial states
     obs_stats: Any = None  # running mean/std of the observations (normalize_obs=true), Brax's RunningStatisticsState
+    # batchrenorm=true (CrossQ): the BatchRenorm layers' running statistics, per seed, beside the
+    # parameters they belong to (flax's "batch_stats" collection); the target networks are then None
+    actor_stats: Any = None
+    critic_stats: Any = None
 
 
 # fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
@@ -57,33 +61,60 @@ class Networks:
     gaussian: Callable | None = None  # SAC: obs -> (mean, log_std) before the tanh
     target_critic: Callable | None = None  # an ensemble of critic_target_subset members, for the TD target
     actor_normalizes_obs: bool = True  # False for an actor started as the generator (Config.actor_normalizes_obs)
+    # batchrenorm=true: the training-mode forward passes, (params, obs[, action]) -> (output, new statistics)
+    actor_train: Callable | None = None
+    critic_train: Callable | None = None
 
-    def normalized(self, obs_stats) -> "Networks":
-        """These networks with the actor's and critics' observations normalised by `obs_stats`
-        (None: unchanged). The generator keeps raw observations: it was trained on the demos'; so
-        does an actor that starts as its copy."""
-        if obs_stats is None:
+    def normalized(self, obs_stats, actor_stats=None, critic_stats=None) -> "Networks":
+        """These networks with the actor's and critics' observations normalised by `obs_stats`, and
+        their BatchRenorm layers reading `actor_stats` and `critic_stats` (None: unchanged). The
+        generator keeps raw observations: it was trained on the demos'; so does an actor that starts
+        as its copy."""
+        if obs_stats is None and actor_stats is None and critic_stats is None:
             return self
-        norm = lambda obs: normalize_obs(obs, obs_stats)
+        norm = (lambda obs: obs) if obs_stats is None else (lambda obs: normalize_obs(obs, obs_stats))
+        actor_norm = norm if self.actor_normalizes_obs else (lambda obs: obs)
         actor, critic, gaussian, target_critic = self.actor, self.critic, self.gaussian, self.target_critic
+        actor_train, critic_train = self.actor_train, self.critic_train
         return dataclasses.replace(
-            self, actor=(lambda params, obs: actor(params, norm(obs))) if self.actor_normalizes_obs else actor,
-            critic=lambda params, obs, action: critic(params, norm(obs), action),
+            self, actor=lambda params, obs: actor(params, actor_norm(obs), actor_stats),
+            critic=lambda params, obs, action: critic(params, norm(obs), action, critic_stats),
             gaussian=None if gaussian is None else (lambda params, obs: gaussian(params, norm(obs))),
             target_critic=None if target_critic is None else
-            (lambda params, obs, action: target_critic(params, norm(obs), action)))
+            (lambda params, obs, action: target_critic(params, norm(obs), action)),
+            actor_train=None if actor_train is None else
+            (lambda params, obs: actor_train(params, actor_norm(obs), actor_stats)),
+            critic_train=None if critic_train is None else
+            (lambda params, obs, action: critic_train(params, norm(obs), action, critic_stats)))
+
+    def bound(self, state: "TrainState") -> "Networks":
+        """These networks reading `state`'s observation and BatchRenorm statistics."""
+        return self.normalized(state.obs_stats, state.actor_stats, state.critic_stats)
 
     @classmethod
     def from_config(cls, config: Config, action_size: int) -> "Networks":
-        sac, dtype = config.learner == "sac", config.matmul_dtype
-        return cls(actor=networks.actor_apply(config.actor_hidden, action_size, config.learner, dtype),
-                   critic=networks.critic_apply(config.critic_hidden, config.critic_ensemble, config.critic_layernorm,
-                                                dtype),
+        sac, dtype, renorm = config.learner == "sac", config.matmul_dtype, config.batchrenorm
+        actor_body, critic_body = bodies(config)
+        return cls(actor=networks.actor_apply(config.actor_hidden, action_size, config.learner, dtype, actor_body),
+                   critic=networks.critic_apply(config.critic_hidden, config.critic_ensemble, matmul_dtype=dtype,
+                                                body=critic_body),
                    generator=networks.actor_apply(config.generator_hidden, action_size, matmul_dtype=dtype),
                    gaussian=networks.gaussian_apply(config.actor_hidden, action_size, dtype) if sac else None,
-                   target_critic=networks.critic_apply(config.critic_hidden, config.critic_target_subset,
-                                                       config.critic_layernorm, dtype),
-                   actor_normalizes_obs=config.actor_normalizes_obs)
+                   target_critic=None if renorm else networks.critic_apply(
+                       config.critic_hidden, config.critic_target_subset, matmul_dtype=dtype, body=critic_body),
+                   actor_normalizes_obs=config.actor_normalizes_obs,
+                   actor_train=networks.actor_train_apply(config.actor_hidden, action_size, dtype, actor_body)
+                   if renorm else None,
+                   critic_train=networks.critic_train_apply(config.critic_hidden, config.critic_ensemble, dtype,
+                                                            critic_body) if renorm else None)
+
+
+def bodies(config: Config) -> tuple[networks.Body, networks.Body]:
+    """The actor's and the critics' layer choices (networks.Body) from the config's keys."""
+    renorm = dict(batchrenorm=config.batchrenorm, renorm_momentum=config.batchrenorm_momentum,
+                  renorm_warmup=config.batchrenorm_warmup)
+    return (networks.Body(layernorm=config.actor_layernorm, residual=config.actor_residual, **renorm),
+            networks.Body(layernorm=config.critic_layernorm, residual=config.critic_residual, **renorm))
 
 
 def init_obs_stats(obs_size: int):
@@ -115,18 +146,19 @@ def normalize_obs(obs, obs_stats):
     return running_statistics.normalize(obs, obs_stats)
 
 
-def make_optimizer(learning_rate, weight_decay):
+def make_optimizer(learning_rate, weight_decay, b1: float = 0.9):
     """Adam with coupled L2 (PyTorch's Adam(weight_decay=...)), as the paper's code uses.
-    Built inside the traced update so the rates can be traced values."""
-    return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(learning_rate))
+    Built inside the traced update so the rates can be traced values. `b1` (Config.adam_b1) is a
+    Python float: optax's default 0.9 as a constant keeps the paper path's arithmetic bitwise."""
+    return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(learning_rate, b1=b1))
 
 
 def hparams_as_arrays(hparams: Hparams) -> Hparams:
     return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), hparams)
 
 
-def apply_gradients(params, grads, opt_state, learning_rate, weight_decay):
-    updates, opt_state = make_optimizer(learning_rate, weight_decay).update(grads, opt_state, params)
+def apply_gradients(params, grads, opt_state, learning_rate, weight_decay, b1: float = 0.9):
+    updates, opt_state = make_optimizer(learning_rate, weight_decay, b1).update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state
 
 
@@ -160,7 +192,7 @@ class Algorithm:
         config = self.config
         temperature = None if state.log_temperature is None else jnp.exp(state.log_temperature)
         return losses.Losses(
-            nets=self.nets.normalized(state.obs_stats), hp=state.hparams, weights=weights, generator=state.generator,
+            nets=self.nets.bound(state), hp=state.hparams, weights=weights, generator=state.generator,
             temperature=temperature, bc_mode=config.bc_loss, ibrl=config.ibrl,
             target_subset=config.critic_target_subset,
             critic_reduction="mean" if config.learner == "sac" else "sum", backup_entropy=config.backup_entropy)
@@ -171,12 +203,19 @@ class Algorithm:
         demos_in_replay."""
         config, obs_size, action_size = self.config, self.obs_size, self.action_size
         actor_key, critic_key, run_key = jax.random.split(key, 3)
+        actor_body, critic_body = bodies(config)
         if config.actor_init == "generator":
             actor = jax.tree.map(jnp.array, generator_params)  # BC + fine-tune: start from the generator
+            actor_stats = None
         else:
-            actor = networks.init_actor(actor_key, config.actor_hidden, obs_size, action_size, config.learner)
-        critic = networks.init_critic(critic_key, config.critic_hidden, obs_size, action_size, config.critic_ensemble,
-                                      config.critic_layernorm)
+            actor_vars = networks.actor_variables(actor_key, config.actor_hidden, obs_size, action_size, config.learner,
+                                                  actor_body)
+            actor, actor_stats = actor_vars["params"], actor_vars.get("batch_stats")
+        critic_vars = networks.critic_variables(critic_key, config.critic_hidden, obs_size, action_size,
+                                                config.critic_ensemble, critic_body)
+        critic, critic_stats = critic_vars["params"], critic_vars.get("batch_stats")
+        # CrossQ has no target networks: the joint forward pass bootstraps from the critic itself
+        actor_target, critic_target = (None, None) if config.batchrenorm else (actor, critic)
         optimizer = make_optimizer(1e-3, 0.0)  # the state's structure does not depend on the rates
         demo_region, demo_size = demo if demo is not None else (None, 0)
         demo_capacity = config.replay_demo_transitions if config.demos_in_replay else 0
@@ -188,7 +227,8 @@ class Algorithm:
             temperature_opt = optimizer.init(log_temperature)
         return TrainState(
             log_temperature=log_temperature, temperature_opt=temperature_opt,
-            actor=actor, critic=critic, actor_target=actor, critic_target=critic,
+            actor=actor, critic=critic, actor_target=actor_target, critic_target=critic_target,
+            actor_stats=actor_stats, critic_stats=critic_stats,
             actor_opt=optimizer.init(actor), critic_opt=optimizer.init(critic),
             generator=generator_params,
             buffer=replay, env=env_state, ou=noise.ou_init(config.num_envs, action_size),
@@ -201,7 +241,7 @@ class Algorithm:
         """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1).
         With IBRL, that noisy RL proposal competes with the generator's action, by Q (see `ibrl_choice`).
         SAC explores by sampling its tanh-Gaussian instead (no OU noise)."""
-        config, hp, nets = self.config, state.hparams, self.nets.normalized(state.obs_stats)
+        config, hp, nets = self.config, state.hparams, self.nets.bound(state)
         if config.learner == "sac":
             mean, log_std = nets.gaussian(state.actor, obs)
             return networks.tanh_gaussian_sample(mean, log_std, jax.random.fold_in(key, SAC_EXPLORATION_STREAM))[0]
@@ -252,8 +292,16 @@ class Algorithm:
         """One Adam step of every critic toward `target` -> (critic, critic_opt, metrics)."""
         grads, metrics = jax.grad(loss.critic, has_aux=True)(state.critic, target, batch)
         critic, critic_opt = apply_gradients(state.critic, grads, state.critic_opt, state.hparams.critic_lr,
-                                             state.hparams.weight_decay)
+                                             state.hparams.weight_decay, self.config.adam_b1)
         return critic, critic_opt, metrics
+
+    def joint_critic_step(self, state: TrainState, loss: losses.Losses, batch, key):
+        """CrossQ: one Adam step of every critic on the joint forward pass (losses.Losses.joint_critic),
+        keeping the running statistics that pass left -> (state, metrics)."""
+        grads, (metrics, critic_stats) = jax.grad(loss.joint_critic, has_aux=True)(state.critic, state.actor, batch, key)
+        critic, critic_opt = apply_gradients(state.critic, grads, state.critic_opt, state.hparams.critic_lr,
+                                             state.hparams.weight_decay, self.config.adam_b1)
+        return state.replace(critic=critic, critic_opt=critic_opt, critic_stats=critic_stats), metrics
 
     def td3_update(self, state: TrainState, key, update_index, weights: schedules.Weights):
         """One TD3 step: critic always; actor and targets when (update_index + 1) % policy_delay == 0."""
@@ -261,21 +309,32 @@ class Algorithm:
         sample_key, smoothing_key = jax.random.split(key)
         # 1. Sample a minibatch (online ring, plus the demo region if there is one)
         batch = self.sample(state, sample_key)
-        # 2. Clipped double-Q target with target policy smoothing
-        target, target_metrics = loss.td3_target(state.critic_target, state.actor_target, batch, smoothing_key)
-        # 3. Critic step on both twins
-        critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
-        critic_metrics = {**critic_metrics, **target_metrics}
-        state = state.replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1)
+        if self.config.batchrenorm:
+            # 2-3. CrossQ: no target networks; Q(s, a) and Q(s', pi(s') + smoothing) in one forward
+            # pass, so both see the same batch statistics; the second, without gradient, bootstraps
+            state, critic_metrics = self.joint_critic_step(state, loss, batch, smoothing_key)
+        else:
+            # 2. Clipped double-Q target with target policy smoothing
+            target, target_metrics = loss.td3_target(state.critic_target, state.actor_target, batch, smoothing_key)
+            # 3. Critic step on both twins
+            critic, critic_opt, critic_metrics = self.critic_step(state, loss, target, batch)
+            critic_metrics = {**critic_metrics, **target_metrics}
+            state = state.replace(critic=critic, critic_opt=critic_opt)
+        state = state.replace(updates=state.updates + 1)
 
         # 4. Delayed actor step (TD3 / TD3fG / Q-filter loss), then soft target updates
         def actor_step(state):
-            actor_grads, actor_metrics = jax.grad(loss.actor, has_aux=True)(state.actor, state.critic, batch)
+            # the critic is read in inference mode, with the running statistics its step just left
+            actor_loss = self.losses(state, weights)
+            actor_grads, (actor_metrics, actor_stats) = jax.grad(actor_loss.actor_with_stats, has_aux=True)(
+                state.actor, state.critic, batch)
             actor, actor_opt = apply_gradients(state.actor, actor_grads, state.actor_opt, hp.actor_lr,
-                                               hp.weight_decay)
-            state = state.replace(actor=actor, actor_opt=actor_opt,
-                                  actor_target=optax.incremental_update(actor, state.actor_target, hp.tau),
-                                  critic_target=optax.incremental_update(state.critic, state.critic_target, hp.tau))
+                                               hp.weight_decay, self.config.adam_b1)
+            state = state.replace(actor=actor, actor_opt=actor_opt, actor_stats=actor_stats)
+            if not self.config.batchrenorm:
+                state = state.replace(actor_target=optax.incremental_update(actor, state.actor_target, hp.tau),
+                                      critic_target=optax.incremental_update(state.critic, state.critic_target,
+                                                                             hp.tau))
             return state, actor_metrics
 
         state, actor_metrics = self.delayed(update_index, actor_step, state)

@@ -282,10 +282,10 @@ def resumed_hparams(stored, wanted, log=print):
 
 
 def field_of_seed(directory: str, step: int, like, seed_index: int, field: str = "actor"):
-    """One row of a TrainState field (the actor's params, or its obs_stats) from a checkpoint's
-    vmapped state, shaped like `like` (that field for one seed)."""
+    """One row of a TrainState field (the actor's params, its BatchRenorm statistics or its
+    obs_stats) from a checkpoint's vmapped state, shaped like `like` (that field for one seed)."""
     prefix = "." + field
-    stored = restore_leaf(directory, step, prefix + "[" if field == "actor" else prefix + ".")
+    stored = restore_leaf(directory, step, prefix + "[" if field in ("actor", "actor_stats") else prefix + ".")
     return tree_like(stored, prefix, like, seed_index)
 
 

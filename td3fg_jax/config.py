@@ -72,6 +72,22 @@ class Config:
     critic_target_subset: int = _field(2, "the TD target takes the min over a random subset of this many critics "
                                           "(= critic_ensemble: the min over all)")
     critic_layernorm: bool = _field(False, "LayerNorm after every hidden Dense layer of the critics (RLPD)")
+    actor_layernorm: bool = _field(False, "LayerNorm after every hidden Dense layer of the actor (TD3-family actors)")
+    batchrenorm: bool = _field(False, "CrossQ's critic: Batch Renormalization on the input and after every hidden "
+                                      "layer of actor and critics, no target networks, Q(s,a) and Q(s',a') in one "
+                                      "joint forward pass; the running statistics live in the train state and "
+                                      "evaluation reads them in inference mode. CrossQ also sets adam_b1=0.5, "
+                                      "policy_delay=3 and wider critics (keys of their own)")
+    batchrenorm_warmup: int = _field(100_000, "training calls of each BatchRenorm layer that use plain batch "
+                                              "normalisation (r = 1, d = 0) before renormalisation starts (CrossQ's)")
+    batchrenorm_momentum: float = _field(0.99, "BatchRenorm running statistics: m <- momentum m + (1 - momentum) "
+                                               "batch")
+    critic_residual: bool = _field(False, "SimBa's critic: an embedding layer, then one residual block "
+                                          "x + MLP(LayerNorm(x)) per critic_hidden entry (equal widths), a final "
+                                          "LayerNorm")
+    actor_residual: bool = _field(False, "SimBa's actor: residual blocks as critic_residual, over actor_hidden")
+    adam_b1: float = _field(0.9, "Adam's first-moment decay for actor and critics (CrossQ: 0.5); static so that the "
+                                 "default keeps the paper path's arithmetic bitwise")
     demo_sampling: str = _field("bernoulli", "how demo_ratio mixes demo-region rows into a batch: bernoulli (each row "
                                              "independently) or exact (round(demo_ratio * batch) rows; RLPD's "
                                              "symmetric sampling)", ("bernoulli", "exact"))
@@ -689,6 +705,7 @@ def validate(config: Config, hparams: Hparams) -> None:
             if bad:
                 problems.append(f"learner=sac does not support {name}: those act on a deterministic tanh actor "
                                 "(use learner=td3; learner=sac supports bc_loss=decay and demos_in_replay)")
+    problems.extend(network_problems(config))
     if hparams.init_temperature <= 0:
         problems.append(f"init_temperature must be positive, got {hparams.init_temperature}")
     if not 0.0 < hparams.discount <= 1.0:
@@ -710,10 +727,73 @@ def validate(config: Config, hparams: Hparams) -> None:
         raise ConfigError("invalid configuration:\n  - " + "\n  - ".join(problems))
 
 
+def network_problems(config: Config) -> list[str]:
+    """What the network keys (LayerNorm, BatchRenorm, residual blocks, Adam's b1) cannot be combined with."""
+    problems = []
+    actor_keys = [name for name in ("actor_layernorm", "actor_residual", "batchrenorm") if getattr(config, name)]
+    if config.actor_init == "generator" and actor_keys:
+        problems.append(f"actor_init=generator (method={config.method}) starts the actor as a copy of the generator, "
+                        f"a plain MLP, so {', '.join(f'{k}=true' for k in actor_keys)} would give the actor layers the "
+                        "copy lacks; turn them off, or use method=td3fg")
+    if config.learner == "sac" and actor_keys:
+        problems.append(f"learner=sac's Gaussian actor is a plain MLP: {', '.join(f'{k}=true' for k in actor_keys)} "
+                        "works with learner=td3 (critic_layernorm and critic_residual work with both)")
+    if config.batchrenorm and config.ibrl != "none":
+        problems.append("batchrenorm=true (CrossQ) has no target critic, which IBRL's bootstrap choice reads: use "
+                        "ibrl=none, or batchrenorm=false")
+    for name, hidden in (("critic", config.critic_hidden), ("actor", config.actor_hidden)):
+        if getattr(config, f"{name}_residual") and len(set(hidden)) != 1:
+            problems.append(f"{name}_residual=true stacks residual blocks of one width, so {name}_hidden must repeat "
+                            f"one size (got {','.join(map(str, hidden))}; for example {hidden[0]},{hidden[0]})")
+        if getattr(config, f"{name}_residual") and config.batchrenorm:
+            problems.append(f"{name}_residual=true uses LayerNorm inside its blocks; batchrenorm=true with it is not "
+                            "supported (choose one)")
+    if not 0.0 <= config.batchrenorm_momentum < 1.0 or not math.isfinite(config.batchrenorm_momentum):
+        problems.append(f"batchrenorm_momentum must be in [0, 1), got {config.batchrenorm_momentum}")
+    if config.batchrenorm_warmup < 0:
+        problems.append(f"batchrenorm_warmup must be >= 0, got {config.batchrenorm_warmup}")
+    if not 0.0 <= config.adam_b1 < 1.0 or not math.isfinite(config.adam_b1):
+        problems.append(f"adam_b1 must be in [0, 1), got {config.adam_b1}")
+    return problems
+
+
+# The format of a stored config (config.json of a run or sweep folder, a checkpoint's record). Format
+# 1 is every folder written before formats were recorded (to 89b73a5, 2026-12-24): it has no
+# "format" entry. Each later format lists the keys it added, with the value that reproduces what a
+# run of an earlier format did; a key missing from a folder of the format that has it is damage.
+FORMAT_VERSION = 2
+KEYS_ADDED_IN_FORMAT = {
+    2: {"actor_layernorm": False, "batchrenorm": False, "batchrenorm_warmup": 100_000, "batchrenorm_momentum": 0.99,
+        "critic_residual": False, "actor_residual": False, "adam_b1": 0.9},
+}
+
+
 def to_json(config: Config, hparams: Hparams) -> dict:
-    """config.json's settings: the program's static keys, the run options, the traced keys."""
-    return {"config": program_settings(config), "run": dataclasses.asdict(config.run),
+    """config.json's settings: the format, the program's static keys, the run options, the traced keys."""
+    return {"format": FORMAT_VERSION, "config": program_settings(config), "run": dataclasses.asdict(config.run),
             "hparams": dataclasses.asdict(hparams)}
+
+
+def stored_format(blob: dict) -> int:
+    """The format a stored config was written in (1: before formats were recorded); a newer
+    format than this code's is refused: its keys may mean what this version cannot do."""
+    version = blob.get("format", 1)
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise ConfigError(f"stored config has format={version!r}, where a whole number from 1 belongs: it was "
+                          "edited or damaged")
+    if version > FORMAT_VERSION:
+        raise ConfigError(f"written by a newer td3fg_jax (format {version}; this one reads formats 1 to "
+                          f"{FORMAT_VERSION}): upgrade to resume or read it (pip install -U td3fg_jax, or pull and "
+                          "reinstall the clone)")
+    return version
+
+
+def keys_of_older_formats(version: int) -> dict[str, Any]:
+    """The keys a folder of format `version` lacks by design, with the values its runs used."""
+    values = dict(BEHAVIOUR_OF_OLDER_RUNS) if version == 1 else {}
+    for later in range(version + 1, FORMAT_VERSION + 1):
+        values.update(KEYS_ADDED_IN_FORMAT[later])
+    return values
 
 
 def from_json(blob: dict) -> tuple[Config, Hparams]:
@@ -729,7 +809,7 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
     unknown = (set(config_dict) - set(_CONFIG_FIELDS)) | (set(hparams) - set(_HPARAM_FIELDS))
     if unknown:
         raise ConfigError(f"stored config has keys this version does not know: {sorted(unknown)}")
-    for name, value in BEHAVIOUR_OF_OLDER_RUNS.items():
+    for name, value in keys_of_older_formats(stored_format(blob)).items():
         (config_dict if name in _CONFIG_FIELDS else hparams).setdefault(name, value)
     missing = sorted((set(_CONFIG_FIELDS) - set(config_dict)) | (set(_HPARAM_FIELDS) - set(hparams)))
     if missing:
@@ -755,7 +835,8 @@ def from_json(blob: dict) -> tuple[Config, Hparams]:
     return config, Hparams(**{k: v for k, v in typed.items() if k in _HPARAM_FIELDS})
 
 
-# Keys added after runs were stored without them, with the value that reproduces those runs: a run
+# Keys added to format 1 after runs were stored without them, with the value that reproduces those
+# runs (format 1 folders take them; later formats list theirs in KEYS_ADDED_IN_FORMAT): a run
 # written before ou_dt existed stepped its OU process with dt = 1; before recipe and normalize_obs,
 # every run was the paper recipe with raw observations.
 BEHAVIOUR_OF_OLDER_RUNS = {"ou_dt": 1.0, "recipe": "paper", "normalize_obs": False, "generator_eval_episodes": 30,

@@ -134,11 +134,41 @@ class Losses:
         loss = jnp.sum(per_member) if self.critic_reduction == "sum" else jnp.mean(per_member)
         return loss, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
 
+    def joint_critic(self, critic_params, actor_params, batch, key):
+        """CrossQ (Bhatt et al., 2024): no target networks. The next action is the current actor's in
+        inference mode, with TD3's clipped smoothing noise; Q(s, a) and Q(s', a') come from one
+        training-mode forward pass over both halves stacked, so BatchRenorm normalises them with the
+        same statistics; y = r + discount (1 - terminated) min_i Q_i(s', a') without gradient.
+        -> (loss, (metrics, the critics' updated running statistics))."""
+        hp = self.hp
+        next_action = self.nets.actor(actor_params, batch.next_obs)
+        smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
+                             -hp.target_noise_clip, hp.target_noise_clip)
+        next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
+        both_q, critic_stats = self.nets.critic_train(critic_params, jnp.concatenate([batch.obs, batch.next_obs]),
+                                                      jnp.concatenate([batch.action, next_action]))
+        q, next_q = jnp.split(both_q, 2, axis=1)  # (members, B) each
+        next_q = jax.lax.stop_gradient(jnp.min(next_q, axis=0))
+        # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
+        target = batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
+        loss = jnp.sum(jnp.mean((q - target[None]) ** 2, axis=1))
+        return loss, ({"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}, critic_stats)
+
     def actor(self, actor_params, critic_params, batch):
+        """The actor loss (see actor_with_stats) -> (loss, metrics)."""
+        loss, (metrics, _) = self.actor_with_stats(actor_params, critic_params, batch)
+        return loss, metrics
+
+    def actor_with_stats(self, actor_params, critic_params, batch):
         """TD3: -mean Q1(s, pi(s)). TD3fG ('decay'): c_bc gamma(t) MSE(pi, pi_BC) - delta(t) mean Q1.
-        Q-filter: per-sample BC where Q1(s, pi_BC(s)) > Q1(s, pi(s)), plus -mean Q1, no decaying weights."""
+        Q-filter: per-sample BC where Q1(s, pi_BC(s)) > Q1(s, pi(s)), plus -mean Q1, no decaying weights.
+        -> (loss, (metrics, the actor's updated BatchRenorm statistics, or None)): a BatchRenorm actor
+        runs in training mode here; the critic is always read in inference mode."""
         hp, weights = self.hp, self.weights
-        action = self.nets.actor(actor_params, batch.obs)
+        if self.nets.actor_train is not None:
+            action, actor_stats = self.nets.actor_train(actor_params, batch.obs)
+        else:
+            action, actor_stats = self.nets.actor(actor_params, batch.obs), None
         q1 = self.nets.critic(critic_params, batch.obs, action)[0]
         metrics = {"q_pi": jnp.mean(q1)}
         if self.bc_mode == "none":
@@ -156,7 +186,7 @@ class Losses:
                 metrics["qfilter_keep"] = jnp.mean(keep)
             else:
                 raise ValueError(f"unknown bc_loss mode {self.bc_mode!r}")
-        return loss, actor_metrics(**metrics, actor_loss=loss)
+        return loss, (actor_metrics(**metrics, actor_loss=loss), actor_stats)
 
     def sac_actor(self, actor_params, critic_params, batch, key):
         """SAC as RLPD: mean(temperature log pi(a|s) - mean over the ensemble of Q(s, a)), a ~ pi(s).

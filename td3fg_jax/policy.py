@@ -40,14 +40,17 @@ def load_actor(run_dir: str, seed_index: int = 0):
     if step is None:
         raise checkpoint.CheckpointError(f"{run_dir} has no checkpoint yet")
     env = envs.make(config.env, config.backend)
-    like = networks.init_actor(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size, env.action_size,
-                               config.learner)
+    like = networks.actor_variables(jax.random.PRNGKey(0), config.actor_hidden, env.observation_size,
+                                    env.action_size, config.learner, agent.bodies(config)[0])
     # the trainer's own networks: the loaded actor plays as it was evaluated in training, in the
-    # run's matmul dtype and, where it normalised, through the training statistics, frozen
+    # run's matmul dtype and, where it normalised, through the training statistics, frozen (the
+    # observations' and, with batchrenorm, its BatchRenorm layers' running statistics)
     stats = (checkpoint.field_of_seed(ckpt_dir, step, agent.init_obs_stats(env.observation_size), seed_index,
                                       "obs_stats") if config.normalize_obs else None)
-    apply = agent.Networks.from_config(config, env.action_size).normalized(stats).actor
-    return checkpoint.field_of_seed(ckpt_dir, step, like, seed_index), apply
+    actor_stats = (checkpoint.field_of_seed(ckpt_dir, step, like["batch_stats"], seed_index, "actor_stats")
+                   if "batch_stats" in like else None)
+    apply = agent.Networks.from_config(config, env.action_size).normalized(stats, actor_stats).actor
+    return checkpoint.field_of_seed(ckpt_dir, step, like["params"], seed_index), apply
 
 
 POLICIES = ("actor", "generator")  # what a run folder holds to play: its latest actor, its frozen generator

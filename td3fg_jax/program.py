@@ -138,16 +138,17 @@ def chunk_compiler_options() -> dict:
 
 def make_evaluate(algorithm: agent.Algorithm, env):
     """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]. Takes
-    (actor, critic, generator, obs_stats, keys, of_generator).
+    (actor, critic, generator, statistics, keys, of_generator).
 
     `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
-    the actor, on the same episodes: one compiled program serves both."""
+    the actor, on the same episodes: one compiled program serves both. `statistics` = the state's
+    (obs_stats, actor_stats, critic_stats): the networks read them frozen, BatchRenorm in inference mode."""
 
     config, nets = algorithm.config, algorithm.nets
 
-    def one_seed(actor_params, critic_params, generator_params, obs_stats, key, of_generator):
+    def one_seed(actor_params, critic_params, generator_params, statistics, key, of_generator):
         TRACE_COUNTS["evaluate"] += 1
-        normalized = nets.normalized(obs_stats)  # the training statistics, frozen: evaluation adds none
+        normalized = nets.normalized(*statistics)  # the training statistics, frozen: evaluation adds none
 
         def policy(obs):
             action = algorithm.greedy_action(normalized, actor_params, critic_params, generator_params, obs)

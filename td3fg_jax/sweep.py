@@ -182,7 +182,7 @@ def run(argv: list[str]) -> str:
     if os.path.exists(sweep_dir) and not os.path.isdir(sweep_dir):
         raise ConfigError(f"sweep_dir={sweep_dir} is a file, not a folder; choose another sweep_dir")
     plan_path = layout.sweep_plan_path(sweep_dir)
-    record = {"argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
+    record = {"format": C.FORMAT_VERSION, "argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
               "groups": [[label for label, _, _ in g.combos] for g in groups]}
     primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
@@ -260,6 +260,10 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             raise ConfigError(f"{plan_path} is damaged ({err}). It records what the sweep ran, so the sweep cannot be "
                               "resumed without it: restore it from a backup, or start the sweep in a new sweep_dir; "
                               "nothing was changed") from None
+        try:
+            C.stored_format(stored)
+        except ConfigError as err:
+            raise ConfigError(f"{plan_path}: {err}") from None
         refuse_other_settings(sweep_dir, stored, record)
         first_fixed = stored.get("first_fixed", stored["fixed"])
         if first_fixed.get("total_steps") != fixed.get("total_steps"):

@@ -87,8 +87,9 @@ class Trainer:
         depend only on the row's seed and `eval_index`."""
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), eval_index))(self.rows.keys())
         keys = place_rows(keys, row_sharding(len(self.rows)))
+        statistics = (self.state.obs_stats, self.state.actor_stats, self.state.critic_stats)
         return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator,
-                                               self.state.obs_stats, keys,
+                                               statistics, keys,
                                                jnp.asarray(of_generator))))
 
     def step0_returns(self, of_generator: bool = False) -> np.ndarray:
