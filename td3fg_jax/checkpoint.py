@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -30,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from td3fg_jax import layout as folder_layout
+from td3fg_jax import layout as folder_layout, reader
 from td3fg_jax.errors import RunIOError
 from td3fg_jax.files import atomic_write
 
@@ -238,14 +239,42 @@ def restore_newest_intact(directory: str, like, log=print, expect: dict | None =
             failures.append(str(err))
         else:
             if failures:
+                newest = all_steps(directory)[-1]
                 moved = set_aside(directory, [s for s in all_steps(directory) if s > step])
-                log(f"[checkpoint] falling back to the checkpoint at env step {step:,}; the newer one(s), reported "
-                    f"above, are kept as {', '.join(moved)}")
+                if log is not None:
+                    log(f"[checkpoint] falling back to the checkpoint at env step {step:,}; the newer one(s), "
+                        f"reported above, are kept as {', '.join(moved)}")
+                # one line on stderr even with quiet=true: the steps after `step` are lost and will be redone
+                print(f"warning: the checkpoint at env step {newest:,} in {directory} is damaged; continuing from env "
+                      f"step {step:,} (the training after it is redone; the damaged one is kept as "
+                      f"{os.path.basename(moved[-1])})", file=sys.stderr, flush=True)
             return state, step
         if log is not None:
             log(f"[checkpoint] {failures[-1]}")
     raise CheckpointError(f"no intact checkpoint in {directory}: " + "; ".join(failures) + ". Start a new run_dir "
                           "(the damaged files are left as they are).")
+
+
+def check_declared_arrays(directory: str, step: int) -> None:
+    """Refuse (CheckpointError) a checkpoint whose stored array metadata declares more bytes than the
+    memory free, before orbax allocates them: a restore without a state to match (restore_leaf)
+    takes its shapes from that metadata, which a forged file could set to any size."""
+    path = os.path.join(os.path.abspath(directory), str(step), "state")
+    try:
+        with orbax_errors_quiet(), ocp.StandardCheckpointer() as checkpointer:
+            metadata = checkpointer.metadata(path)
+        tree = getattr(getattr(metadata, "item_metadata", metadata), "tree", metadata)
+        arrays = jax.tree.leaves(tree)
+        total, name = 0, "its arrays"
+        for array in arrays:
+            declared = int(np.prod(array.shape, dtype=object)) * np.dtype(array.dtype).itemsize
+            total += declared
+            name = f"{getattr(array, 'name', 'an array')} {tuple(array.shape)} {array.dtype}"
+            reader.check_declared(path, name, declared, None, total, "a checkpoint", limit=2**62)
+    except reader.Refused as err:
+        raise CheckpointError(f"checkpoint {directory}/{step} is refused: {err}") from None
+    except Exception:  # noqa: BLE001 - unreadable metadata: the restore that follows says what is wrong
+        return
 
 
 def restore_leaf(directory: str, step: int, path_prefix: str, verify: bool = False):
@@ -254,6 +283,7 @@ def restore_leaf(directory: str, step: int, path_prefix: str, verify: bool = Fal
     meta = read_meta(directory, step)
     wanted = {f"leaf_{i:05d}": row.split(" ")[0] for i, row in enumerate(meta["layout"])
               if row.startswith(path_prefix)}
+    check_declared_arrays(directory, step)
     with _manager(directory) as manager:
         restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
     if verify and any(key not in restored or digest(restored[key]) != meta.get("digests", {}).get(key)
@@ -324,8 +354,7 @@ def load_generator(run_dir: str, like, ckpt_dir: str | None = None, log=print):
     if not os.path.isdir(path):
         return None
     try:
-        with open(folder_layout.generator_returns_path(run_dir)) as f:
-            recorded = json.load(f).get("digests") or {}
+        recorded = reader.read_json(folder_layout.generator_returns_path(run_dir), "generator.json").get("digests") or {}
     except (OSError, ValueError, AttributeError):
         recorded = {}
     problem = None
@@ -375,10 +404,13 @@ def load_actor_file(path: str, like):
     damaged or holds another network (the pipeline remakes a deleted snapshot)."""
     expected = jax.tree_util.tree_flatten_with_path(like)[0]
     try:
-        with np.load(path, allow_pickle=False) as blob:
-            leaves = [np.asarray(blob[jax.tree_util.keystr(p)]) for p, _ in expected]
+        blob = reader.load_npz(path, "an actor file")
+        leaves = [reader.finite_float32(path, jax.tree_util.keystr(p), blob[jax.tree_util.keystr(p)])
+                  for p, _ in expected]
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such actor file") from None
+    except reader.Refused as err:
+        raise CheckpointError(f"{err}. Delete it and run the same command again to remake it") from None
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
         raise CheckpointError(f"{path}: not a readable actor file ({type(err).__name__}: {err}). Delete it and run "
                               "the same command again to remake it") from None

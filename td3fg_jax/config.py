@@ -400,7 +400,7 @@ def _number(text: str, expected: str) -> float:
         raise ValueError(f"expected {expected}") from None
 
 
-def _parse_value(name: str, text: str, default: Any, choices) -> Any:
+def _parse_value(name: str, text: str, default: Any, choices, help: str = "") -> Any:
     kind = type(default)
     try:
         if kind is bool:
@@ -417,7 +417,11 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
             if not number.is_integer():
                 raise ValueError("expected a whole number")
             if abs(number) > MAX_INT:
-                raise ValueError(f"at most {MAX_INT:,} (what the compiled program's int32 counters hold)")
+                # the training program's keys are bounded by its int32 counters; another command's
+                # (the report's reps, make_demos' episodes) by what its own help says it counts
+                if name in ALL_KEYS or not help:
+                    raise ValueError(f"at most {MAX_INT:,} (what the compiled program's int32 counters hold)")
+                raise ValueError(f"expected {help}, and at most {MAX_INT:,} in any case")
             return int(number)
         if kind is float:
             value = _number(text, "a number, like 3e-4")
@@ -425,12 +429,16 @@ def _parse_value(name: str, text: str, default: Any, choices) -> Any:
                 raise ValueError("expected a finite number")
             return value
         if kind is tuple:
+            # layer sizes (actor_hidden=256,512,256, or 256-512-256), or other whole numbers (make_demos' mix)
+            layers = name.endswith("hidden")
+            expected = ("positive layer sizes like 256,512,256" if layers else
+                        "whole numbers of 0 or more like " + ",".join(map(str, default)))
             parts = text.replace("-", ",").replace("x", ",").split(",")
             if any(not p.strip() for p in parts):  # "-16" or "64,,64": a sign or a missing size, not a size
-                raise ValueError("expected positive layer sizes like 256,512,256")
+                raise ValueError(f"expected {expected}")
             sizes = tuple(int(p) for p in parts)
-            if not sizes or min(sizes) <= 0:
-                raise ValueError("expected positive layer sizes like 256,512,256")
+            if not sizes or min(sizes) < (1 if layers else 0):
+                raise ValueError(f"expected {expected}")
             return sizes
         value = text
     except (ValueError, OverflowError) as err:
@@ -475,7 +483,7 @@ def parse_overrides(argv: list[str], fields: dict | None = None, later_wins: boo
             choices = ("auto", *PRESETS)
         if spec.metadata.get("path"):
             text = os.path.expanduser(text)
-        overrides[key] = _parse_value(key, text, spec.default, choices)
+        overrides[key] = _parse_value(key, text, spec.default, choices, spec.metadata.get("help", ""))
     return overrides
 
 

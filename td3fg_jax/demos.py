@@ -34,7 +34,7 @@ import zipfile
 import jax
 import numpy as np
 
-from td3fg_jax import buffer
+from td3fg_jax import buffer, reader
 from td3fg_jax.config import ENV_NAMES, PLAYGROUND_PREFIX, Config
 
 REQUIRED = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts",
@@ -175,57 +175,10 @@ def _sniff(path: str) -> str:
     return "unknown"
 
 
-# The most a demo file may inflate to. The shipped datasets are under 10 MB; a header that declares
-# more than this (or than an uncompressed member's own size) is refused before anything is read.
-MAX_DEMO_BYTES = 4 * 2**30
-
-
-# A compressed member or dataset may inflate at most this much past its stored bytes once it is
-# larger than MIN_BOMB_BYTES: demo arrays (floats from physics) compress by 1-3x; only crafted
-# data, runs of one value, inflate a thousandfold (a zip or HDF5 bomb).
-MAX_INFLATION, MIN_BOMB_BYTES = 1000, 64 * 2**20
-
-
-def _available_memory() -> int:
-    """Physical memory free now, in bytes (the most a demo file may inflate to on this machine)."""
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return MAX_DEMO_BYTES
-
-
-def _check_declared(path: str, name: str, declared: int, stored: int | None, total: int) -> None:
-    """One member's declared bytes against its stored bytes (compressed), then the running total
-    against the limit and the memory free: all before anything is read."""
-    if total > MAX_DEMO_BYTES:
-        raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {MAX_DEMO_BYTES:,}-byte "
-                        f"limit for a demo dataset ({name})")
-    if stored is not None and declared > MIN_BOMB_BYTES and declared > MAX_INFLATION * max(stored, 1):
-        raise DemoError(f"{path}: {name} declares {declared:,} bytes from {stored:,} stored, an inflation past "
-                        f"{MAX_INFLATION}x that no demo data has (a zip or HDF5 bomb?); refused before reading")
-    free = _available_memory()
-    if total > free:
-        raise DemoError(f"{path}: its arrays declare {total:,} bytes or more, past the {free:,} bytes of memory free "
-                        f"on this machine ({name}); free memory or use a smaller dataset")
-
-
-def _check_npz_sizes(path: str) -> None:
-    """Each member's declared shape and dtype, from its .npy header, against the file and the limit."""
-    total = 0
-    with zipfile.ZipFile(path) as archive:
-        for info in archive.infolist():
-            with archive.open(info) as member:
-                version = np.lib.format.read_magic(member)
-                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                               else np.lib.format.read_array_header_2_0)
-                shape, _, dtype = read_header(member)
-            declared = int(np.prod(shape, dtype=object)) * dtype.itemsize
-            if info.compress_type == zipfile.ZIP_STORED and declared > info.file_size:
-                raise DemoError(f"{path}: member {info.filename} declares {shape} {dtype} ({declared:,} bytes) but "
-                                f"holds {info.file_size:,} bytes (file truncated or forged)")
-            total += declared
-            stored = info.compress_size if info.compress_type != zipfile.ZIP_STORED else None
-            _check_declared(path, f"member {info.filename} ({shape} {dtype})", declared, stored, total)
+# The most a demo file may inflate to (the bounded reader's .npz limit): the shipped datasets are
+# under 10 MB; a header that declares more than this is refused before anything is read.
+MAX_DEMO_BYTES = reader.MAX_NPZ_BYTES
+DEMO_DATASET = "a demo dataset"
 
 
 def _check_hdf5_sizes(path: str, f) -> None:
@@ -240,12 +193,13 @@ def _check_hdf5_sizes(path: str, f) -> None:
         declared = int(np.prod(dataset.shape, dtype=object)) * dataset.dtype.itemsize
         total += declared
         stored = dataset.id.get_storage_size() if dataset.compression is not None else None
-        _check_declared(path, f"dataset {name} ({dataset.shape} {dataset.dtype})", declared, stored, total)
+        reader.check_declared(path, f"dataset {name} ({dataset.shape} {dataset.dtype})", declared, stored, total,
+                              DEMO_DATASET, MAX_DEMO_BYTES)
 
 
 def _load_npz(path: str) -> Demos:
     try:
-        _check_npz_sizes(path)
+        reader.check_npz(path, DEMO_DATASET, MAX_DEMO_BYTES)
         with np.load(path, allow_pickle=False) as blob:
             names = set(blob.files)
             if "next_observations" not in names and "final_observations" in names:
@@ -262,6 +216,8 @@ def _load_npz(path: str) -> Demos:
         arrays.pop("final_observations", None)
     except DemoError:
         raise
+    except reader.Refused as err:
+        raise DemoError(str(err)) from None
     except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError, IndexError, TypeError) as err:
         raise DemoError(f"{path}: not a readable demo .npz file ({type(err).__name__}: {err})") from None
     except MemoryError:
@@ -339,6 +295,8 @@ def _load_hdf5(path: str) -> Demos:
             return _read_minari(path, f, episodes)
     except DemoError:
         raise
+    except reader.Refused as err:
+        raise DemoError(str(err)) from None
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise DemoError(f"{path}: not a readable HDF5 demo file ({type(err).__name__}: {err})") from None
     except MemoryError:

@@ -30,6 +30,27 @@ def atomic_write(path: str, mode: str = "w"):
         raise
 
 
+def make_folders(path: str) -> None:
+    """os.makedirs(path, exist_ok=True), but a failure (a name too long for the file system, a full
+    disk, no permission) removes the parent folders this call made: a refused run leaves nothing."""
+    made, folder = [], os.path.abspath(path)
+    while folder and not os.path.exists(folder):
+        made.append(folder)
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        for folder in made:  # deepest first; only empty folders, so nothing another process wrote is lost
+            try:
+                os.rmdir(folder)
+            except OSError:
+                pass
+        raise
+
+
 def open_no_follow(path: str, flags: int, mode: str):
     """open(path) for an existing-or-new plain file, refusing (OSError ELOOP) a symbolic link there."""
     return os.fdopen(os.open(path, flags | NOFOLLOW, 0o644), mode)

@@ -14,12 +14,13 @@ report can read folders without loading JAX.
 from __future__ import annotations
 
 import enum
-import json
 import os
 import re
 import warnings
 
 import numpy as np
+
+from td3fg_jax import reader
 
 CONFIG = "config.json"
 METRICS = "metrics"
@@ -77,11 +78,7 @@ def sweep_plan_path(sweep_dir: str) -> str:
 def read_sweep_plan(sweep_dir: str) -> dict:
     """sweep.json: the sweep's command (argv), fixed keys, swept axes and groups of combination
     folders. ValueError says what is wrong with a damaged file; OSError when it cannot be read."""
-    with open(sweep_plan_path(sweep_dir), "rb") as f:
-        try:
-            plan = json.loads(f.read())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"not JSON: {err}") from None
+    plan = reader.read_json(sweep_plan_path(sweep_dir), "sweep.json")
     kinds = {"argv": list, "fixed": dict, "axes": list, "groups": list}
     wrong = [key for key, kind in kinds.items() if not isinstance(plan, dict) or not isinstance(plan.get(key), kind)]
     if not wrong and not all(isinstance(axis, list) and len(axis) == 2 for axis in plan["axes"]):
@@ -125,6 +122,7 @@ def metric_csvs(folder: str) -> dict[int, str]:
 def read_metrics(path: str, required=("env_steps",)) -> np.ndarray:
     """One metric CSV as a numpy structured array (one field per column). ValueError names what is
     wrong with a damaged or empty file; OSError when it cannot be read."""
+    reader.check_size(path, reader.MAX_CSV_BYTES, "a metric CSV")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # genfromtxt warns on an empty file; the error below says so
@@ -141,6 +139,5 @@ def read_settings(folder: str) -> dict:
     """config.json's settings as flat {"config": static keys, "hparams": traced keys} (the run
     options have their own "run" section since 2026-12-17; older folders keep them in "config").
     ValueError/KeyError/TypeError/OSError on a damaged file."""
-    with open(config_path(folder)) as f:
-        stored = json.load(f)
+    stored = reader.read_json(config_path(folder), "a run's config.json")
     return {"config": {**stored["config"], **stored.get("run", {})}, "hparams": dict(stored["hparams"])}

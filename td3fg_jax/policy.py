@@ -5,7 +5,6 @@ with its group)."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from typing import Any, Callable
 
@@ -13,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, checkpoint, config as C, envs, layout, networks, rundir
+from td3fg_jax import agent, checkpoint, config as C, envs, layout, networks, reader, rundir
 from td3fg_jax.generator import generator_like
 from td3fg_jax.rows import Rows
 
@@ -74,8 +73,7 @@ def policy_of_run(run_dir: str, seed: int, which: str):
         if home != run_dir:  # a sweep's group holds the generators of all its combinations' rows
             record = layout.generator_returns_path(home)
             try:
-                with open(record) as f:
-                    rows = len(json.load(f)["bc_mse_per_seed"])
+                rows = len(reader.read_json(record, "generator.json")["bc_mse_per_seed"])
             except (OSError, ValueError, KeyError, TypeError) as err:
                 raise PolicyError(f"{record} is missing or damaged ({type(err).__name__}: {err}): it says how many "
                                   "generators the sweep group saved; policy=actor still loads this combination's "

@@ -23,9 +23,9 @@ import time
 import jax
 import numpy as np
 
-from td3fg_jax import checkpoint, config as C, layout, losses
+from td3fg_jax import checkpoint, config as C, layout, losses, reader
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
-from td3fg_jax.files import LockHeld, atomic_write, exclusive_lock, open_no_follow
+from td3fg_jax.files import LockHeld, atomic_write, exclusive_lock, make_folders, open_no_follow
 from td3fg_jax.layout import FolderState
 WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
 # One CSV column per metric (the temperature's own loss is not logged). A resume reads a run's CSVs
@@ -49,7 +49,7 @@ def claim_new_folder(path: str) -> str:
     default folder names, which hold the start time to the second: seeds started side by side from
     a shell loop (`for s in 0 1 2; do python -m td3fg_jax.run seed=$s & done`) get a folder each
     instead of meeting in one. os.mkdir is atomic, so two processes never claim the same name."""
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    make_folders(os.path.dirname(path) or ".")
     for attempt in range(1, 1000):
         candidate = path if attempt == 1 else f"{path}-{attempt}"
         try:
@@ -68,7 +68,7 @@ class FolderLock:
         self.folder, self.path, self.held = folder, os.path.join(folder, layout.LOCK), contextlib.ExitStack()
 
     def __enter__(self) -> "FolderLock":
-        os.makedirs(self.folder, exist_ok=True)
+        make_folders(self.folder)
         try:
             self.held.enter_context(exclusive_lock(self.path))
         except OSError as err:
@@ -177,8 +177,7 @@ def nothing_to_resume(run_dir: str) -> ConfigError:
 def read_stored(run_dir: str) -> dict:
     path = layout.config_path(run_dir)
     try:
-        with open(path) as f:
-            return json.load(f)
+        return reader.read_json(path, "a run's config.json")
     except (OSError, ValueError) as err:
         raise RunFolderError(f"{path} is unreadable ({err}); a run folder's config.json is the JSON its run "
                              "wrote, so this one is damaged or not a run's") from None
@@ -368,8 +367,7 @@ def write_generator_returns(folder: OutputFolder, returns: dict) -> None:
     """Merge {seed: (mean, std)} of the generator's deterministic evaluation into generator.json."""
     path = layout.generator_returns_path(folder.path)
     try:
-        with open(path) as f:
-            info = json.load(f)
+        info = reader.read_json(path, "generator.json")
         info = info if isinstance(info, dict) else {}
     except (OSError, ValueError):  # missing or damaged: written again from what this run knows (its digests
         info = {}  # go with it; checkpoint.load_generator reads a record without them as unverified, as before)

@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from probes import small
-from td3fg_jax import checkpoint, config as C, layout, policy, rundir, trainer as train
+from td3fg_jax import checkpoint, config as C, layout, policy, reader, rundir, trainer as train
 
 
 def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):
@@ -225,7 +225,7 @@ def test_bombs_and_files_larger_than_free_memory_are_refused_before_reading(tmp_
             f.create_dataset(name, shape=(2**22, 17), dtype="f4", compression="gzip", chunks=(2**16, 17))
     with pytest.raises(demo_io.DemoError, match="dataset .*observations .* inflation past 1000x"):
         demo_io.load(str(empty))
-    monkeypatch.setattr(demo_io, "_available_memory", lambda: 100)
+    monkeypatch.setattr(reader, "available_memory", lambda: 100)
     with pytest.raises(demo_io.DemoError, match="past the 100 bytes of memory free"):
         demo_io.load(demo_file(tmp_path))
     assert not read

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import shlex
 import time
@@ -105,9 +106,12 @@ def program_memory_limit() -> float:
 
 def noise_levels(config: DemoConfig) -> list[float]:
     try:
-        return [float(x) for x in config.noise.split(",")]
+        levels = [float(x) for x in config.noise.split(",")]
     except ValueError:
         raise ConfigError(f"noise={config.noise!r}: expected three comma-separated numbers") from None
+    if not all(math.isfinite(level) and level >= 0 for level in levels):
+        raise ConfigError(f"noise={config.noise!r}: each action-noise std must be a finite number of 0 or more")
+    return levels
 
 
 def expert_overrides(config: DemoConfig, total_steps: int, run_dir: str, resume: bool) -> list[str]:
