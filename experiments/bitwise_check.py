@@ -1,14 +1,19 @@
 """Is a change behaviour-neutral? Small runs of eight methods at two commits, compared bitwise.
 
-    python experiments/bitwise_check.py BASE [OTHER]     # OTHER defaults to the work tree
+    python experiments/bitwise_check.py BASE [OTHER] [ignore=COLUMN,...]   # OTHER defaults to the work tree
 
 Each side trains pointmass (16-16 networks, 2 seeds, 400 env steps, hand-made demos) with td3,
 td3fg, ddpgfd, qfilter, ibrl, bc_finetune, rlpd_cpu (4 critics, 2 updates per step) and
 td3fg_replay, from a `git worktree` of the commit in a fresh process; then a TD3fG run stopped at
 its first checkpoint and resumed to the end (`td3fg_resume`), and a sweep of two traced actor
-rates x 2 seeds in one program (`sweep`). It compares every leaf of the final TrainState (the
-sweep: every combination's metrics only) and every metric CSV cell except `wall_s` (a clock). Prints one line
-per method and exits 1 on any difference. A few minutes per side on a 2-core CPU.
+rates x 2 seeds in one program (`sweep`). It compares every leaf of the final TrainState by its path
+(the sweep: every combination's metrics only) and every metric CSV cell except `wall_s` (a clock).
+Leaves and CSV columns that only OTHER has (a new key's hyperparameter, a new metric) are listed as
+added, not counted as differences: the rest must be bitwise the same. Prints one line per method and
+exits 1 on any difference. `ignore=` names metric columns whose meaning a change altered on
+purpose (bc_mse since 2026-12-24: the methods without a BC term, IBRL and BC + fine-tune, now log the
+actor's distance to the generator instead of 0); they are left out of the comparison and named in the
+output. A few minutes per side on a 2-core CPU.
 """
 from __future__ import annotations
 
@@ -42,6 +47,12 @@ try:
 except ImportError:  # before the make_demos package (86ed5ab and earlier)
     rollouts = demo_io
 out_dir, methods = sys.argv[1], sys.argv[2].split(",")
+
+
+def leaf_digests(state):
+    """sha256 of every leaf, by its path in the TrainState."""
+    return {jax.tree_util.keystr(path): hashlib.sha256(np.asarray(leaf).tobytes()).hexdigest()
+            for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]}
 env = envs.make("pointmass")
 policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
 arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
@@ -53,17 +64,14 @@ for method in methods:
     config, hp = small(f"method={method}", f"run_dir={os.path.join(out_dir, method)}", "seeds=2", "total_steps=400",
                        f"demos={demo_path}", *extra)
     trainer, _ = train.train(config, hp)
-    digest = hashlib.sha256()
-    for leaf in jax.tree.leaves(trainer.state):
-        digest.update(np.asarray(leaf).tobytes())
-    states[method] = digest.hexdigest()
+    states[method] = leaf_digests(trainer.state)
 # a resume: stopped at the first checkpoint (step 200), then continued to 400
 resume_dir = os.path.join(out_dir, "td3fg_resume")
 for steps, resume in ((200, "false"), (400, "true")):
     config, hp = small("method=td3fg", f"run_dir={resume_dir}", "seeds=2", f"total_steps={steps}",
                        f"demos={demo_path}", f"resume={resume}")
     trainer, _ = train.train(config, hp)
-states["td3fg_resume"] = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(trainer.state))).hexdigest()
+states["td3fg_resume"] = leaf_digests(trainer.state)
 # a sweep: two traced values x 2 seeds, one program
 from probes import SMALL
 from td3fg_jax import sweep
@@ -81,8 +89,9 @@ def fingerprint(checkout: str, out_dir: str) -> dict:
         return json.load(f)
 
 
-def csv_cells(folder: str) -> list:
-    """Every metric CSV under `folder` (a run, or a sweep's combination folders), all cells but wall_s."""
+def csv_cells(folder: str, columns=None) -> list:
+    """Every metric CSV under `folder` (a run, or a sweep's combination folders), all cells but wall_s
+    (and, given `columns`, only those columns)."""
     rows = []
     for root, subdirs, files in sorted(os.walk(folder)):
         subdirs.sort()
@@ -90,14 +99,40 @@ def csv_cells(folder: str) -> list:
             for name in sorted(files):
                 with open(os.path.join(root, name)) as f:
                     rows.append((os.path.relpath(os.path.join(root, name), folder),
-                                 [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]))
+                                 [{k: v for k, v in row.items() if k != "wall_s" and (columns is None or k in columns)}
+                                  for row in csv.DictReader(f)]))
     return rows
+
+
+def csv_columns(folder: str) -> set:
+    return {k for _, table in csv_cells(folder) for row in table for k in row}
+
+
+def differing_columns(base_cells: list, other_cells: list) -> list[str]:
+    """The columns in which any cell of the two sides' CSVs differs (by file and row)."""
+    columns = set()
+    for (_, base_rows), (_, other_rows) in zip(base_cells, other_cells):
+        for base_row, other_row in zip(base_rows, other_rows):
+            columns |= {k for k in base_row if base_row[k] != other_row.get(k)}
+    return sorted(columns)
+
+
+def compare(base, other) -> tuple[bool, list]:
+    """Whether every leaf (or CSV column) both sides have is the same, and the names only `other`
+    has (leaves and columns that a change added, at values that leave the rest as they were). A
+    leaf or column that only `base` has is a difference."""
+    if isinstance(base, str) or base is None:  # an older fingerprint: one digest of the whole state
+        return base == other, []
+    common = set(base) & set(other)
+    return set(base) <= set(other) and all(base[k] == other[k] for k in common), sorted(set(other) - set(base))
 
 
 def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(__doc__)
         return 0
+    ignored = {c for arg in argv if arg.startswith("ignore=") for c in arg[len("ignore="):].split(",") if c}
+    argv = [arg for arg in argv if not arg.startswith("ignore=")]
     work = tempfile.mkdtemp(prefix="bitwise_check_")
     sides = {}
     try:
@@ -111,14 +146,22 @@ def main(argv: list[str]) -> int:
         (base_dir, base), (other_dir, other) = sides["base"], sides["other"]
         same = True
         for method in CASES:
-            state_same = base.get(method) == other.get(method)
-            base_cells = csv_cells(os.path.join(base_dir, method))
-            csv_same = bool(base_cells) and base_cells == csv_cells(os.path.join(other_dir, method))
+            state_same, new_leaves = compare(base.get(method), other.get(method))
+            base_columns = csv_columns(os.path.join(base_dir, method)) - ignored
+            other_columns = csv_columns(os.path.join(other_dir, method))
+            base_cells = csv_cells(os.path.join(base_dir, method), base_columns)
+            csv_same = (bool(base_cells) and base_columns <= other_columns
+                        and base_cells == csv_cells(os.path.join(other_dir, method), base_columns))
             same &= state_same and csv_same
             state = "n/a" if method not in base else "same" if state_same else "DIFFERENT"
+            added = [*new_leaves, *(f"column {c}" for c in sorted(other_columns - base_columns - ignored))]
+            differing = differing_columns(base_cells, csv_cells(os.path.join(other_dir, method), base_columns))
             print(f"{method:14s} state {state:9s} "
-                  f"metric CSVs (all but wall_s) {'same' if csv_same else 'DIFFERENT'}")
-        print("bitwise the same" if same else "DIFFERENT")
+                  f"metric CSVs (all but wall_s) {'same' if csv_same else 'DIFFERENT'}"
+                  + (f" (columns {', '.join(differing)})" if differing else "")
+                  + (f"; added: {', '.join(added)}" if added else ""))
+        print(("bitwise the same" if same else "DIFFERENT")
+              + (f" (columns left out, as asked: {', '.join(sorted(ignored))})" if ignored else ""))
         return 0 if same else 1
     finally:
         for label in ("base", "other"):

@@ -14,8 +14,9 @@ __version__ = "0.1.0"
 
 
 def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
-    """(Policy, env) of a run's latest actor, or of its frozen generator (`policy="generator"`), for
-    seed `seed` (-1: the run's first). The Policy is callable (`policy(obs)`, batched or not) and
+    """(Policy, env) of a run's latest actor, of its frozen generator (`policy="generator"`), or of the
+    hybrid of the two (`policy="hybrid"`: at each step the action the critic prefers), for seed
+    `seed` (-1: the run's first). The Policy is callable (`policy(obs)`, batched or not) and
     has `act(obs)` and `episode_returns(key, episodes)`; see td3fg_jax.policy.Policy. Works on run
     folders and on a sweep's combination folders."""
     from td3fg_jax import policy as policies

@@ -45,6 +45,7 @@ class TrainState:
     # parameters they belong to (flax's "batch_stats" collection); the target networks are then None
     actor_stats: Any = None
     critic_stats: Any = None
+    handover: Any = None  # schedules.Handover with generator_warmup or handover_gate: the schedules' clock
 
 
 # fold_in stream of SAC's exploration sample, apart from the key's other uses in acting (IBRL's draw).
@@ -64,18 +65,32 @@ class Networks:
     # batchrenorm=true: the training-mode forward passes, (params, obs[, action]) -> (output, new statistics)
     actor_train: Callable | None = None
     critic_train: Callable | None = None
+    residual: bool = False  # residual_actor=true: the actor's network is a correction to the generator
 
-    def normalized(self, obs_stats, actor_stats=None, critic_stats=None) -> "Networks":
+    def normalized(self, obs_stats, actor_stats=None, critic_stats=None, residual_scale=None,
+                   generator_params=None) -> "Networks":
         """These networks with the actor's and critics' observations normalised by `obs_stats`, and
         their BatchRenorm layers reading `actor_stats` and `critic_stats` (None: unchanged). The
         generator keeps raw observations: it was trained on the demos'; so does an actor that starts
-        as its copy."""
-        if obs_stats is None and actor_stats is None and critic_stats is None:
+        as its copy. A residual actor is clip(G(s) + residual_scale f(s), -1, 1): the frozen
+        generator `generator_params` plus the network f (tanh-bounded, its output layer started at 0)."""
+        if obs_stats is None and actor_stats is None and critic_stats is None and not self.residual:
             return self
         norm = (lambda obs: obs) if obs_stats is None else (lambda obs: normalize_obs(obs, obs_stats))
         actor_norm = norm if self.actor_normalizes_obs else (lambda obs: obs)
         actor, critic, gaussian, target_critic = self.actor, self.critic, self.gaussian, self.target_critic
-        actor_train, critic_train = self.actor_train, self.critic_train
+        actor_train, critic_train, generator = self.actor_train, self.critic_train, self.generator
+        if self.residual:
+            # pi(s) = clip(G(s) + scale f(s), -1, 1): the generator reads raw observations, f normalised ones
+            f, f_train, f_norm = actor, actor_train, actor_norm
+            around = lambda obs, correction: jnp.clip(generator(generator_params, obs) + residual_scale * correction,
+                                                      -1.0, 1.0)
+            actor = lambda params, obs, stats: around(obs, f(params, f_norm(obs), stats))
+            if f_train is not None:
+                def actor_train(params, obs, stats):
+                    correction, new_stats = f_train(params, f_norm(obs), stats)
+                    return around(obs, correction), new_stats
+            actor_norm = lambda obs: obs  # the wrappers above normalise f's input themselves
         return dataclasses.replace(
             self, actor=lambda params, obs: actor(params, actor_norm(obs), actor_stats),
             critic=lambda params, obs, action: critic(params, norm(obs), action, critic_stats),
@@ -88,8 +103,10 @@ class Networks:
             (lambda params, obs, action: critic_train(params, norm(obs), action, critic_stats)))
 
     def bound(self, state: "TrainState") -> "Networks":
-        """These networks reading `state`'s observation and BatchRenorm statistics."""
-        return self.normalized(state.obs_stats, state.actor_stats, state.critic_stats)
+        """These networks reading `state`'s observation and BatchRenorm statistics (and, for a
+        residual actor, its frozen generator and residual_scale)."""
+        return self.normalized(*statistics(state), state.generator)
+
 
     @classmethod
     def from_config(cls, config: Config, action_size: int) -> "Networks":
@@ -106,7 +123,15 @@ class Networks:
                    actor_train=networks.actor_train_apply(config.actor_hidden, action_size, dtype, actor_body)
                    if renorm else None,
                    critic_train=networks.critic_train_apply(config.critic_hidden, config.critic_ensemble, dtype,
-                                                            critic_body) if renorm else None)
+                                                            critic_body) if renorm else None,
+                   residual=config.residual_actor)
+
+
+def statistics(state: "TrainState") -> tuple:
+    """What the networks read from a state besides their parameters: observation statistics,
+    BatchRenorm statistics, the residual actor's scale (Networks.normalized's arguments, but the
+    generator, which the evaluator takes on its own)."""
+    return state.obs_stats, state.actor_stats, state.critic_stats, state.hparams.residual_scale
 
 
 def bodies(config: Config) -> tuple[networks.Body, networks.Body]:
@@ -188,14 +213,18 @@ class Algorithm:
 
     def losses(self, state: TrainState, weights=None) -> losses.Losses:
         """The losses of one update from `state`: networks normalised by its observation
-        statistics, its hyperparameters, frozen generator and (SAC) temperature."""
+        statistics, its hyperparameters, frozen generator and (SAC) temperature; in the generator
+        warm-up the actor's loss is imitation alone."""
         config = self.config
+        # the updates after an env step belong to that step (the counter has already moved past it)
+        imitate = self.in_generator_warmup(state.env_steps - config.num_envs) if config.generator_warmup else None
         temperature = None if state.log_temperature is None else jnp.exp(state.log_temperature)
         return losses.Losses(
             nets=self.nets.bound(state), hp=state.hparams, weights=weights, generator=state.generator,
             temperature=temperature, bc_mode=config.bc_loss, ibrl=config.ibrl,
             target_subset=config.critic_target_subset,
-            critic_reduction="mean" if config.learner == "sac" else "sum", backup_entropy=config.backup_entropy)
+            critic_reduction="mean" if config.learner == "sac" else "sum", backup_entropy=config.backup_entropy,
+            normalize_q=config.normalize_q, imitate=imitate)
 
     def init_state(self, hparams: Hparams, key, env_state: EnvState, generator_params=None,
                    demo: tuple[buffer.Transition, Any] | None = None) -> TrainState:
@@ -211,6 +240,8 @@ class Algorithm:
             actor_vars = networks.actor_variables(actor_key, config.actor_hidden, obs_size, action_size, config.learner,
                                                   actor_body)
             actor, actor_stats = actor_vars["params"], actor_vars.get("batch_stats")
+            if config.residual_actor:  # f's output layer at zero: the policy starts exactly at the generator
+                actor = networks.zero_output_layer(actor)
         critic_vars = networks.critic_variables(critic_key, config.critic_hidden, obs_size, action_size,
                                                 config.critic_ensemble, critic_body)
         critic, critic_stats = critic_vars["params"], critic_vars.get("batch_stats")
@@ -235,7 +266,27 @@ class Algorithm:
             episode_return=jnp.zeros((config.num_envs,), jnp.float32),
             hparams=hparams_as_arrays(hparams), key=run_key,
             env_steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32),
-            obs_stats=init_obs_stats(obs_size) if config.normalize_obs else None)
+            obs_stats=init_obs_stats(obs_size) if config.normalize_obs else None,
+            handover=schedules.initial_handover() if config.has_handover_clock else None)
+
+    def schedule_clock(self, state: TrainState):
+        """The env step the schedule weights read: the env-step counter, or the hand-over's clock."""
+        return state.env_steps if state.handover is None else state.handover.clock
+
+    def in_generator_warmup(self, env_steps):
+        """Whether env step `env_steps` is in the generator warm-up: the generator acts (with the
+        exploration noise), the critic learns, and the actor learns only to imitate the generator."""
+        config = self.config
+        return (env_steps >= config.warmup_steps) & (env_steps < config.warmup_steps + config.generator_warmup)
+
+    def advance_handover(self, state: TrainState, env_steps_before):
+        """The state with its hand-over clock moved on by this env step's num_envs steps, unless the
+        step was in the generator warm-up or the gate is closed."""
+        if state.handover is None:
+            return state
+        moves = jnp.logical_not(self.in_generator_warmup(env_steps_before)) & state.handover.open
+        clock = state.handover.clock + jnp.where(moves, self.config.num_envs, 0).astype(jnp.int32)
+        return state.replace(handover=state.handover.replace(clock=clock))
 
     def explore_action(self, state: TrainState, obs, ou_noise, weights, key=None):
         """a = clip(pi(s) + clip(alpha(t) n_ou + beta(t) pi_BC(s), -c, c), -1, 1).
@@ -250,6 +301,9 @@ class Algorithm:
             exploration = exploration + weights.beta * nets.generator(state.generator, obs)
         exploration = jnp.clip(exploration, -hp.explore_noise_clip, hp.explore_noise_clip)
         action = jnp.clip(nets.actor(state.actor, obs) + exploration, -1.0, 1.0)
+        if config.generator_warmup:  # the frozen generator acts, with the same exploration noise
+            generator_action = jnp.clip(nets.generator(state.generator, obs) + exploration, -1.0, 1.0)
+            action = jnp.where(self.in_generator_warmup(state.env_steps), generator_action, action)
         if config.ibrl != "none":
             choose = lambda rl_q, imitation_q: losses.choose_imitation(rl_q, imitation_q, key, config.ibrl,
                                                                        hp.ibrl_beta)
@@ -265,13 +319,20 @@ class Algorithm:
             action = ibrl_choice(nets, critic, generator, obs[None], action[None], choose)[0]
         return action
 
+    def hybrid_action(self, nets: Networks, actor, critic, generator, obs):
+        """The deployable mix (IBRL's evaluation): pi(s) or pi_BC(s), whichever the critic (min of the
+        twins, ties to the actor) values higher. No noise; `nets` as for greedy_action."""
+        action = nets.actor(actor, obs)
+        choose = lambda rl_q, imitation_q: losses.choose_imitation(rl_q, imitation_q, None, "hard", 0.0)
+        return ibrl_choice(nets, critic, generator, obs[None], action[None], choose)[0]
+
     def update(self, state: TrainState, key, update_index, weights: schedules.Weights | None = None):
         """One gradient update -> (state, metrics). `weights` are the schedule weights at the state's
         clock: the chunk computes them once per env step for all of that step's updates (default:
         computed here). `update_index` must not be batched over seeds (the program derives it from
         the chunk clock), so the policy delay stays a real branch under vmap and skipped actor
         steps cost nothing."""
-        weights = weights if weights is not None else schedules.weights_at(state.env_steps, state.hparams)
+        weights = weights if weights is not None else schedules.weights_at(self.schedule_clock(state), state.hparams)
         if self.config.learner == "sac":
             return self.sac_update(state, key, update_index, weights)
         return self.td3_update(state, key, update_index, weights)

@@ -315,7 +315,9 @@ def field_of_seed(directory: str, step: int, like, seed_index: int, field: str =
     """One row of a TrainState field (the actor's params, its BatchRenorm statistics or its
     obs_stats) from a checkpoint's vmapped state, shaped like `like` (that field for one seed)."""
     prefix = "." + field
-    stored = restore_leaf(directory, step, prefix + "[" if field in ("actor", "actor_stats") else prefix + ".")
+    # the networks' fields are dicts (keys in brackets), the statistics' dataclasses (attributes after a dot)
+    dict_fields = ("actor", "actor_stats", "critic", "critic_stats")
+    stored = restore_leaf(directory, step, prefix + "[" if field in dict_fields else prefix + ".")
     return tree_like(stored, prefix, like, seed_index)
 
 

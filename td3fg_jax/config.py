@@ -64,6 +64,19 @@ class Config:
     generator_noise: bool = _field(False, "add beta(t) * generator(s) to the exploration noise")
     bc_loss: str = _field("none", "actor BC term toward the generator: none, decay (TD3fG), qfilter", ("none", "decay", "qfilter"))
     demos_in_replay: bool = _field(False, "keep demo transitions in a permanent replay region")
+    residual_actor: bool = _field(False, "the actor is the generator plus a learned correction: pi(s) = clip(G(s) + "
+                                         "residual_scale * f(s), -1, 1), f a tanh network whose output layer starts at "
+                                         "zero, so the policy starts exactly at the generator (which stays frozen); "
+                                         "TD3fG's BC term becomes a penalty on the correction")
+    generator_warmup: int = _field(0, "env steps after warmup_steps in which the frozen generator acts (with the "
+                                      "exploration noise), the critic learns and the actor only imitates the generator; "
+                                      "the schedules (T1-T3) start after it. 0 = none")
+    handover_gate: bool = _field(False, "the schedules' clock (T1-T3: the BC weight's decay and the Q weight's ramp) "
+                                        "advances only while the actor's latest deterministic evaluation holds at "
+                                        "gate_share of the generator's step-0 return")
+    normalize_q: bool = _field(False, "divide the actor loss's Q term by the minibatch's mean |Q| (no gradient; "
+                                      "TD3+BC's lambda), so that c_bc weighs the BC term the same against it on any "
+                                      "env and reward scale")
     ibrl: str = _field("none", "IBRL: act and bootstrap with the higher-Q of the RL and generator proposals "
                                "(hard), or a Boltzmann draw between them (soft)", ("none", "hard", "soft"))
     learner: str = _field("td3", "base learner: td3 (deterministic actor, clipped double Q) or sac (tanh-Gaussian "
@@ -140,7 +153,13 @@ class Config:
 
     @property
     def uses_generator(self) -> bool:
-        return self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none" or self.ibrl != "none"
+        return (self.actor_init == "generator" or self.generator_noise or self.bc_loss != "none" or self.ibrl != "none"
+                or self.residual_actor)
+
+    @property
+    def has_handover_clock(self) -> bool:
+        """Whether the schedules read the hand-over's own clock (schedules.Handover) instead of env steps."""
+        return self.generator_warmup > 0 or self.handover_gate
 
     @property
     def actor_normalizes_obs(self) -> bool:
@@ -179,6 +198,10 @@ class RunOptions:
     run_dir: str = _field("", "run folder; empty = runs/<env>_<method>_<time>", path=True)
     resume: bool = _field(False, "continue the run in run_dir from its last checkpoint")
     quiet: bool = _field(False, "print nothing but errors")
+    eval_hybrid: bool = _field(True, "with a generator, each evaluation also plays the hybrid: at every step the one "
+                               "of the actor's and the generator's actions the critic values higher (IBRL's "
+                               "deployment), on the same episodes (CSV column eval_return_hybrid; eval_return stays "
+                               "the actor alone)")
     render_final: bool = _field(False, "at the end, write RUN/final.html: a deterministic episode of the first "
                                 "seed's final actor in Brax's viewer (no OpenGL needed)")
     tensorboard: bool = _field(False, "also write TensorBoard event files to RUN/tensorboard/seed_<s> (needs "
@@ -213,6 +236,9 @@ class Hparams:
     theta: float = _field(0.2, "delta(t) = min(1 + theta - gamma(t), 1): Q-loss weight")
     qfilter_bc_weight: float = _field(1.0, "BC weight on the samples the Q-filter keeps")
     demo_ratio: float = _field(-1.0, "fraction of each batch from the demo region; -1 = uniform over all stored")
+    gate_share: float = _field(0.8, "handover_gate: the share of the generator's return the actor must hold for the "
+                                    "hand-over to advance (below a negative generator return: by |return|)")
+    residual_scale: float = _field(0.5, "residual_actor: the largest correction f may add to the generator's action")
     ibrl_beta: float = _field(10.0, "soft IBRL's inverse temperature: P(generator) = sigmoid(beta (Q_il - Q_rl))")
     bc_lr: float = _field(1e-4, "generator pretraining learning rate")
     init_temperature: float = _field(1.0, "SAC: initial entropy temperature")
@@ -636,7 +662,7 @@ def _json_shaped(value):
 
 NON_NEGATIVE_HPARAMS = ("actor_lr", "critic_lr", "bc_lr", "temperature_lr", "weight_decay", "target_noise",
                         "target_noise_clip", "ou_theta", "ou_sigma", "explore_noise_clip", "T1", "T2", "T3", "c_bc",
-                        "qfilter_bc_weight", "ibrl_beta", "theta")
+                        "qfilter_bc_weight", "ibrl_beta", "theta", "residual_scale", "gate_share")
 # Counts where 0 means "all" (or "off"); a negative one would silently act as "all", so it is refused.
 NON_NEGATIVE_CONFIG = ("gen_trajectories", "gen_transitions", "replay_demo_trajectories",
                        "replay_demo_transitions", "warmup_steps", "bc_steps", "reset_pool", "seed_group")
@@ -746,6 +772,17 @@ def network_problems(config: Config) -> list[str]:
     if config.learner == "sac" and actor_keys:
         problems.append(f"learner=sac's Gaussian actor is a plain MLP: {', '.join(f'{k}=true' for k in actor_keys)} "
                         "works with learner=td3 (critic_layernorm and critic_residual work with both)")
+    if config.residual_actor and config.actor_init == "generator":
+        problems.append("residual_actor=true already starts the policy at the generator (a correction of zero); "
+                        f"actor_init=generator (method={config.method}) would add the generator twice: use one")
+    for name, on in (("generator_warmup", config.generator_warmup > 0), ("handover_gate", config.handover_gate)):
+        if on and not (config.uses_generator and config.learner == "td3"):
+            problems.append(f"{name} hands a generator over to a TD3-family actor: method={config.method} "
+                            f"(learner={config.learner}) has none; use method=td3fg or another generator method")
+    if config.generator_warmup < 0:
+        problems.append(f"generator_warmup must be >= 0 env steps, got {config.generator_warmup}")
+    if config.residual_actor and config.learner == "sac":
+        problems.append("residual_actor=true corrects a deterministic tanh actor: use learner=td3")
     if config.batchrenorm and config.ibrl != "none":
         problems.append("batchrenorm=true (CrossQ) has no target critic, which IBRL's bootstrap choice reads: use "
                         "ibrl=none, or batchrenorm=false")
@@ -769,10 +806,12 @@ def network_problems(config: Config) -> list[str]:
 # 1 is every folder written before formats were recorded (to 89b73a5, 2026-12-24): it has no
 # "format" entry. Each later format lists the keys it added, with the value that reproduces what a
 # run of an earlier format did; a key missing from a folder of the format that has it is damage.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 KEYS_ADDED_IN_FORMAT = {
     2: {"actor_layernorm": False, "batchrenorm": False, "batchrenorm_warmup": 100_000, "batchrenorm_momentum": 0.99,
-        "critic_residual": False, "actor_residual": False, "adam_b1": 0.9},
+        "critic_residual": False, "actor_residual": False, "adam_b1": 0.9},  # 7e82363
+    3: {"normalize_q": False, "residual_actor": False, "residual_scale": 0.5, "generator_warmup": 0,
+        "handover_gate": False, "gate_share": 0.8, "eval_hybrid": False},
 }
 
 

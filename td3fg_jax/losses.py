@@ -23,15 +23,20 @@ CRITIC_METRICS = ("critic_loss", "q_mean", "target_mean")
 # that take the frozen generator's proposal, i.e. how much the critic still prefers the generator.
 IBRL_METRICS = ("ibrl_generator_share",)
 # Every TD3-family actor loss reports these, zero where its method has no such term, so that all
-# methods' CSVs have the same columns; SAC adds its entropy terms.
-ACTOR_LOSS_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep")
+# methods' CSVs have the same columns; SAC adds its entropy terms. Every method with a generator
+# also reports how the actor stands against it: bc_mse = MSE(pi(s), G(s)) and generator_preferred =
+# the share of the minibatch where the critic prefers the generator's action, Q1(s, G(s)) > Q1(s,
+# pi(s)) (NaN where the method has no generator).
+ACTOR_LOSS_METRICS = ("actor_loss", "q_pi", "bc_mse", "qfilter_keep", "generator_preferred")
 SAC_METRICS = ("entropy", "temperature", "temperature_loss")
 ACTOR_METRICS = ACTOR_LOSS_METRICS + SAC_METRICS
 
 
 def actor_metrics(**values) -> dict:
-    """The actor loss's metrics: ACTOR_LOSS_METRICS (zeros for the terms a method lacks) plus any extras."""
-    return {**{name: jnp.zeros(()) for name in ACTOR_LOSS_METRICS}, **values}
+    """The actor loss's metrics: ACTOR_LOSS_METRICS (zeros for the terms a method lacks, NaN for the
+    generator comparison of a method without one) plus any extras."""
+    defaults = {name: jnp.zeros(()) for name in ACTOR_LOSS_METRICS}
+    return {**defaults, "generator_preferred": jnp.full((), jnp.nan), **values}
 
 
 # fold_in streams of the target computation's key: the random critic subset, and soft IBRL's draw.
@@ -85,6 +90,8 @@ class Losses:
     target_subset: int = 2  # target critics the min runs over (TD3: both twins)
     critic_reduction: str = "sum"  # over members: sum (the reference TD3) or mean (RLPD's SAC)
     backup_entropy: bool = True  # SAC: subtract temperature log pi from the bootstrap
+    normalize_q: bool = False  # the actor's Q term over the batch's mean |Q| (TD3+BC's lambda)
+    imitate: Any = None  # a traced bool with generator_warmup: the actor's loss is MSE(pi, pi_BC) alone
 
     def target_critic_fn(self):
         return self.nets.target_critic or self.nets.critic
@@ -171,21 +178,27 @@ class Losses:
             action, actor_stats = self.nets.actor(actor_params, batch.obs), None
         q1 = self.nets.critic(critic_params, batch.obs, action)[0]
         metrics = {"q_pi": jnp.mean(q1)}
-        if self.bc_mode == "none":
-            loss = -jnp.mean(q1)
-        else:
+        # TD3+BC's lambda: the Q term divided by the batch's mean |Q| (no gradient), so that it is
+        # about 1 in size on any env and reward scale and c_bc means the same everywhere
+        q_term = jnp.mean(q1) / jax.lax.stop_gradient(jnp.mean(jnp.abs(q1)) + 1e-8) if self.normalize_q else jnp.mean(q1)
+        if self.generator is not None:
             reference = jax.lax.stop_gradient(self.nets.generator(self.generator, batch.obs))  # the generator is frozen
             per_sample_mse = jnp.mean((action - reference) ** 2, axis=-1)
-            metrics["bc_mse"] = jnp.mean(per_sample_mse)
-            if self.bc_mode == "decay":
-                loss = hp.c_bc * weights.gamma * jnp.mean(per_sample_mse) - weights.delta * jnp.mean(q1)
-            elif self.bc_mode == "qfilter":
-                q_reference = self.nets.critic(critic_params, batch.obs, reference)[0]
-                keep = jax.lax.stop_gradient((q_reference > q1).astype(jnp.float32))
-                loss = hp.qfilter_bc_weight * jnp.mean(keep * per_sample_mse) - jnp.mean(q1)
-                metrics["qfilter_keep"] = jnp.mean(keep)
-            else:
-                raise ValueError(f"unknown bc_loss mode {self.bc_mode!r}")
+            q_reference = self.nets.critic(critic_params, batch.obs, reference)[0]
+            prefers_generator = jax.lax.stop_gradient((q_reference > q1).astype(jnp.float32))
+            metrics.update(bc_mse=jax.lax.stop_gradient(jnp.mean(per_sample_mse)),
+                           generator_preferred=jnp.mean(prefers_generator))
+        if self.bc_mode == "none":
+            loss = -q_term
+        elif self.bc_mode == "decay":
+            loss = hp.c_bc * weights.gamma * jnp.mean(per_sample_mse) - weights.delta * q_term
+        elif self.bc_mode == "qfilter":
+            loss = hp.qfilter_bc_weight * jnp.mean(prefers_generator * per_sample_mse) - q_term
+            metrics["qfilter_keep"] = jnp.mean(prefers_generator)
+        else:
+            raise ValueError(f"unknown bc_loss mode {self.bc_mode!r}")
+        if self.imitate is not None:  # the generator warm-up: the actor follows the generator, the critic learns
+            loss = jnp.where(self.imitate, jnp.mean(per_sample_mse), loss)
         return loss, (actor_metrics(**metrics, actor_loss=loss), actor_stats)
 
     def sac_actor(self, actor_params, critic_params, batch, key):

@@ -237,6 +237,13 @@ def init_critic(key, hidden, obs_size, action_size, size: int = 2, layernorm: bo
     return critic_variables(key, hidden, obs_size, action_size, size, body or Body(layernorm=layernorm))["params"]
 
 
+def zero_output_layer(params):
+    """An actor's parameters with its last Dense layer's kernel and bias at zero: tanh(0) = 0, so a
+    residual actor starts as its base policy (and still learns: the kernel's gradient is not zero)."""
+    last = max((name for name in params if name.startswith("Dense_")), key=lambda name: int(name.split("_")[1]))
+    return {**params, last: jax.tree.map(jnp.zeros_like, params[last])}
+
+
 def with_stats(params, stats) -> dict:
     """flax variables from parameters and (BatchRenorm) running statistics; None: no statistics."""
     return {"params": params} if stats is None else {"params": params, "batch_stats": stats}

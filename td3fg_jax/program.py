@@ -62,7 +62,7 @@ def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
             global_iter = chunk_index * iters + i  # not batched over seeds: the branches stay branches
             warm = global_iter < warmup_iters
             key, action_key, ou_key, update_key = jax.random.split(state.key, 4)
-            weights = schedules.weights_at(state.env_steps, hp)
+            weights = schedules.weights_at(algorithm.schedule_clock(state), hp)
             ou = noise.ou_step(state.ou, ou_key, hp.ou_theta, hp.ou_sigma, hp.ou_dt)
             # 1. Act: uniform random during warm-up, then policy + scheduled noise
             action = jax.lax.cond(
@@ -82,10 +82,11 @@ def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
                 obs_stats=agent.update_obs_stats(state.obs_stats, stored.obs),
                 episode_return=jnp.where(episode_over, 0.0, episode_return), key=key,
                 env_steps=state.env_steps + num_envs)
+            state = algorithm.advance_handover(state, state.env_steps - num_envs)
 
             # 4. Update, updates_per_iter times, once warm-up is over, all at this step's schedule weights
             def run_updates(state):
-                update_weights = schedules.weights_at(state.env_steps, hp)
+                update_weights = schedules.weights_at(algorithm.schedule_clock(state), hp)
 
                 def one_update(state, j):
                     update_index = (global_iter - warmup_iters) * updates_per_iter + j
@@ -108,7 +109,7 @@ def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
         state, record = jax.lax.scan(iteration, state, jnp.arange(iters))
         totals = jax.tree.map(lambda x: jnp.sum(x, axis=0), record)
         metrics = {name: total / jnp.maximum(count, 1.0) for name, (total, count) in totals["updates"].items()}
-        weights = schedules.weights_at(state.env_steps, hp)
+        weights = schedules.weights_at(algorithm.schedule_clock(state), hp)
         metrics.update(
             train_return=jnp.where(totals["episodes"] > 0,
                                    totals["episode_return_sum"] / jnp.maximum(totals["episodes"], 1.0), jnp.nan),
@@ -116,6 +117,7 @@ def make_chunk(algorithm: agent.Algorithm, env, seed_group: int = 0):
             alpha=weights.alpha, beta=weights.beta, gamma=weights.gamma, delta=weights.delta,
             bc_weight=hp.c_bc * weights.gamma if config.bc_loss == "decay" else jnp.zeros(()),
             env_steps=state.env_steps.astype(jnp.float32), updates=state.updates.astype(jnp.float32),
+            schedule_clock=algorithm.schedule_clock(state).astype(jnp.float32),
             buffer_size=state.buffer.size.astype(jnp.float32))
         # A NaN in a loss or a parameter shows here even when the env stayed finite.
         metrics["nonfinite_params"] = 1.0 - jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in
@@ -136,25 +138,33 @@ def chunk_compiler_options() -> dict:
     return {"xla_cpu_copy_insertion_use_region_analysis": True} if jax.default_backend() == "cpu" else {}
 
 
+# What the evaluator plays (its traced `mode`, shared by all seeds): the actor (for IBRL its own
+# Q-choice), the frozen generator, or the hybrid: at each step the one of the actor's and the
+# generator's actions that the critic (min of the twins) prefers, as IBRL deploys.
+EVAL_ACTOR, EVAL_GENERATOR, EVAL_HYBRID = 0, 1, 2
+
+
 def make_evaluate(algorithm: agent.Algorithm, env):
     """Deterministic evaluation (no exploration noise): returns [seeds, eval_episodes]. Takes
-    (actor, critic, generator, statistics, keys, of_generator).
+    (actor, critic, generator, statistics, keys, mode).
 
-    `of_generator` (a traced bool, shared by all seeds) evaluates the frozen generator instead of
-    the actor, on the same episodes: one compiled program serves both. `statistics` = the state's
-    (obs_stats, actor_stats, critic_stats): the networks read them frozen, BatchRenorm in inference mode."""
+    `mode` (EVAL_ACTOR, EVAL_GENERATOR or EVAL_HYBRID; traced, so one compiled program serves all
+    three) picks the policy, on the same episodes. `statistics` = agent.statistics(state): the
+    networks read them frozen, BatchRenorm in inference mode."""
 
     config, nets = algorithm.config, algorithm.nets
 
-    def one_seed(actor_params, critic_params, generator_params, statistics, key, of_generator):
+    def one_seed(actor_params, critic_params, generator_params, statistics, key, mode):
         TRACE_COUNTS["evaluate"] += 1
-        normalized = nets.normalized(*statistics)  # the training statistics, frozen: evaluation adds none
+        normalized = nets.normalized(*statistics, generator_params)  # the training statistics, frozen
 
         def policy(obs):
             action = algorithm.greedy_action(normalized, actor_params, critic_params, generator_params, obs)
             if generator_params is None:
                 return action
-            return jnp.where(of_generator, nets.generator(generator_params, obs), action)
+            generator_action = nets.generator(generator_params, obs)
+            hybrid = algorithm.hybrid_action(normalized, actor_params, critic_params, generator_params, obs)
+            return jnp.where(mode == EVAL_GENERATOR, generator_action, jnp.where(mode == EVAL_HYBRID, hybrid, action))
 
         def episode(key):
             physics, obs = env.reset(key)

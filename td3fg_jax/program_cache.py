@@ -37,10 +37,11 @@ from importlib import metadata
 import jax
 import numpy as np
 
-from td3fg_jax import config as C
+from td3fg_jax import config as C, reader
 
 FORMAT = 2  # bump when the file layout below changes
 MAGIC = b"td3fg_jax program\n"
+MAX_PROGRAM_BYTES = 2**31  # a serialised training program is megabytes; past this a file is not one of ours
 KEEP = 64  # stored programs kept; the least recently used beyond these are deleted
 PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
 
@@ -132,8 +133,7 @@ def write_program(path: str, key: str, program: bytes, out_tree) -> None:
 
 def read_program(path: str, key: str) -> tuple[bytes, object]:
     """(program bytes, output description); ValueError for a file that is not what was written."""
-    with open(path, "rb") as f:
-        blob = f.read()
+    blob = reader.read_bytes(path, MAX_PROGRAM_BYTES, "a stored program")
     if not blob.startswith(MAGIC):
         raise ValueError("not a stored program of this format")
     header_end = blob.index(b"\n", len(MAGIC))

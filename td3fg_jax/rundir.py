@@ -27,10 +27,11 @@ from td3fg_jax import checkpoint, config as C, layout, losses, reader
 from td3fg_jax.config import Config, ConfigError, Hparams, from_json, to_json
 from td3fg_jax.files import LockHeld, atomic_write, exclusive_lock, make_folders, open_no_follow
 from td3fg_jax.layout import FolderState
-WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight")
+WEIGHT_COLUMNS = ("alpha", "beta", "gamma", "delta", "bc_weight", "schedule_clock")
 # One CSV column per metric (the temperature's own loss is not logged). A resume reads a run's CSVs
 # by column name, so a file from before a column existed resumes, with that column nan in its rows.
-METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "generator_return", "train_return",
+METRIC_COLUMNS = ("env_steps", "updates", "eval_return", "eval_return_std", "eval_return_hybrid", "generator_return",
+                  "train_return",
                   "train_episodes", *losses.CRITIC_METRICS, *losses.IBRL_METRICS, *losses.ACTOR_LOSS_METRICS,
                   *(m for m in losses.SAC_METRICS if m != "temperature_loss"), *WEIGHT_COLUMNS, "buffer_size", "wall_s")
 
@@ -414,7 +415,9 @@ def progress_line(config: Config, step: int, rows: int, chunk_times: list, retur
                   f"{rate:,.0f} env-steps/s over {rows} runs ({rate / rows:,.0f} each)")
     return (f"step {step:,}/{config.run.total_steps:,} | {throughput} "
             f"| ETA {eta} | eval {returns.mean():.1f}"
-            + (f" (± {returns.mean(axis=1).std():.1f} over seeds)" if rows > 1 else "") + " | "
+            + (f" (± {returns.mean(axis=1).std():.1f} over seeds)" if rows > 1 else "")
+            + (f" | hybrid {np.mean(metrics['eval_return_hybrid']):.1f}" if "eval_return_hybrid" in metrics else "")
+            + " | "
             f"critic {np.mean(metrics['critic_loss']):.3g} | "
             + " ".join(f"{w} {np.mean(metrics[w]):.2f}" for w in active_weights(config)))
 

@@ -2,7 +2,9 @@
 
 alpha(t) weights OU noise, beta(t) generator noise, gamma(t) the BC loss and delta(t) the Q loss.
 Every endpoint is a traced value from Hparams, so sweeps vmap over them. The clock is the
-TrainState's env-step counter, never an optimizer count (the actor steps only every policy_delay).
+TrainState's env-step counter, never an optimizer count (the actor steps only every policy_delay);
+with a generator warm-up or a gated hand-over it is the `Handover` clock instead, which stands still
+while the generator warms the critic up and while the gate is closed.
 """
 import flax.struct
 import jax.numpy as jnp
@@ -31,3 +33,24 @@ def weights_at(t, hparams) -> Weights:
         gamma=gamma,
         delta=jnp.minimum(1.0 + hparams.theta - gamma, 1.0),
     )
+
+
+@flax.struct.dataclass
+class Handover:
+    """The hand-over's own clock (config.generator_warmup > 0 or config.handover_gate): it advances
+    with the env steps, except during the generator warm-up and while the gate is closed. `open` is
+    set between chunks from the latest deterministic evaluation (Trainer.set_gate), and kept in the
+    TrainState, so that a resume and every vmapped seed see their own."""
+
+    clock: jnp.ndarray  # int32: the env step the schedules read
+    open: jnp.ndarray  # bool: the gate (always True without handover_gate)
+
+
+def initial_handover() -> Handover:
+    return Handover(clock=jnp.zeros((), jnp.int32), open=jnp.ones((), jnp.bool_))
+
+
+def gate_threshold(generator_return, share):
+    """The return the actor must hold for the gate to stay open: share of the generator's, measured
+    from zero for a positive return and by |return| below it for a negative one."""
+    return generator_return - (1.0 - share) * jnp.abs(generator_return)

@@ -20,8 +20,9 @@ from td3fg_jax import (agent, checkpoint, config as C, demos as demo_io, envs, e
 from td3fg_jax.config import Config, Hparams
 from td3fg_jax.errors import Interrupted, RunIOError, TrainingDiverged  # noqa: F401 (callers name train.TrainingDiverged)
 from td3fg_jax.generator import generator_like, pretrain_generators
-from td3fg_jax.program import (EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory, chunk_compiler_options,
-                               enable_compilation_cache, initial_states, make_chunk, make_evaluate)
+from td3fg_jax.program import (EVAL_ACTOR, EVAL_GENERATOR, EVAL_HYBRID, EVAL_STREAM, INITIAL_EVAL_INDEX, check_memory,
+                               chunk_compiler_options, enable_compilation_cache, initial_states, make_chunk,
+                               make_evaluate)
 from td3fg_jax.rows import Rows, gather, place_rows, row_sharding, seed_group_size
 from td3fg_jax.layout import FolderState
 from td3fg_jax.rundir import METRIC_COLUMNS, OutputFolder, last_checkpoint_text
@@ -82,23 +83,39 @@ class Trainer:
         self.state, metrics = self.chunk(self.state, jnp.asarray(chunk_index, jnp.int32))
         return gather(metrics)
 
-    def eval_returns(self, eval_index: int, of_generator: bool = False) -> np.ndarray:
-        """[rows, eval_episodes] deterministic returns of the actor (or the generator); the episodes
-        depend only on the row's seed and `eval_index`."""
+    def eval_returns(self, eval_index: int, of_generator: bool = False, hybrid: bool = False) -> np.ndarray:
+        """[rows, eval_episodes] deterministic returns of the actor (or the generator, or the hybrid:
+        the Q-chosen mix of the two); the episodes depend only on the row's seed and `eval_index`."""
+        mode = EVAL_GENERATOR if of_generator else EVAL_HYBRID if hybrid else EVAL_ACTOR
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), eval_index))(self.rows.keys())
         keys = place_rows(keys, row_sharding(len(self.rows)))
-        statistics = (self.state.obs_stats, self.state.actor_stats, self.state.critic_stats)
+        statistics = agent.statistics(self.state)
         return np.asarray(gather(self.evaluate(self.state.actor, self.state.critic, self.state.generator,
-                                               statistics, keys,
-                                               jnp.asarray(of_generator))))
+                                               statistics, keys, jnp.asarray(mode, jnp.int32))))
 
-    def step0_returns(self, of_generator: bool = False) -> np.ndarray:
+    def set_gate(self, returns: np.ndarray, generator_return: np.ndarray) -> None:
+        """handover_gate: open each row's gate while its latest evaluation (returns [rows, episodes])
+        holds at gate_share of its generator's step-0 return. Set between chunks, before the
+        checkpoint is written, so that a resume continues with the same gate."""
+        if not self.config.handover_gate:
+            return
+        threshold = schedules.gate_threshold(jnp.asarray(generator_return, jnp.float32), self.state.hparams.gate_share)
+        is_open = jnp.asarray(returns.mean(axis=1), jnp.float32) >= threshold
+        self.state = self.state.replace(handover=self.state.handover.replace(
+            open=jax.device_put(is_open, self.state.handover.open.sharding)))
+
+    @property
+    def evaluates_hybrid(self) -> bool:
+        """Whether each evaluation also plays the hybrid (config.run.eval_hybrid, for a method with a generator)."""
+        return self.config.run.eval_hybrid and self.config.uses_generator
+
+    def step0_returns(self, of_generator: bool = False, hybrid: bool = False) -> np.ndarray:
         """[rows, episodes] of the step-0 evaluation: at least config.run.generator_eval_episodes
         episodes (whole calls of the evaluator, so nothing recompiles), the same for the actor and
         the generator."""
         calls = -(-self.config.run.generator_eval_episodes // self.config.eval_episodes)
-        return np.concatenate([self.eval_returns(INITIAL_EVAL_INDEX - call, of_generator) for call in range(calls)],
-                              axis=1)
+        return np.concatenate([self.eval_returns(INITIAL_EVAL_INDEX - call, of_generator, hybrid)
+                               for call in range(calls)], axis=1)
 
 
 def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log, start_chunk: int = 0,
@@ -109,6 +126,8 @@ def run_chunks(trainer: Trainer, folders: list[OutputFolder], ckpt_dir: str, log
     if start_chunk == 0 and not history:
         history.append(initial_evaluation(trainer, folders, log))
     generator_return = history[0].get("generator_return", np.full(len(trainer.rows), np.nan, np.float32))
+    if start_chunk == 0:  # the gate starts from the step-0 evaluation (a resume restores it with the state)
+        trainer.set_gate(history[0]["eval_return"][:, None], generator_return)
     boards = []
     if config.run.tensorboard and jax.process_index() == 0:
         # on resume, events past the checkpoint (written before the stop) are purged from view
@@ -152,9 +171,13 @@ def _chunk_loop(trainer, folders, ckpt_dir, log, start_chunk, history, stop_afte
         if diverged:
             raise diverged
         returns = trainer.eval_returns(chunk_index)
+        trainer.set_gate(returns, generator_return)
         entry = {c: metrics[c] for c in METRIC_COLUMNS if c in metrics}
         entry.update(eval_return=returns.mean(axis=1), eval_return_std=returns.std(axis=1),
                      generator_return=generator_return, wall_s=np.full(len(trainer.rows), chunk_seconds))
+        if trainer.evaluates_hybrid:  # on the same episodes as the actor's
+            entry["eval_return_hybrid"] = trainer.eval_returns(chunk_index, hybrid=True).mean(axis=1)
+            metrics = {**metrics, "eval_return_hybrid": entry["eval_return_hybrid"]}
         history.append(entry)
         chunk_times.append(chunk_seconds)
         log(rundir.progress_line(config, step, len(trainer.rows), chunk_times, returns, metrics, folders))
@@ -186,12 +209,16 @@ def initial_evaluation(trainer: Trainer, folders: list[OutputFolder], log) -> di
                  eval_return=actor.mean(axis=1).astype(np.float32), eval_return_std=actor.std(axis=1).astype(np.float32),
                  alpha=np.asarray(weights.alpha, np.float32), beta=np.asarray(weights.beta, np.float32),
                  gamma=np.asarray(weights.gamma, np.float32), delta=np.asarray(weights.delta, np.float32),
-                 wall_s=np.zeros(rows, np.float32))
+                 schedule_clock=np.zeros(rows, np.float32), wall_s=np.zeros(rows, np.float32))
     message = f"step 0 | initial actor eval {actor.mean():.1f} ± {actor.mean(axis=1).std():.1f}"
     if trainer.config.uses_generator:
         generator = trainer.step0_returns(of_generator=True)
         entry["generator_return"] = generator.mean(axis=1).astype(np.float32)
         message += f" | generator eval {generator.mean():.1f} ± {generator.mean(axis=1).std():.1f}"
+        if trainer.evaluates_hybrid:
+            hybrid = trainer.step0_returns(hybrid=True)
+            entry["eval_return_hybrid"] = hybrid.mean(axis=1).astype(np.float32)
+            message += f" | hybrid eval {hybrid.mean():.1f}"
         if jax.process_index() == 0:
             for folder in folders:
                 rundir.write_generator_returns(folder, {seed: (float(generator[r].mean()), float(generator[r].std()))

@@ -246,5 +246,8 @@ def test_spaces_around_a_value_never_matter():
 def test_a_run_from_before_ou_dt_keeps_its_dt_of_one():
     config, hparams = C.resolve({})
     blob = C.to_json(config, hparams)
+    del blob["format"]  # such a run was written before formats were recorded (format 1)
     del blob["hparams"]["ou_dt"]
     assert C.from_json(blob)[1].ou_dt == 1.0
+    del blob["config"]["batchrenorm"]  # format 1 has no batchrenorm either: it runs without it
+    assert C.from_json(blob)[0].batchrenorm is False

@@ -229,10 +229,16 @@ def test_stored_configs_of_format_1_take_the_keys_added_since_and_newer_formats_
     config, hparams = small("seeds=1")
     blob = C.to_json(config, hparams)
     assert blob["format"] == C.FORMAT_VERSION
-    old = {**blob, "config": {k: v for k, v in blob["config"].items() if k not in C.KEYS_ADDED_IN_FORMAT[2]}}
+    added = {k for keys in C.KEYS_ADDED_IN_FORMAT.values() for k in keys}
+    old = {**blob, "config": {k: v for k, v in blob["config"].items() if k not in added}}
     del old["format"]
     restored, _ = C.from_json(old)  # a folder written before formats were recorded
     assert restored == config
+    # a format-2 folder lacks only what format 3 added
+    format2 = {**blob, "format": 2, "config": {k: v for k, v in blob["config"].items() if k not in C.KEYS_ADDED_IN_FORMAT[3]}}
+    assert C.from_json(format2)[0] == config
+    with pytest.raises(ConfigError, match="lacks batchrenorm"):
+        C.from_json({**format2, "config": {k: v for k, v in format2["config"].items() if k != "batchrenorm"}})
     damaged = {**blob, "config": {k: v for k, v in blob["config"].items() if k != "batchrenorm"}}
     with pytest.raises(ConfigError, match="lacks batchrenorm: it was edited or damaged"):
         C.from_json(damaged)
