@@ -107,8 +107,10 @@ def leaves(tree):
 
 
 def same(a, b):
-    """Bitwise equality of every leaf."""
-    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+    """Bitwise equality of every leaf (NaN equal to NaN: a metric a method does not have is NaN on both sides)."""
+    la, lb = leaves(a), leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(x, y, equal_nan=np.issubdtype(np.asarray(x).dtype, np.floating))
+                                      for x, y in zip(la, lb))
 
 
 def straight_and_resumed(tmp_path, *common: str):

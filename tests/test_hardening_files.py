@@ -75,7 +75,7 @@ def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_poli
     for read, says in ((lambda: rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true"])),
                         "cannot resume"),
                        (lambda: policy.run_config(str(finished_run)), "damaged or not a run's")):
-        with pytest.raises(C.ConfigError, match="is unreadable .Expecting property name") as err:
+        with pytest.raises(C.ConfigError, match=r"is unreadable \(not JSON: Expecting property name") as err:
             read()
         assert str(err.value).count(path) == 1 and says in str(err.value)
     assert (finished_run / "config.json").read_text() == "{"

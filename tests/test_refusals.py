@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from probes import small
@@ -95,3 +96,25 @@ def test_kill_9_at_random_moments_then_resume_equals_an_uninterrupted_crossq_run
     for seed in (0, 1):
         assert csv_rows(folder / "metrics" / f"seed_{seed}.csv") == csv_rows(tmp_path / "straight" / "metrics" /
                                                                            f"seed_{seed}.csv")
+
+
+def test_a_sweep_over_the_hand_over_keys_with_crossq_resumes_as_if_uninterrupted(tmp_path, pointmass_demos):
+    """A new traced key (residual_scale) swept in one program, with BatchRenorm statistics and the
+    gate in every row's state: a sweep stopped at 200 and run on to 400 equals one that ran to 400
+    at once."""
+    from td3fg_jax import layout, sweep
+
+    common = [a for a in CROSSQ_CLI[:-2] if a not in ("method=td3", "seeds=2")] + [
+        "method=td3fg", f"demos={pointmass_demos}", "residual_actor=true", "handover_gate=true", "seeds=1",
+        "residual_scale=0.2,0.5", "gate_share=0.9", "quiet=true", "checkpoint_every=200", "bc_steps=100"]
+    sweep.run([*common, "total_steps=400", f"sweep_dir={tmp_path / 'whole'}"])
+    sweep.run([*common, "total_steps=200", f"sweep_dir={tmp_path / 'parts'}"])
+    sweep.run([*common, "total_steps=400", f"sweep_dir={tmp_path / 'parts'}", "resume=true"])
+    combos = sorted(n for n in os.listdir(tmp_path / "whole") if "=" in n)
+    assert len(combos) == 2
+    for combo in combos:
+        for seed in (0,):
+            whole, parts = (layout.read_metrics(str(tmp_path / d / combo / "metrics" / f"seed_{seed}.csv"))
+                            for d in ("whole", "parts"))
+            for column in ("eval_return", "critic_loss", "schedule_clock", "bc_mse", "eval_return_hybrid"):
+                assert np.array_equal(whole[column], parts[column], equal_nan=True), (combo, seed, column)

@@ -47,7 +47,8 @@ def test_seeds_one_at_a_time_in_one_program_equal_single_runs_bitwise(pointmass_
     """seed_group=1 against a single run, bitwise, at the XLA flags a user's run compiles with: in a
     fresh process without the suite's flags, under which XLA fuses the two programs differently (45
     of 97 leaves then differ in their last bits; measured 2026-12-21). Checked by hand that it can
-    fail: with seed 1 as the single run, 35 of 97 leaves are equal and the script exits 1."""
+    fail: with seed 1 as the single run, 35 of 97 leaves are equal and the script exits 1. (The state
+    has 99 leaves since residual_scale and gate_share, 2026-12-24.)"""
     from conftest import TEST_XLA_FLAGS
 
     script = os.path.join(os.path.dirname(__file__), "seed_group_bitwise.py")
@@ -55,7 +56,7 @@ def test_seeds_one_at_a_time_in_one_program_equal_single_runs_bitwise(pointmass_
            "XLA_FLAGS": os.environ.get("XLA_FLAGS", "").replace(TEST_XLA_FLAGS, "").strip()}
     done = subprocess.run([sys.executable, script, pointmass_demos], env=env, capture_output=True, text=True,
                           timeout=600)
-    assert done.returncode == 0 and "bitwise equal leaves: 97 of 97" in done.stdout, done.stdout + done.stderr[-2000:]
+    assert done.returncode == 0 and "bitwise equal leaves: 99 of 99" in done.stdout, done.stdout + done.stderr[-2000:]
 
 
 def test_no_recompilation_between_chunks():
@@ -462,7 +463,7 @@ def test_python_api_trains_with_keywords_and_loads_a_jitted_policy(tmp_path):
     np.testing.assert_allclose(np.asarray(policy.act(batch))[0], np.asarray(expected), rtol=1e-6)
     with pytest.raises(ValueError, match="deterministic"):
         policy.act(obs, deterministic=False)
-    with pytest.raises(ConfigError, match="policy='critic': choose actor .* or generator"):
+    with pytest.raises(ConfigError, match="policy='critic': choose actor .* generator .* or hybrid"):
         td3fg_jax.load_policy(str(tmp_path / "api"), policy="critic")  # was silently the actor
     returns = policy.episode_returns(jax.random.PRNGKey(0), episodes=2)
     assert returns.shape == (2,) and np.all(np.isfinite(returns))
