@@ -145,7 +145,8 @@ class Losses:
         """CrossQ (Bhatt et al., 2024): no target networks. The next action is the current actor's in
         inference mode, with TD3's clipped smoothing noise; Q(s, a) and Q(s', a') come from one
         training-mode forward pass over both halves stacked, so BatchRenorm normalises them with the
-        same statistics; y = r + discount (1 - terminated) min_i Q_i(s', a') without gradient.
+        same statistics; y = r + discount (1 - terminated) min_i Q_i(s', a') without gradient (the min
+        over a random critic_target_subset of the members when that is fewer than all).
         -> (loss, (metrics, the critics' updated running statistics))."""
         hp = self.hp
         next_action = self.nets.actor(actor_params, batch.next_obs)
@@ -155,6 +156,11 @@ class Losses:
         both_q, critic_stats = self.nets.critic_train(critic_params, jnp.concatenate([batch.obs, batch.next_obs]),
                                                       jnp.concatenate([batch.action, next_action]))
         q, next_q = jnp.split(both_q, 2, axis=1)  # (members, B) each
+        members = next_q.shape[0]
+        if self.target_subset < members:  # the min over a random subset of the critics, as td3_target's
+            chosen = jax.random.choice(jax.random.fold_in(key, TARGET_SUBSET_STREAM), members, (self.target_subset,),
+                                       replace=False)
+            next_q = next_q[chosen]
         next_q = jax.lax.stop_gradient(jnp.min(next_q, axis=0))
         # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
         target = batch.reward + hp.discount * (1.0 - batch.terminated) * next_q

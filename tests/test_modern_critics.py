@@ -246,3 +246,24 @@ def test_stored_configs_of_format_1_take_the_keys_added_since_and_newer_formats_
         C.from_json({**blob, "format": 99})
     with pytest.raises(ConfigError, match="format='2'"):
         C.from_json({**blob, "format": "2"})
+
+
+def test_the_joint_target_takes_the_min_over_a_random_subset_of_a_larger_ensemble():
+    config, hparams = small("seeds=1", *CROSSQ, "method=td3", "critic_ensemble=3", "critic_target_subset=2")
+    trainer = run_chunks(config, hparams, 1)
+    state = seed_slice(trainer.state, 0)
+    batch = trainer.algorithm.sample(state, jax.random.PRNGKey(1))
+    loss = trainer.algorithm.losses(state)
+    key = jax.random.PRNGKey(2)
+    _, (metrics, _) = loss.joint_critic(state.critic, state.actor, batch, key)
+    next_action = loss.nets.actor(state.actor, batch.next_obs)
+    smoothing = jnp.clip(state.hparams.target_noise * jax.random.normal(key, next_action.shape),
+                         -state.hparams.target_noise_clip, state.hparams.target_noise_clip)
+    both, _ = loss.nets.critic_train(state.critic, jnp.concatenate([batch.obs, batch.next_obs]),
+                                     jnp.concatenate([batch.action, jnp.clip(next_action + smoothing, -1, 1)]))
+    next_q = np.asarray(both[:, config.batch_size:])
+    chosen = np.asarray(jax.random.choice(jax.random.fold_in(key, 2), 3, (2,), replace=False))
+    target = np.asarray(batch.reward) + 0.99 * (1 - np.asarray(batch.terminated)) * next_q[chosen].min(0)
+    np.testing.assert_allclose(metrics["target_mean"], target.mean(), rtol=1e-5)
+    everyone = np.asarray(batch.reward) + 0.99 * (1 - np.asarray(batch.terminated)) * next_q.min(0)
+    assert not np.isclose(everyone.mean(), target.mean(), rtol=1e-6)
