@@ -37,6 +37,7 @@ VARIANTS = {
             ("ant_td3fg_normq", "TD3+BC's normalised Q term (Q over the minibatch's mean |Q|)"),
             ("ant_td3fg_gate_normq", "the gate and the normalised Q term together"),
             ("ant_td3fg_residual_gate_normq", "residual actor, gate and normalised Q term together"),
+            ("ant_td3fg_residual_genwarm", "all four: residual, gate, normalised Q, 20k of generator warm-up"),
             ("ant_td3fg_crossq", "TD3fG on CrossQ's learner (no hand-over mechanism)"),
             ("ant_td3fg_residual_crossq", "residual actor on CrossQ's learner")],
 }
