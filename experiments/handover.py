@@ -34,7 +34,7 @@ VARIANTS = {
             ("ant_td3fg_residual", "residual actor (generator + correction of at most 0.5, started at 0)"),
             ("ant_td3fg_gate", "gated hand-over (BC decay only while the actor holds 80% of the generator)"),
             ("ant_td3fg_genwarm", "10k env steps of generator warm-up"),
-            ("ant_td3fg_normq", "TD3+BC's normalised Q term (Q over the minibatch's mean |Q|)"),
+            ("ant_td3fg_normq", "TD3+BC's normalised Q term (Q over the minibatch's mean absolute Q)"),
             ("ant_td3fg_gate_normq", "the gate and the normalised Q term together"),
             ("ant_td3fg_residual_gate_normq", "residual actor, gate and normalised Q term together"),
             ("ant_td3fg_residual_genwarm", "all four: residual, gate, normalised Q, 20k of generator warm-up"),
