@@ -11,7 +11,16 @@
 # Usage: bash benchmarks/recipe_search.sh [VARIANT...]   (default: every variant, in the order below)
 #        bash benchmarks/recipe_search.sh --keys       (each variant's keys, written out; runs nothing)
 set -u
-cd "$(dirname "$0")/.."
+# bash reads a script while it runs it: editing this file (to add a variant) during a search broke the
+# search in progress (2026-12-24, a syntax error mid-loop). So the search runs a private copy of it.
+if [ -z "${RECIPE_SEARCH_ROOT-}" ]; then
+  root=$(cd "$(dirname "$0")/.." && pwd)
+  copy=$(mktemp "${TMPDIR:-/tmp}/recipe_search.XXXXXX.sh")
+  cp "$root/benchmarks/recipe_search.sh" "$copy"
+  RECIPE_SEARCH_ROOT=$root exec bash "$copy" "$@"
+fi
+trap 'rm -f "$0"' EXIT
+cd "$RECIPE_SEARCH_ROOT"
 py=${PYTHON:-.venv/bin/python}
 runs=runs/recipe_search
 store=benchmarks/recipe_search
@@ -143,11 +152,12 @@ if [ "${1-}" = "--keys" ]; then  # every variant's keys, expanded, in order (wha
   for name in "${order[@]}"; do printf '%s\t%s\n' "$name" "${variant[$name]}"; done
   exit 0
 fi
+known=("${order[@]}")
 [ $# -gt 0 ] && order=("$@")
 
 for name in "${order[@]}"; do
   keys=${variant[$name]-}
-  if [ -z "${variant[$name]+set}" ]; then echo "unknown variant $name; known: ${order[*]}" >&2; exit 2; fi
+  if [ -z "${variant[$name]+set}" ]; then echo "unknown variant $name; known: ${known[*]}" >&2; exit 2; fi
   if [ -f "$store/$name/done" ]; then echo "[search] $name: done"; continue; fi
   dir="$runs/$name"
   base_keys=""
