@@ -126,3 +126,15 @@ def straight_and_resumed(tmp_path, *common: str):
     config, hparams = small(*common, f"run_dir={tmp_path / 'interrupted'}", "resume=true")
     resumed, resumed_rows = train.train(config, hparams)
     return straight, rows, resumed, resumed_rows
+
+
+def damage_checkpoint(run_dir, step: int) -> None:
+    """Overwrite 8 bytes in the middle of the largest data file of a run's checkpoint at `step`: an
+    array that no longer matches its digest (a disk or copy fault)."""
+    import os
+    from pathlib import Path
+
+    data = sorted((Path(run_dir) / "checkpoints" / str(step) / "state").rglob("d/*"), key=os.path.getsize)[-1]
+    blob = bytearray(data.read_bytes())
+    blob[len(blob) // 2: len(blob) // 2 + 8] = b"\x00\x01\x02\x03\x04\x05\x06\x07"
+    data.write_bytes(bytes(blob))

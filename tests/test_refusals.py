@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from probes import small
+from probes import damage_checkpoint, small
 from td3fg_jax import report, trainer as train
 from td3fg_jax.config import ConfigError
 from td3fg_jax.make_demos import pipeline
@@ -58,10 +58,7 @@ def test_a_damaged_crossq_checkpoint_falls_back_with_a_warning_even_when_quiet(t
     straight, _ = train.train(*small(*common, f"run_dir={tmp_path / 'straight'}"))
     config, hparams = small(*common, f"run_dir={tmp_path / 'run'}")
     train.train(config, hparams, stop_after_chunks=2)  # checkpoints at 200 and 400
-    data = sorted((tmp_path / "run" / "checkpoints" / "400" / "state").rglob("d/*"), key=os.path.getsize)[-1]
-    blob = bytearray(data.read_bytes())
-    blob[len(blob) // 2: len(blob) // 2 + 8] = b"\x00\x01\x02\x03\x04\x05\x06\x07"
-    data.write_bytes(bytes(blob))
+    damage_checkpoint(tmp_path / "run", 400)
     capfd.readouterr()
     resumed, history = train.train(*small(*common, f"run_dir={tmp_path / 'run'}", "resume=true"))
     err = capfd.readouterr().err
