@@ -100,7 +100,8 @@ class Networks:
             actor_train=None if actor_train is None else
             (lambda params, obs: actor_train(params, actor_norm(obs), actor_stats)),
             critic_train=None if critic_train is None else
-            (lambda params, obs, action: critic_train(params, norm(obs), action, critic_stats)))
+            (lambda params, obs, action: critic_train(params, norm(obs), action, critic_stats)),
+            residual=False)  # the generator is inside the actor now: binding again must not add it twice
 
     def bound(self, state: "TrainState") -> "Networks":
         """These networks reading `state`'s observation and BatchRenorm statistics (and, for a
