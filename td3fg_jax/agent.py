@@ -314,11 +314,9 @@ class Algorithm:
     def greedy_action(self, nets: Networks, actor, critic, generator, obs):
         """The evaluation policy: pi(s), or for IBRL the hard Q-choice between pi(s) and pi_BC(s). No
         noise. `nets`: this algorithm's networks, normalised by the frozen training statistics."""
-        action = nets.actor(actor, obs)
-        if self.config.ibrl != "none":
-            choose = lambda rl_q, imitation_q: losses.choose_imitation(rl_q, imitation_q, None, "hard", 0.0)
-            action = ibrl_choice(nets, critic, generator, obs[None], action[None], choose)[0]
-        return action
+        if self.config.ibrl != "none":  # IBRL deploys its Q-choice: the hybrid
+            return self.hybrid_action(nets, actor, critic, generator, obs)
+        return nets.actor(actor, obs)
 
     def hybrid_action(self, nets: Networks, actor, critic, generator, obs):
         """The deployable mix (IBRL's evaluation): pi(s) or pi_BC(s), whichever the critic (min of the

@@ -44,13 +44,18 @@ TARGET_SUBSET_STREAM = 2
 IBRL_TARGET_STREAM = 1
 
 
+def subset_members(key, size: int, subset: int):
+    """`subset` distinct member indices of an ensemble of `size`, drawn at random (REDQ/RLPD)."""
+    return jax.random.choice(key, size, (subset,), replace=False)
+
+
 def subset_params(ensemble_params, key, subset: int):
     """The parameters of `subset` distinct ensemble members drawn at random (REDQ/RLPD), once per
     batch; all of them, untouched and without randomness, when subset is the ensemble's size."""
     size = jax.tree.leaves(ensemble_params)[0].shape[0]
     if subset >= size:
         return ensemble_params
-    members = jax.random.choice(key, size, (subset,), replace=False)
+    members = subset_members(key, size, subset)
     return jax.tree.map(lambda p: p[members], ensemble_params)
 
 
@@ -96,6 +101,14 @@ class Losses:
     def target_critic_fn(self):
         return self.nets.target_critic or self.nets.critic
 
+    def smoothed_next_action(self, actor_params, next_obs, key):
+        """TD3's target policy smoothing: clip(pi(s') + clip(noise, -c, c), -1, 1)."""
+        hp = self.hp
+        next_action = self.nets.actor(actor_params, next_obs)
+        smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
+                             -hp.target_noise_clip, hp.target_noise_clip)
+        return jnp.clip(next_action + smoothing, -1.0, 1.0)
+
     def td3_target(self, critic_target, actor_target, batch, key):
         """y = r + discount * (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clipped noise)) -> (y, metrics).
 
@@ -104,10 +117,7 @@ class Losses:
         its metrics say how often that was the generator's (IBRL_METRICS; none otherwise).
         With a larger ensemble, the min runs over `target_subset` members drawn at random."""
         hp = self.hp
-        next_action = self.nets.actor(actor_target, batch.next_obs)
-        smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
-                             -hp.target_noise_clip, hp.target_noise_clip)
-        next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
+        next_action = self.smoothed_next_action(actor_target, batch.next_obs, key)
         next_q = target_q(self.target_critic_fn(), critic_target, batch.next_obs, next_action,
                           jax.random.fold_in(key, TARGET_SUBSET_STREAM), self.target_subset)
         metrics = {}
@@ -149,18 +159,13 @@ class Losses:
         over a random critic_target_subset of the members when that is fewer than all).
         -> (loss, (metrics, the critics' updated running statistics))."""
         hp = self.hp
-        next_action = self.nets.actor(actor_params, batch.next_obs)
-        smoothing = jnp.clip(hp.target_noise * jax.random.normal(key, next_action.shape),
-                             -hp.target_noise_clip, hp.target_noise_clip)
-        next_action = jnp.clip(next_action + smoothing, -1.0, 1.0)
+        next_action = self.smoothed_next_action(actor_params, batch.next_obs, key)
         both_q, critic_stats = self.nets.critic_train(critic_params, jnp.concatenate([batch.obs, batch.next_obs]),
                                                       jnp.concatenate([batch.action, next_action]))
         q, next_q = jnp.split(both_q, 2, axis=1)  # (members, B) each
         members = next_q.shape[0]
         if self.target_subset < members:  # the min over a random subset of the critics, as td3_target's
-            chosen = jax.random.choice(jax.random.fold_in(key, TARGET_SUBSET_STREAM), members, (self.target_subset,),
-                                       replace=False)
-            next_q = next_q[chosen]
+            next_q = next_q[subset_members(jax.random.fold_in(key, TARGET_SUBSET_STREAM), members, self.target_subset)]
         next_q = jax.lax.stop_gradient(jnp.min(next_q, axis=0))
         # Truncated transitions keep terminated = 0, so they bootstrap through the time limit.
         target = batch.reward + hp.discount * (1.0 - batch.terminated) * next_q
