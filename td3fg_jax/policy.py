@@ -21,11 +21,16 @@ class PolicyError(C.ConfigError):
     """A policy that this folder does not hold (not a run, a seed it did not run, a generator it has not)."""
 
 
-def run_config(run_dir: str) -> C.Config:
-    """The stored config of a run folder (or of a sweep's combination folder)."""
+def run_settings(run_dir: str) -> tuple[C.Config, C.Hparams]:
+    """The stored config and hparams of a run folder (or of a sweep's combination folder)."""
     if not os.path.isfile(layout.config_path(run_dir)):
         raise PolicyError(f"{run_dir} is not a run folder: it has no config.json")
-    return rundir.stored_settings(run_dir)[0]
+    return rundir.stored_settings(run_dir)
+
+
+def run_config(run_dir: str) -> C.Config:
+    """The stored config of a run folder (or of a sweep's combination folder)."""
+    return run_settings(run_dir)[0]
 
 
 def load_actor(run_dir: str, seed_index: int = 0, hybrid: bool = False):
@@ -33,8 +38,7 @@ def load_actor(run_dir: str, seed_index: int = 0, hybrid: bool = False):
     and its apply function, (params, obs) -> action. With `hybrid`, the policy is the Q-chosen mix of
     the actor and the frozen generator (IBRL's deployment; the evaluations' eval_return_hybrid), and
     the params hold the actor's, the critics' and the generator's."""
-    run_config(run_dir)  # PolicyError for a folder that is not a run's
-    config, hparams = rundir.stored_settings(run_dir)
+    config, hparams = run_settings(run_dir)
     env = envs.make(config.env, config.backend)
     home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
     # a residual actor is the generator plus its correction: it plays with the seed's frozen generator
