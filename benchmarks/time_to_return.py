@@ -1,5 +1,5 @@
 """Time to a return: deterministic evaluation return against training wall-clock, for ours (TD3 and
-TD3fG at the paper's recipe and at the fast one), Brax's own SAC and rejax's TD3, on halfcheetah,
+TD3fG at the paper's recipe, the fast one and fast with CrossQ's critic), Brax's own SAC and rejax's TD3, on halfcheetah,
 walker2d and ant, one seed per process, cells run back to back.
 
     python benchmarks/time_to_return.py                       # every cell not done yet (resumable)
@@ -64,6 +64,10 @@ AGENTS = {
                         "generator on the paper's 640 transitions of 10 trajectories; schedules T1/T2/T3 at "
                         "0.8/0.4/0.4 of the budget; warm-up 5,000 steps as every agent here)",
     "ours_paper_td3": "ours, recipe=paper method=td3",
+    "ours_crossq_td3": "ours, recipe=crossq method=td3 (fast with CrossQ's critic: Batch Renormalization in actor "
+                       "and critic, no target networks, Adam 1e-3 with beta1 0.5, policy delay 3, raw observations; "
+                       "on walker2d and ant fast's Gaussian exploration and target noise)",
+    "ours_crossq_td3fg": "ours, recipe=crossq method=td3fg",
     "brax_sac": f"Brax 0.14.2's SAC (brax.training.agents.sac): normalize_observations=True, 16 envs, "
                 f"grad_updates_per_step=16 (one update per env step), batch {BATCH}, lr {LR}, tau {TAU}, "
                 f"discount 0.99, {HIDDEN[0]}-{HIDDEN[1]} networks (its default), min_replay_size {WARMUP}, "
@@ -72,7 +76,8 @@ AGENTS = {
                  f"lr {LR}, polyak {1 - TAU}, policy delay 2, {WARMUP} random steps, replay {REPLAY:,}, its "
                  "Gaussian exploration; evaluated by this script with rejax's deterministic act",
 }
-ORDER = ("ours_fast_td3fg", "brax_sac", "rejax_td3", "ours_fast_td3", "ours_paper_td3fg", "ours_paper_td3")
+ORDER = ("ours_fast_td3fg", "brax_sac", "rejax_td3", "ours_fast_td3", "ours_crossq_td3", "ours_crossq_td3fg",
+         "ours_paper_td3fg", "ours_paper_td3")
 # The many-env regime (FastTD3's: thousands of envs, a large batch, a few updates per env
 # iteration), for a GPU: benchmarks/time_to_return_gpu.sh runs it beside ours_fast_td3fg and Brax
 # SAC. Not in the CPU default, where one env at one update per step learns more per second

@@ -54,9 +54,11 @@ class Config:
                                  "schedules scaled to total_steps, generator from every demo; Adam 1e-3 and observation "
                                  "normalisation on halfcheetah and other envs, Adam 3e-4 on raw observations with "
                                  "Gaussian exploration on walker2d and ant), paper (the paper's Adam 1e-4, L2 1e-4, "
-                                 "tau 0.001, 256-512-256, 750k steps) or quick (fast cut to 30k steps: a first look "
-                                 "in minutes); see RECIPES and RECIPE_ENV_VALUES. Explicit keys win",
-                         ("paper", "fast", "quick"))
+                                 "tau 0.001, 256-512-256, 750k steps), quick (fast cut to 30k steps: a first look "
+                                 "in minutes) or crossq (fast with CrossQ's critic: batchrenorm, no target networks, "
+                                 "Adam 1e-3 with beta1 0.5, policy delay 3, raw observations); see RECIPES and "
+                                 "RECIPE_ENV_VALUES. Explicit keys win",
+                         ("paper", "fast", "quick", "crossq"))
     method: str = _field("auto", "method preset; sets the switches below (explicit switches win). auto = td3fg "
                                  "when demos are available (demos= or shipped for env), else td3")
     # Component switches (method presets set these)
@@ -296,7 +298,13 @@ RECIPES: dict[str, dict[str, Any]] = {
 # not a result): 30k env steps, a shorter BC pretraining, fewer evaluation episodes.
 RECIPES["quick"] = {**RECIPES["fast"], "total_steps": 30_000, "eval_every": 3000, "eval_episodes": 5,
                     "warmup_steps": 2000, "bc_steps": 5000, "buffer_size": 100_000, "generator_eval_episodes": 10}
-RECIPE_SCHEDULE_FRACTIONS = {"fast": {"T1": 0.8, "T2": 0.4, "T3": 0.4}, "quick": {"T1": 0.8, "T2": 0.4, "T3": 0.4}}
+# `crossq`: fast with CrossQ's critic (Bhatt et al. 2024), as benchmarks/RECIPE_SEARCH.md's *_crossq rows ran it:
+# Batch Renormalization in actor and critic, no target networks, Adam 1e-3 with beta1 0.5, policy delay 3, on
+# raw observations (BatchRenorm normalises them). On walker2d and ant it keeps fast's Gaussian exploration
+# and target noise, at its own Adam 1e-3.
+RECIPES["crossq"] = {**RECIPES["fast"], "batchrenorm": True, "adam_b1": 0.5, "policy_delay": 3,
+                     "normalize_obs": False, "actor_lr": 1e-3, "critic_lr": 1e-3}
+RECIPE_SCHEDULE_FRACTIONS = {name: {"T1": 0.8, "T2": 0.4, "T3": 0.4} for name in ("fast", "quick", "crossq")}
 # A recipe's per-env values, over its common ones (as tuned zoos keep them), each measured on its env
 # in benchmarks/RECIPE_SEARCH.md (2 seeds, 100k steps). The common `fast` values were found on
 # halfcheetah; on walker2d and ant they lose to rejax's TD3 settings, which our TD3 and TD3fG learn at:
@@ -310,6 +318,8 @@ _TD3_GAUSSIAN = dict(normalize_obs=False, actor_lr=3e-4, critic_lr=3e-4, ou_thet
 RECIPE_ENV_VALUES: dict[str, dict[str, dict[str, Any]]] = {
     "fast": {"walker2d": {**_TD3_GAUSSIAN, "ou_sigma": 0.3}, "ant": {**_TD3_GAUSSIAN, "ou_sigma": 0.1}}}
 RECIPE_ENV_VALUES["quick"] = RECIPE_ENV_VALUES["fast"]
+RECIPE_ENV_VALUES["crossq"] = {env: {**values, "actor_lr": 1e-3, "critic_lr": 1e-3}
+                               for env, values in RECIPE_ENV_VALUES["fast"].items()}
 
 
 def recipe_values(recipe: str, env: str) -> dict[str, Any]:
@@ -784,8 +794,9 @@ def network_problems(config: Config) -> list[str]:
     if config.residual_actor and config.learner == "sac":
         problems.append("residual_actor=true corrects a deterministic tanh actor: use learner=td3")
     if config.batchrenorm and config.ibrl != "none":
-        problems.append("batchrenorm=true (CrossQ) has no target critic, which IBRL's bootstrap choice reads: use "
-                        "ibrl=none, or batchrenorm=false")
+        via = " (recipe=crossq sets it)" if config.recipe == "crossq" else ""
+        problems.append(f"batchrenorm=true{via} (CrossQ) has no target critic, which IBRL's bootstrap choice reads: "
+                        "use ibrl=none, or batchrenorm=false, or another recipe")
     for name, hidden in (("critic", config.critic_hidden), ("actor", config.actor_hidden)):
         if getattr(config, f"{name}_residual") and len(set(hidden)) != 1:
             problems.append(f"{name}_residual=true stacks residual blocks of one width, so {name}_hidden must repeat "

@@ -1,6 +1,8 @@
 """The sample-efficient network keys: CrossQ's BatchRenorm (statistics in the TrainState, one joint
 forward pass, no target networks, inference-mode evaluation), SimBa's residual blocks and LayerNorm
 in the actor. Hand-computed layers, the probes, resume and per-seed statistics."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 
 from probes import ActionReward, ConstantReward, NeverEnding, leaves, run_chunks, same, seed_slice, small, \
     straight_and_resumed
-from td3fg_jax import agent, config as C, networks
+from td3fg_jax import agent, config as C, networks, rundir
 from td3fg_jax.config import ConfigError
 from td3fg_jax.trainer import Trainer
 from test_probes import FAST
@@ -198,11 +200,32 @@ def test_action_dependent_reward_is_solved(lever):
     assert np.all(trainer.eval_returns(0) > 0.98)
 
 
+@pytest.mark.parametrize("env, exploration", [("halfcheetah", {"ou_theta": 0.15, "T1": 80_000.0}),
+                                              ("walker2d", {"ou_theta": 1.0, "ou_sigma": 0.3, "T1": 1e9}),
+                                              ("ant", {"ou_theta": 1.0, "ou_sigma": 0.1, "T1": 1e9})])
+def test_recipe_crossq_is_fast_with_crossqs_critic_and_fasts_exploration_per_env(env, exploration):
+    def resolved(*keys):
+        config, hparams = rundir.resolve(C.parse_overrides([f"env={env}", "method=td3fg", *keys], later_wins=True))
+        return {**dataclasses.asdict(config), **{k: float(v) for k, v in vars(hparams).items()}}
+
+    crossq, fast = resolved("recipe=crossq"), resolved("recipe=fast")
+    assert (crossq["batchrenorm"], crossq["adam_b1"], crossq["policy_delay"], crossq["normalize_obs"]) == \
+        (True, 0.5, 3, False)
+    assert (crossq["actor_lr"], crossq["critic_lr"]) == (1e-3, 1e-3)
+    for name, value in exploration.items():
+        assert crossq[name] == fast[name] == pytest.approx(value)
+    changed = {k for k in crossq if crossq[k] != fast[k]} - {"recipe", "run"}
+    assert changed <= {"batchrenorm", "adam_b1", "policy_delay", "normalize_obs", "actor_lr", "critic_lr"}
+    # the explicit key still wins over the recipe
+    assert resolved("recipe=crossq", "policy_delay=2")["policy_delay"] == 2
+
+
 @pytest.mark.parametrize("keys, words", [
     (("method=bc_finetune", "batchrenorm=true"), "starts the actor as a copy of the generator"),
     (("method=bc_finetune", "actor_layernorm=true"), "actor_layernorm=true"),
     (("learner=sac", "method=td3", "actor_residual=true", "actor_hidden=16,16"), "Gaussian actor is a plain MLP"),
     (("method=ibrl", "batchrenorm=true"), "no target critic"),
+    (("method=ibrl", "recipe=crossq"), "batchrenorm=true (recipe=crossq sets it)"),
     (("critic_residual=true", "critic_hidden=16,32"), "must repeat one size"),
     (("critic_residual=true", "critic_hidden=16,16", "batchrenorm=true"), "choose one"),
     (("adam_b1=1",), "adam_b1 must be in [0, 1)"),
