@@ -152,7 +152,7 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
     generator_return = float(history[0]["generator_return"][0])
     return {"curve": curve, "eval_s": timings["eval_s"], "bc_s": timings["bc_s"], "first_chunk_s": chunk_s[0],
             "generator_return": None if np.isnan(generator_return) else generator_return,
-            "settings": " ".join(keys)}
+            "settings": " ".join(keys).replace(ROOT + os.sep, "")}  # a record holds no machine's paths
 
 
 def brax_sac_cell(env: str, seed: int, steps: int, quick: bool) -> dict:

@@ -194,10 +194,32 @@ def stored_settings(run_dir: str) -> tuple[Config, Hparams]:
         raise ConfigError(f"{layout.config_path(run_dir)}: {err}") from None
 
 
+def command_as_typed(argv: list[str], cwd: str) -> str:
+    """`argv` as a user types it, so that a record can be pasted into another checkout: the package's
+    own commands as `python -m td3fg_jax.<module>` (under -m, argv[0] is the module file's absolute
+    path), a script by its path from `cwd`, and every value that is an absolute path inside `cwd`
+    made relative to it (paths elsewhere stay as given)."""
+    def relative(path: str) -> str:
+        inside = os.path.isabs(path) and os.path.commonpath([path, cwd]) == cwd
+        return os.path.relpath(path, cwd) if inside else path
+
+    package = os.path.dirname(os.path.abspath(__file__))
+    script = os.path.abspath(argv[0]) if argv else ""
+    if script.endswith(".py") and os.path.commonpath([script, package]) == package:
+        module = os.path.relpath(script[:-3], os.path.dirname(package)).replace(os.sep, ".")
+        head = "python -m " + module.removesuffix(".__main__")
+    else:
+        head = "python " + relative(argv[0]) if argv else "python"
+    words = [word.split("=", 1) for word in argv[1:]]
+    return " ".join([head, *(f"{w[0]}={relative(w[1])}" if len(w) == 2 else relative(w[0]) for w in words)])
+
+
 def write_config(path: str, config: Config, hparams: Hparams, commands: list | None = None) -> None:
     """config.json, atomically: the resolved config and hparams, every command that started or
-    resumed the run (`commands`, oldest first, this process's last), and the jax version."""
-    commands = [*(commands or []), {"argv": " ".join(sys.argv), "time": time.strftime("%Y-%m-%d %H:%M:%S")}]
+    resumed the run (`commands`, oldest first, this process's last, as typed: command_as_typed),
+    and the jax version."""
+    typed = command_as_typed(sys.argv, os.getcwd())
+    commands = [*(commands or []), {"argv": typed, "time": time.strftime("%Y-%m-%d %H:%M:%S")}]
     blob = {**to_json(config.with_run(resume=False), hparams), "command": commands[0]["argv"],
             "commands": commands, "jax": jax.__version__}
     with atomic_write(path) as f:

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from td3fg_jax import config as C, demos as demo_io
+from td3fg_jax import config as C, demos as demo_io, rundir
 from td3fg_jax.config import ConfigError
 
 
@@ -251,3 +251,15 @@ def test_a_run_from_before_ou_dt_keeps_its_dt_of_one():
     assert C.from_json(blob)[1].ou_dt == 1.0
     del blob["config"]["batchrenorm"]  # format 1 has no batchrenorm either: it runs without it
     assert C.from_json(blob)[0].batchrenorm is False
+
+
+def test_a_run_records_its_command_as_a_user_types_it_with_no_machines_paths(tmp_path):
+    package = os.path.dirname(os.path.abspath(rundir.__file__))
+    home = os.path.dirname(package)
+    typed = rundir.command_as_typed([os.path.join(package, "run.py"), "env=ant",
+                                     f"run_dir={os.path.join(home, 'runs', 'a')}", f"demos={tmp_path}/d.npz"], home)
+    assert typed == f"python -m td3fg_jax.run env=ant run_dir=runs/a demos={tmp_path}/d.npz"
+    assert rundir.command_as_typed([os.path.join(package, "make_demos", "__main__.py"), "env=ant"], home) == \
+        "python -m td3fg_jax.make_demos env=ant"
+    assert rundir.command_as_typed([os.path.join(home, "benchmarks", "x.py"), "quick=true"], home) == \
+        "python benchmarks/x.py quick=true"
