@@ -21,9 +21,10 @@ SCRIPT = """
 import time
 started = time.perf_counter()
 import jax.numpy as jnp
-from td3fg_jax import config as C, program, trainer as train
-program.enable_compilation_cache({xla!r})
-cfg, hp = C.resolve(C.parse_overrides(["recipe=paper", "env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
+from td3fg_jax import parser
+from td3fg_jax.training import resources, trainer as train
+resources.enable_compilation_cache({xla!r})
+cfg, hp = parser.resolve(parser.parse_overrides(["recipe=paper", "env={env}", "method=td3", "eval_every=1000", "total_steps=1000",
     "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *{extra!r}], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 if {cached!r}:
@@ -44,9 +45,10 @@ print("READY", end - started)
 CHUNK_TIMING = """
 import sys, time, tempfile
 import jax, jax.numpy as jnp
-from td3fg_jax import config as C, program, trainer as train
-program.enable_compilation_cache(tempfile.mkdtemp())
-cfg, hp = C.resolve(C.parse_overrides(["recipe=paper", "method=td3", "eval_every=1000", "total_steps=1000",
+from td3fg_jax import parser
+from td3fg_jax.training import resources, trainer as train
+resources.enable_compilation_cache(tempfile.mkdtemp())
+cfg, hp = parser.resolve(parser.parse_overrides(["recipe=paper", "method=td3", "eval_every=1000", "total_steps=1000",
     "checkpoint_every=1000", "warmup_steps=0", "quiet=true", *sys.argv[1:]], later_wins=True))
 trainer = train.Trainer.build(cfg, hp, log=lambda m: None)
 start = time.perf_counter()

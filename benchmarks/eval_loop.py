@@ -28,7 +28,11 @@ CHILD = """
 import json, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[1])
-from td3fg_jax import config as C, trainer as T
+try:  # this layout, or the flat one of the commit compared against
+    from td3fg_jax import parser as C
+    from td3fg_jax.training import trainer as T
+except ImportError:
+    from td3fg_jax import config as C, trainer as T
 config, hparams = C.resolve(C.parse_overrides([f"env={sys.argv[2]}", "method=td3", "seeds=5", "eval_episodes=5",
                                               "quiet=true"]))
 trainer = T.Trainer.build(config, hparams, log=lambda message: None)

@@ -31,13 +31,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
-from td3fg_jax.files import atomic_write, rewrite_keeping_tail  # noqa: E402  (the package's own atomic write; no jax import)
+from benchmarks.results_file import rewrite_keeping_tail  # noqa: E402
+from td3fg_jax.storage.files import atomic_write  # noqa: E402  (the package's own atomic write; no jax import)
 
 STORE = os.path.join(HERE, "recipe_search")
 SCRIPT = os.path.join(HERE, "recipe_search.sh")
 TIMING = os.path.join(STORE, "timing.json")
 THRESHOLDS = (1908.0, 3000.0)  # halfcheetah: the first study's generator, and the project's target
-TARGETS = {"walker2d": 1000.0, "ant": 1830.0}  # issue #25's: walker2d's 1,000 and ant's generator (1,830)
+TARGETS = {"walker2d": 1000.0, "ant": 1830.0}  # the project's targets: walker2d's 1,000 and ant's generator (1,830)
 TIMED_CHUNK = 2500  # env steps per timed chunk
 # Variants that differ from another only in traced settings (rates, c_bc) run the same compiled
 # program at the same cost: they take that variant's timing instead of one of their own.
@@ -99,7 +100,9 @@ def time_variant(name: str, keys: str, common: str, bc_steps: int) -> dict:
 
 
 def child(name: str, bc_steps: int) -> None:
-    from td3fg_jax import config as C, generator, rundir, trainer as train
+    from td3fg_jax import parser
+    from td3fg_jax.data import generator
+    from td3fg_jax.training import config_file, trainer as train
 
     keys = variant_keys()
     overrides = dict(kv.split("=", 1) for kv in keys["_common"].split())
@@ -120,7 +123,7 @@ def child(name: str, bc_steps: int) -> None:
 
     train.pretrain_generators = timed_pretrain
     load = os.getloadavg()[0]
-    config, hparams = rundir.resolve(C.parse_overrides([f"{k}={v}" for k, v in overrides.items()]))
+    config, hparams = config_file.resolve(parser.parse_overrides([f"{k}={v}" for k, v in overrides.items()]))
     _, history = train.train(config, hparams)
     shutil.rmtree(folder)
     walls = [float(row["wall_s"][0]) for row in history[1:]]  # history[0] is the step-0 evaluation
@@ -303,9 +306,10 @@ def main(argv) -> int:
     if argv and argv[0] == "second-half":
         second_half(argv[1:])
         return 0
-    from td3fg_jax import program
 
-    program.enable_compilation_cache()
+    from td3fg_jax.training import resources
+
+    resources.enable_compilation_cache()
     if argv and argv[0] == "child":
         child(argv[1], int(argv[2]))
         return 0

@@ -21,9 +21,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import agent, buffer, config as C, demos as demo_io, envs, networks, program, trainer as train  # noqa: E402
-from td3fg_jax.make_demos import rollouts  # noqa: E402
-from td3fg_jax.mapping import vmap_rows  # noqa: E402
+from td3fg_jax.core import agent, buffer, envs, networks
+from td3fg_jax.data import demos as demo_io
+from td3fg_jax.training import trainer as train  # noqa: E402
+from td3fg_jax.data import rollouts  # noqa: E402
+from td3fg_jax.core.mapping import vmap_rows  # noqa: E402
+from td3fg_jax.training import resources  # noqa: E402
+from td3fg_jax import parser  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import compile_time  # noqa: E402
@@ -51,7 +55,7 @@ def script_options(argv, results_file: str):
     (out=..., else `results_file` beside this script). Also turns on the compilation cache."""
     options = dict(a.split("=", 1) for a in argv)
     out = options.get("out", os.path.join(os.path.dirname(os.path.abspath(__file__)), results_file))
-    program.enable_compilation_cache()
+    resources.enable_compilation_cache()
     return options.get("quick", "false") == "true", out
 
 
@@ -170,7 +174,7 @@ def method_config(env_name: str, method: str, steps: int, chunks: int, quick: bo
     """A method as the cost benchmarks train it: its preset's sizes (32-32 in quick mode), `chunks`
     chunks of `steps` env steps, no warm-up, a 20k-row ring and 800 demo transitions; then `overrides`."""
     tiny = ["actor_hidden=32,32", "critic_hidden=32,32", "generator_hidden=32,32"] if quick else []
-    return C.resolve(C.parse_overrides([
+    return parser.resolve(parser.parse_overrides([
         "recipe=paper", f"env={env_name}", f"method={method}", f"eval_every={steps}", f"total_steps={steps * chunks}",
         f"checkpoint_every={steps}", "warmup_steps=0", "bc_steps=1000", "bc_chunk=1000", "quiet=true",
         "buffer_size=20000", "replay_demo_transitions=800", *tiny, *overrides], later_wins=True))
@@ -206,7 +210,7 @@ def method_costs(env_name: str, env_steps: int, repeats: int, quick: bool) -> di
 def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int = 6, overrides=(), patch_nets=None):
     """A jitted scan of `updates` TD3fG updates on a filled buffer, its input state, and the
     analytic FLOPs of one update. `patch_nets(nets) -> nets` swaps in alternative networks."""
-    config, hparams = C.resolve(C.parse_overrides([
+    config, hparams = parser.resolve(parser.parse_overrides([
         "recipe=paper", "env=halfcheetah", "method=td3fg", f"actor_hidden={','.join(map(str, hidden))}",
         f"critic_hidden={','.join(map(str, hidden))}", f"generator_hidden={','.join(map(str, hidden))}",
         f"batch_size={batch}", "buffer_size=10000", *overrides], later_wins=True))
@@ -325,7 +329,7 @@ def end_to_end_trainer(env_name: str, seeds: int, steps: int, hidden=(256, 512, 
     """TD3fG on synthetic demos (made here unless given), `seeds` seeds, chunks of `steps` env steps
     with an update each."""
     h = ",".join(map(str, hidden))
-    config, hparams = C.resolve(C.parse_overrides([
+    config, hparams = parser.resolve(parser.parse_overrides([
         "recipe=paper", f"env={env_name}", "method=td3fg", f"seeds={seeds}", f"eval_every={steps}", f"total_steps={steps}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"generator_hidden={h}", "bc_steps=1000", "bc_chunk=1000", "quiet=true", f"seed_group={seed_group}"], later_wins=True))
@@ -348,7 +352,7 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
     if missing:
         return {"skipped": f"rejax is not importable ({missing}); install the benchmark extra"}
     h = ",".join(map(str, hidden))
-    config, hparams = C.resolve(C.parse_overrides([
+    config, hparams = parser.resolve(parser.parse_overrides([
         "recipe=paper", f"env={env_name}", "method=td3", f"eval_every={steps}", f"total_steps={steps * (repeats + 3)}",
         f"checkpoint_every={steps}", "warmup_steps=0", f"actor_hidden={h}", f"critic_hidden={h}",
         f"batch_size={batch}", f"buffer_size={buffer_size}", "quiet=true", f"seeds={seeds}"], later_wins=True))
@@ -380,9 +384,10 @@ def peer_comparison(env_name: str, steps: int, repeats: int, hidden=(256, 512, 2
 
 def synthetic_demos(env_name: str):
     env = envs.make(env_name, "mjx")
-    arrays = rollouts.rollout(env, rollouts.random_policy(env.action_size), jax.random.PRNGKey(0), 4, 200)
+    arrays = rollouts.rollout(env, rollouts.Behaviour(rollouts.random_policy(env.action_size)), jax.random.PRNGKey(0), 4,
+                              200)
     # the env's own time limit does not apply here: cut every episode at 200 steps
-    return demo_io.from_episodes(*arrays, metadata={"source": "random, for benchmarking"})
+    return demo_io.from_episodes(arrays, metadata={"source": "random, for benchmarking"})
 
 
 def main(argv):

@@ -40,12 +40,13 @@ sys.path.insert(0, HERE)
 
 from machine import description  # noqa: E402
 
-from td3fg_jax.files import atomic_write, rewrite_keeping_tail  # noqa: E402  (no jax import)
+from benchmarks.results_file import rewrite_keeping_tail  # noqa: E402
+from td3fg_jax.storage.files import atomic_write  # noqa: E402  (no jax import)
 
 ENVS = ("halfcheetah", "walker2d", "ant")
 THRESHOLDS = {"halfcheetah": (1908.0, 3000.0), "walker2d": (255.0, 1000.0), "ant": (1830.0,)}
-# Env steps per cell. Enough for the fast recipe to pass the thresholds in the trial runs the
-# issue describes (halfcheetah near 3,000 at 50k steps); the same budget for every agent.
+# Env steps per cell. Enough for the fast recipe to pass the thresholds in its trial runs
+# (halfcheetah near 3,000 at 50k steps); the same budget for every agent.
 BUDGET = {"halfcheetah": 100_000, "walker2d": 100_000, "ant": 100_000}
 EVAL_EVERY, EVAL_EPISODES = 5000, 10
 # The peers' sizes and rates: 256-256 and Adam 3e-4, the values SAC and TD3 are usually run with
@@ -129,7 +130,9 @@ def ours_keys(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
 def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: bool, envs_per_seed: int = MANY_ENVS
               ) -> dict:
     """Our trainer in this process, timed around its BC pretraining and its evaluations."""
-    from td3fg_jax import config as C, generator, rundir, trainer as train
+    from td3fg_jax import parser
+    from td3fg_jax.data import generator
+    from td3fg_jax.training import config_file, trainer as train
 
     keys = ours_keys(env, agent, seed, folder, steps, quick, envs_per_seed)
     timings = {"bc_s": 0.0, "eval_s": 0.0}
@@ -144,7 +147,7 @@ def ours_cell(env: str, agent: str, seed: int, folder: str, steps: int, quick: b
 
     train.pretrain_generators = timed(generator.pretrain_generators, "bc_s")
     train.Trainer.eval_returns = timed(train.Trainer.eval_returns, "eval_s")
-    config, hparams = rundir.resolve(C.parse_overrides(keys, later_wins=True))
+    config, hparams = config_file.resolve(parser.parse_overrides(keys, later_wins=True))
     _, history = train.train(config, hparams)
     chunk_s = [float(row["wall_s"][0]) for row in history[1:]]
     curve = [(float(row["env_steps"][0]), timings["bc_s"] + float(np.sum(chunk_s[:i])), float(row["eval_return"][0]))
@@ -273,9 +276,9 @@ def rejax_td3_cell(env: str, seed: int, steps: int, quick: bool) -> dict:
 
 
 def run_cell(env: str, agent: str, seed: int, folder: str, quick: bool, envs_per_seed: int = MANY_ENVS) -> None:
-    from td3fg_jax import program
+    from td3fg_jax.training import resources
 
-    program.enable_compilation_cache()
+    resources.enable_compilation_cache()
     steps = 2000 if quick else MANY_BUDGET if agent == "ours_manyenv_td3fg" else BUDGET[env]
     load_start = os.getloadavg()
     commit = git_commit()  # the code that runs: a commit made while the cell runs is not it
@@ -546,7 +549,7 @@ def main(argv) -> int:
     command = "python benchmarks/time_to_return.py " + " ".join(
         a for a in argv if a.split("=", 1)[0] not in ("report", "runs", "store", "out"))
     if not report_only:
-        from td3fg_jax.rundir import FolderLock
+        from td3fg_jax.training.run_folder import FolderLock
 
         with FolderLock(runs):  # one driver at a time: a second would restart the first's running cell
             run_cells(runs, store, envs, agents, seeds, quick, out, command,

@@ -24,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 jax.config.update("jax_enable_compilation_cache", False)
 
 from probes import small, write_pointmass_demos  # noqa: E402
-from td3fg_jax import trainer as train  # noqa: E402
+from td3fg_jax.training import trainer as train  # noqa: E402
 
 CONFIGS = {"td3": ["method=td3", "seeds=2"], "td3fg": ["method=td3fg", "seeds=2"], "td3fg1": ["method=td3fg"],
            "ddpgfd_envs": ["method=ddpgfd", "num_envs=2"], "qfilter": ["method=qfilter"], "ibrl": ["method=ibrl"],

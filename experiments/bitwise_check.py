@@ -35,17 +35,23 @@ import hashlib, json, os, sys
 sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
 import jax, jax.numpy as jnp, numpy as np
 from probes import small
-from td3fg_jax import demos as demo_io, envs
-# commits before 2026-12-17 named the loop module train (asked by file: the editable install's
-# finder would otherwise hand an old checkout today's trainer.py)
-if os.path.exists(os.path.join(os.getcwd(), "td3fg_jax", "trainer.py")):
-    from td3fg_jax import trainer as train
+# Which layout, asked by file (the editable install's finder would otherwise hand an old checkout
+# today's modules): the package's layers since 2026-12-25; before, one flat folder, whose loop module
+# was named train before 2026-12-17 and which had no make_demos package at 86ed5ab and earlier.
+if os.path.isdir(os.path.join(os.getcwd(), "td3fg_jax", "core")):
+    from td3fg_jax.core import envs
+    from td3fg_jax.data import demos as demo_io, rollouts
+    from td3fg_jax.training import trainer as train
 else:
-    from td3fg_jax import train
-try:
-    from td3fg_jax.make_demos import rollouts
-except ImportError:  # before the make_demos package (86ed5ab and earlier)
-    rollouts = demo_io
+    from td3fg_jax import demos as demo_io, envs
+    if os.path.exists(os.path.join(os.getcwd(), "td3fg_jax", "trainer.py")):
+        from td3fg_jax import trainer as train
+    else:
+        from td3fg_jax import train
+    try:
+        from td3fg_jax.make_demos import rollouts
+    except ImportError:
+        rollouts = demo_io
 out_dir, methods = sys.argv[1], sys.argv[2].split(",")
 
 
@@ -55,9 +61,13 @@ def leaf_digests(state):
             for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]}
 env = envs.make("pointmass")
 policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
 demo_path = os.path.join(out_dir, "pointmass.npz")
-demo_io.save(demo_path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+if hasattr(rollouts, "Behaviour"):  # since 2026-12-25: what acts is one argument, and the episodes one record
+    arrays = rollouts.rollout(env, rollouts.Behaviour(policy, action_noise=0.3), jax.random.PRNGKey(0), 12, 50)
+    demo_io.save(demo_path, demo_io.from_episodes(arrays, metadata={"env": "pointmass"}))
+else:
+    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
+    demo_io.save(demo_path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
 states = {}
 for method in methods:
     extra = ["critic_ensemble=4", "critic_target_subset=2", "updates_per_step=2"] if method == "rlpd_cpu" else []

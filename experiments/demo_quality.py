@@ -23,21 +23,24 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import checkpoint, config as C, demos as demo_io, envs, generator, networks  # noqa: E402
-from td3fg_jax.make_demos import pipeline as demo_pipeline, rollouts  # noqa: E402
-from td3fg_jax.rows import Rows  # noqa: E402
+from td3fg_jax.storage import checkpoint
+from td3fg_jax.data import demos as demo_io, generator
+from td3fg_jax.core import envs, networks  # noqa: E402
+from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
+from td3fg_jax.data import rollouts  # noqa: E402
+from td3fg_jax.core.rows import Rows  # noqa: E402
+from td3fg_jax import parser  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
 def returns_of(env, policy, params, episodes: int, episode_length: int, seed: int = 123) -> np.ndarray:
-    o, a, r, no, term, timeouts, lengths = rollouts.rollout(env, policy, jax.random.PRNGKey(seed), episodes,
-                                                           episode_length, params=params)
-    return np.array([r[e, :lengths[e]].sum() for e in range(episodes)])
+    played = rollouts.rollout(env, rollouts.Behaviour(policy, params), jax.random.PRNGKey(seed), episodes, episode_length)
+    return played.returns()
 
 
 def generator_returns(env, data, env_name, bc_steps, episodes, selection, episode_length):
-    config, hparams = C.resolve(C.parse_overrides(["recipe=paper", f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
+    config, hparams = parser.resolve(parser.parse_overrides(["recipe=paper", f"env={env_name}", "method=td3fg", f"bc_steps={bc_steps}",
                                                    "bc_chunk=1000", *selection], later_wins=True))
     rows = Rows.for_run(config, hparams)
     params, info = generator.pretrain_generators(config, rows, env, data, rows.keys(), log=lambda m: None)

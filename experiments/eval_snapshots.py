@@ -18,8 +18,10 @@ import jax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from td3fg_jax import checkpoint, envs, program  # noqa: E402
+from td3fg_jax.storage import checkpoint
+from td3fg_jax.core import envs  # noqa: E402
 from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
+from td3fg_jax.training import resources  # noqa: E402
 
 
 def main(argv: list[str]) -> None:
@@ -27,7 +29,7 @@ def main(argv: list[str]) -> None:
     episodes, learner = int(options.get("episodes", 20)), options.get("learner", "td3")
     hidden = tuple(int(h) for h in options.get("hidden", "256,256").split(","))
     env = envs.make(options.get("env", "ant"), "mjx")
-    program.enable_compilation_cache()
+    resources.enable_compilation_cache()
     actor_fn, like = demo_pipeline.snapshot_actor(env, learner, hidden, options.get("expert_args", ""))
     found = glob.glob(os.path.join(work, "snapshots", "actor_*.npz"))
     by_steps = sorted((int(os.path.basename(p)[len("actor_"):-len(".npz")]), p) for p in found)

@@ -29,9 +29,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "benchmarks")]
 
 from machine import description  # noqa: E402  (benchmarks/machine.py)
-from td3fg_jax import config as C, demos as demo_io, envs, generator, networks, rundir  # noqa: E402
-from td3fg_jax.make_demos import pipeline as demo_pipeline, rollouts  # noqa: E402
-from td3fg_jax.rows import Rows  # noqa: E402
+from td3fg_jax.data import demos as demo_io, generator
+from td3fg_jax.core import envs, networks
+from td3fg_jax.training import config_file  # noqa: E402
+from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
+from td3fg_jax.data import rollouts  # noqa: E402
+from td3fg_jax.core.rows import Rows  # noqa: E402
+from td3fg_jax import parser  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 SHARE, SIZES, RESAMPLES = 0.8, (5, 10), 20_000
@@ -39,7 +43,7 @@ SHARE, SIZES, RESAMPLES = 0.8, (5, 10), 20_000
 
 def main_command_generators(env_name: str, seeds: int):
     """The main command's generators for seeds 0..seeds-1, and its config."""
-    config, hparams = rundir.resolve(C.parse_overrides([f"env={env_name}", "method=td3fg", "recipe=fast",
+    config, hparams = config_file.resolve(parser.parse_overrides([f"env={env_name}", "method=td3fg", "recipe=fast",
                                                         f"seeds={seeds}"], later_wins=True))
     env = envs.make(config.env, config.backend)
     rows = Rows.for_run(config, hparams)
@@ -51,12 +55,10 @@ def main_command_generators(env_name: str, seeds: int):
 
 def episodes_of(env, config, params, episodes: int, seed: int):
     actor_fn = networks.actor_apply(config.generator_hidden, env.action_size)
-    _, _, rewards, _, terminated, _, lengths = rollouts.rollout(
-        env, demo_pipeline.actor_policy(actor_fn), jax.random.PRNGKey(1000 + seed), episodes, config.episode_length,
-        params=demo_pipeline.stack(params, episodes))
-    returns = np.array([rewards[e, :lengths[e]].sum() for e in range(episodes)])
-    ended_early = np.array([bool(terminated[e, lengths[e] - 1]) for e in range(episodes)])
-    return returns, ended_early
+    behaviour = rollouts.Behaviour(demo_pipeline.actor_policy(actor_fn), params=demo_pipeline.stack(params, episodes))
+    played = rollouts.rollout(env, behaviour, jax.random.PRNGKey(1000 + seed), episodes, config.episode_length)
+    ended_early = np.array([bool(played.terminals[e, length - 1]) for e, length in enumerate(played.lengths)])
+    return played.returns(), ended_early
 
 
 def resampled_evaluations(returns, size: int, count: int, rng) -> np.ndarray:

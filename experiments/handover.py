@@ -22,7 +22,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from td3fg_jax.files import rewrite_keeping_tail  # noqa: E402  (the package's atomic write; no jax import)
+from benchmarks.results_file import rewrite_keeping_tail  # noqa: E402  (the package's atomic write; no jax import)
 
 STORE = os.path.join(ROOT, "benchmarks", "recipe_search")
 OUT = os.path.join(ROOT, "experiments", "results", "handover.md")

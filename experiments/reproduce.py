@@ -18,7 +18,7 @@ they are also committed, so partial results are never lost. The reading of the r
 from the existing file (its "## Reading" section is hand-written and survives a rewrite).
 
 The settings every cell shares are in SHARED below, and the per-env budgets in BUDGET; the
-schedules scale with the budget as the issue asks: T1 = 0.8 and T2 = T3 = 0.4 of it (the
+schedules scale with the budget: T1 = 0.8 and T2 = T3 = 0.4 of it (the
 paper's 6e5 and 3e5 of 750k would be T1 = 0.8, T2 = T3 = 0.4). Every method gets the same OU
 schedule (T1), OU time step and warm-up, so no difference between methods is a difference in
 exploration. `PAPER_SCALE` holds the paper's own settings (750k steps, 256-512-256), for a GPU.
@@ -44,7 +44,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from benchmarks import machine  # noqa: E402  (no jax import: the driver itself stays light)
-from td3fg_jax.files import LockHeld, exclusive_lock, tail_of  # noqa: E402
+from benchmarks.results_file import tail_of  # noqa: E402
+from td3fg_jax.storage.files import LockHeld, exclusive_lock  # noqa: E402
 RUNS = os.path.join(ROOT, "runs", "reproduction")
 RESULTS = os.path.join(ROOT, "experiments", "results")
 OUT = os.path.join(RESULTS, "reproduction.md")
@@ -213,7 +214,7 @@ def keep_record(cell: dict) -> None:
     generators are not copied (a stopped cell on a new machine starts again)."""
     import shutil
 
-    from td3fg_jax import layout
+    from td3fg_jax.storage import layout
 
     if not os.path.isdir(cell["dir"]):
         return
@@ -586,9 +587,10 @@ def settings_lines() -> list[str]:
     seeds = f"- **Seeds:** {SEEDS} per cell, vmapped in one program (`td3fg_jax.sweep`)."
     if RECIPE:
         from td3fg_jax import config as C
+        from td3fg_jax.parser import value_text
 
         def listed(values):
-            return ", ".join(f"{k}={C.value_text(v)}" for k, v in values.items() if k != "total_steps")
+            return ", ".join(f"{k}={value_text(v)}" for k, v in values.items() if k != "total_steps")
 
         per_env = C.RECIPE_ENV_VALUES.get(RECIPE, {})
         env_lines = [f"  - on {env}, for every method alike: {listed(values)}" for env, values in per_env.items()]
@@ -630,7 +632,7 @@ def minutes_to(folder: str, threshold: float) -> tuple[float, bool]:
     first evaluation at or above `threshold`; censored at the end when the median never gets there."""
     import numpy as np
 
-    from td3fg_jax import layout
+    from td3fg_jax.storage import layout
 
     tables = [layout.read_metrics(csv, required=("env_steps", "eval_return", "wall_s"))
               for csv in layout.metric_csvs(folder).values()]

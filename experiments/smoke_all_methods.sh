@@ -41,7 +41,7 @@ fi
 machine="$(lscpu | sed -n 's/^Model name: *//p') ($(nproc) cores), $(date -u +%F)"
 for env in $envs; do
   if [ "$demo_source" = shipped ]; then
-    demos=$(python -c "from td3fg_jax.config import shipped_demos_path; print(shipped_demos_path('$env'))")
+    demos=$(python -c "from td3fg_jax.data.demos import shipped_path; print(shipped_path('$env'))")
   else
     demos="$out/demos_$env.npz"
     [ -f "$demos" ] || python -m td3fg_jax.make_demos env=$env source=random episodes=20 out="$demos" || exit 1

@@ -7,7 +7,7 @@ From Python (the same keys as the command line):
     policy, env = td3fg_jax.load_policy(trainer.config.run.run_dir)   # policy(obs) -> action, jitted
 
 `td3fg_jax.train` runs `python -m td3fg_jax.run` with keyword settings; the loop itself is
-`td3fg_jax.trainer` (`Trainer`, ...). Both import the package's modules on first use, so that
+`td3fg_jax.training.trainer` (`Trainer`, ...). Both import the package's modules on first use, so that
 `import td3fg_jax` stays light.
 """
 __version__ = "0.1.0"
@@ -28,7 +28,8 @@ def load_policy(run_dir: str, seed: int = -1, policy: str = "actor"):
 def train(**settings):
     """`td3fg_jax.train(env="halfcheetah", seeds=5, actor_hidden=(64, 64), ...)`: the keys of
     `python -m td3fg_jax.run`, as Python values; returns (trainer, metric history). The loop itself
-    is td3fg_jax.trainer (`Trainer`, `trainer.train(config, hparams)`, which does not render)."""
-    from td3fg_jax import config as C, run, rundir
+    is td3fg_jax.training.trainer (`Trainer`, `trainer.train(config, hparams)`, which does not render)."""
+    from td3fg_jax import parser, run
+    from td3fg_jax.training import config_file
 
-    return run.train_and_render(*rundir.resolve(C.keyword_overrides(settings)))
+    return run.train_and_render(*config_file.resolve(parser.keyword_overrides(settings)))

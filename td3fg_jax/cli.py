@@ -8,11 +8,12 @@ import signal
 import sys
 from typing import Callable, NoReturn
 
-from td3fg_jax.checkpoint import CheckpointError
 from td3fg_jax.config import ConfigError
-from td3fg_jax.demos import DemoError
-from td3fg_jax import errors  # noqa: I100
-from td3fg_jax.errors import BackendUnavailable, Interrupted, RunIOError, TrainingDiverged
+from td3fg_jax.data.demos import DemoError
+from td3fg_jax.storage.checkpoint import CheckpointError
+from td3fg_jax.storage.files import RunIOError
+from td3fg_jax.training import errors  # noqa: I100
+from td3fg_jax.training.errors import BackendUnavailable, Interrupted, TrainingDiverged
 
 FAILURES = (ConfigError, DemoError, CheckpointError, TrainingDiverged, RunIOError, BackendUnavailable)
 

@@ -12,9 +12,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import agent, checkpoint, config as C, envs, layout, networks, reader, rundir
-from td3fg_jax.generator import generator_like
-from td3fg_jax.rows import Rows
+from td3fg_jax import config as C
+from td3fg_jax.core import agent, envs, networks
+from td3fg_jax.core.bc import generator_like
+from td3fg_jax.core.rows import Rows
+from td3fg_jax.storage import checkpoint, layout, reader
+from td3fg_jax.training import config_file, run_folder
 
 
 class PolicyError(C.ConfigError):
@@ -25,7 +28,7 @@ def run_settings(run_dir: str) -> tuple[C.Config, C.Hparams]:
     """The stored config and hparams of a run folder (or of a sweep's combination folder)."""
     if not os.path.isfile(layout.config_path(run_dir)):
         raise PolicyError(f"{run_dir} is not a run folder: it has no config.json")
-    return rundir.stored_settings(run_dir)
+    return config_file.stored_settings(run_dir)
 
 
 def run_config(run_dir: str) -> C.Config:
@@ -40,7 +43,7 @@ def load_actor(run_dir: str, seed_index: int = 0, hybrid: bool = False):
     the params hold the actor's, the critics' and the generator's."""
     config, hparams = run_settings(run_dir)
     env = envs.make(config.env, config.backend)
-    home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+    home, first_row = run_folder.checkpoint_home(run_dir, config.seeds)
     # a residual actor is the generator plus its correction: it plays with the seed's frozen generator
     needs_generator = config.residual_actor or hybrid
     generator = load_generator_of_seed(run_dir, config, env, seed_index) if needs_generator else None
@@ -77,7 +80,7 @@ def load_actor(run_dir: str, seed_index: int = 0, hybrid: bool = False):
 def load_generator_of_seed(run_dir: str, config: C.Config, env, index: int):
     """The frozen generator of one seed (an index into the run's seeds) from the run's folder (or
     its sweep group's)."""
-    home, first_row = rundir.checkpoint_home(run_dir, config.seeds)
+    home, first_row = run_folder.checkpoint_home(run_dir, config.seeds)
     rows = config.seeds
     if home != run_dir:  # a sweep's group holds the generators of all its combinations' rows
         record = layout.generator_returns_path(home)
@@ -126,7 +129,7 @@ class Policy:
     `policy.act(obs)` (or `policy(obs)`) maps an observation [obs_size], or a batch [..., obs_size],
     to actions in [-1, 1]; it is jitted. `policy.env` is the raw env: `env.reset(key) -> (physics,
     obs)` and `env.step(physics, action) -> (physics, obs, reward, terminated)`, with no time limit and
-    no auto-reset (those are the trainer's: `td3fg_jax.envs.reset/step` add both, keeping
+    no auto-reset (those are the trainer's: `td3fg_jax.core.envs.reset/step` add both, keeping
     termination and truncation apart). `policy.episode_returns(key, episodes)` plays whole
     episodes as the trainer's evaluation does: at most config.episode_length steps, stopping at
     termination."""

@@ -28,8 +28,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import cli, config as C, demos as demo_io, envs, layout, rundir
+from td3fg_jax import cli, config as C, parser
+from td3fg_jax.core import envs
+from td3fg_jax.data import demos as demo_io
 from td3fg_jax.policy import POLICIES, PolicyError, policy_of_run, run_config
+from td3fg_jax.storage import layout
+from td3fg_jax.training import records
 
 # root coordinates each env leaves out of its observation (Brax's exclude_current_positions)
 EXCLUDED_ROOT = {"ant": 2, "halfcheetah": 1, "walker2d": 1, "hopper": 1, "humanoid": 2, "humanoidstandup": 2,
@@ -280,7 +284,7 @@ def render_final(trainer, history) -> str | None:
     when the run asked for it (render_final=true), finished, and its env has a body to draw; the
     path written, or None. `run` and `td3fg_jax.train` call it after training."""
     config = trainer.config
-    if not (config.run.render_final and rundir.finished(config, history) and hasattr(trainer.env, "physics_env")):
+    if not (config.run.render_final and records.finished(config, history) and hasattr(trainer.env, "physics_env")):
         return None
     # the run's own file: a resumed run that trained further draws its new final policy over it
     out = render(RenderConfig(run_dir=config.run.run_dir, out=os.path.join(config.run.run_dir, layout.FINAL_HTML),
@@ -304,9 +308,9 @@ def main(argv: list[str]) -> int:
     choose_gl_backend()
     if any(arg in ("help", "--help", "-h") for arg in argv):
         print(__doc__)
-        print("Keys:\n" + "\n".join(C.fields_help(FIELDS)))
+        print("Keys:\n" + "\n".join(parser.fields_help(FIELDS)))
         return 0
-    status, out = cli.run_job(lambda: render(RenderConfig(**C.parse_overrides(argv, FIELDS))),
+    status, out = cli.run_job(lambda: render(RenderConfig(**parser.parse_overrides(argv, FIELDS))),
                               (*cli.FAILURES, RenderError, OSError))
     if status == 0:
         print(f"wrote {out}")

@@ -18,9 +18,9 @@ import sys
 
 import numpy as np
 
-from td3fg_jax import config as C
-from td3fg_jax import layout
-from td3fg_jax.files import atomic_write
+from td3fg_jax import config as C, parser
+from td3fg_jax.storage import layout
+from td3fg_jax.storage.files import atomic_write
 
 
 def find_runs(root: str) -> list[str]:
@@ -46,7 +46,7 @@ def load_run(folder: str) -> dict:
         env, method, total_steps = config["env"], config["method"], float(config["total_steps"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise RunUnreadable(f"{path}: not a readable run config ({type(err).__name__}: {err})") from None
-    curves, generator = {}, {}
+    curves, generator, hybrid = {}, {}, {}
     for seed, csv in layout.metric_csvs(folder).items():
         try:
             table = layout.read_metrics(csv, required=("env_steps", "eval_return"))
@@ -56,9 +56,12 @@ def load_run(folder: str) -> dict:
             curves[seed] = (np.asarray(table["env_steps"], float), np.asarray(table["eval_return"], float))
             if "generator_return" in table.dtype.names and np.isfinite(table["generator_return"][0]):
                 generator[seed] = float(table["generator_return"][0])
+            # the Q-chosen mix of actor and generator, where the run evaluated it (its last evaluation)
+            if "eval_return_hybrid" in table.dtype.names and np.isfinite(table["eval_return_hybrid"][-1]):
+                hybrid[seed] = float(table["eval_return_hybrid"][-1])
     finished = bool(curves) and min(c[0][-1] for c in curves.values()) >= total_steps
     return {"folder": folder, "config": config, "hparams": hparams, "curves": curves, "generator": generator,
-            "env": env, "method": method, "finished": finished}
+            "hybrid": hybrid, "env": env, "method": method, "finished": finished}
 
 
 def steps_to_reach(steps: np.ndarray, returns: np.ndarray, threshold: float) -> tuple[float, bool]:
@@ -130,8 +133,7 @@ def interval_estimates(scores: np.ndarray, reps: int) -> tuple[dict, str]:
     """{'iqm': (point, low, high), 'mean': (...)} for scores [runs, tasks]."""
     scores = np.asarray(scores, float)
     try:
-        from rliable import library as rly
-        from rliable import metrics
+        from rliable import library as rly, metrics
 
         np.random.seed(0)  # rliable draws from numpy's global generator
         aggregate = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
@@ -184,10 +186,13 @@ def summarise(root: str, reps: int = 2000, threshold="generator", runs: list[dic
             reach_stats, _ = interval_estimates(np.array([s for s, _ in reached])[:, None], reps)
             reach = {"stats": reach_stats, "reached": sum(hit for _, hit in reached), "of": len(reached)}
         generator = np.array(list(run["generator"].values())) if run["generator"] else None
+        hybrid = None
+        if run.get("hybrid") and len(run["hybrid"]) == len(curves):
+            hybrid, _ = interval_estimates(np.array(list(run["hybrid"].values()))[:, None], reps)
         steps = min(curve[0][-1] for curve in curves)
         rows.append({"name": configuration_name(run, root), "env": run["env"], "method": run["method"],
                      "seeds": len(finals), "steps": steps, "finished": run["finished"],
-                     "final": final_stats, "auc": auc_stats, "reach": reach,
+                     "final": final_stats, "auc": auc_stats, "reach": reach, "hybrid": hybrid,
                      "generator": None if generator is None else (float(generator.mean()), float(generator.std())),
                      "run": run})
     return rows, engine, thresholds
@@ -234,10 +239,12 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
              f"and the env steps to the first evaluation at or above a threshold (thresholds: {reach_text}; a seed "
              f"that never reaches it counts at its last evaluation, and `reached` says how many did). IQM and mean "
              f"with 95% stratified-bootstrap confidence intervals ({reps} resamples, percentile method; statistics: "
-             f"{engine}). `generator`: the frozen generator's deterministic return (mean ± std over seeds).", "",
+             f"{engine}). `generator`: the frozen generator's deterministic return (mean ± std over seeds). `hybrid final "
+             f"IQM`: the last evaluation of the Q-chosen mix of actor and generator (IBRL's deployment), for runs "
+             f"that evaluated it; the other columns are the actor alone.", "",
              "| configuration | env | method | seeds | env steps | generator | final IQM | final mean | AUC IQM | "
-             "AUC mean | steps to threshold, IQM | reached |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "AUC mean | steps to threshold, IQM | reached | hybrid final IQM |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         steps = f"{row['steps']:,.0f}" + ("" if row["finished"] else " (in progress)")
         generator = "-" if row["generator"] is None else f"{row['generator'][0]:.1f} ± {row['generator'][1]:.1f}"
@@ -245,7 +252,8 @@ def write_report(root: str, reps: int = 2000, out: str = "", threshold="generato
                                                          f"{row['reach']['reached']}/{row['reach']['of']}")
         lines.append(f"| {row['name']} | {row['env']} | {row['method']} | {row['seeds']} | {steps} | {generator} | "
                      f"{_cell(row['final']['iqm'])} | {_cell(row['final']['mean'])} | {_cell(row['auc']['iqm'])} | "
-                     f"{_cell(row['auc']['mean'])} | {reach[0]} | {reach[1]} |")
+                     f"{_cell(row['auc']['mean'])} | {reach[0]} | {reach[1]} | "
+                     f"{'-' if row['hybrid'] is None else _cell(row['hybrid']['iqm'])} |")
     envs = sorted({r["env"] for r in rows})
     methods = list(dict.fromkeys(r["method"] for r in rows))
     if len(envs) > 1 or len(methods) > 1:
@@ -378,11 +386,11 @@ def read_earlier_report(path: str) -> str | None:
 
 def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
-        print(USAGE + "\nKeys:\n" + "\n".join(C.fields_help(FIELDS)))
+        print(USAGE + "\nKeys:\n" + "\n".join(parser.fields_help(FIELDS)))
         return 0
     folders = [arg for arg in argv if folder_word(arg, FIELDS)]
     try:
-        options = C.parse_overrides([f"folder={arg}" for arg in folders[:1]] +
+        options = parser.parse_overrides([f"folder={arg}" for arg in folders[:1]] +
                                     [arg for arg in argv if arg not in folders], FIELDS)
     except C.ConfigError as err:
         print(f"error: {err}\n{USAGE}", file=sys.stderr)

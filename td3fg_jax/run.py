@@ -6,7 +6,13 @@ import sys
 if __name__ == "__main__" and not {"help", "--help", "-h", "quiet=true"} & set(sys.argv[1:]):
     print("[run] loading JAX, Brax and MuJoCo ...", flush=True)  # the imports below take seconds: say so first
 
-from td3fg_jax import cli, config as C, render, rundir, trainer as train  # noqa: E402
+from td3fg_jax import (
+    cli,
+    config as C,
+    parser,  # noqa: E402
+    render,
+)
+from td3fg_jax.training import config_file, run_folder, trainer as train
 
 
 def train_and_render(config: C.Config, hparams: C.Hparams):
@@ -19,11 +25,11 @@ def train_and_render(config: C.Config, hparams: C.Hparams):
 def main(argv: list[str]) -> int:
     asked_for_help = [arg for arg in argv if arg in ("help", "--help", "-h")]
     try:
-        overrides = C.parse_overrides([arg for arg in argv if arg not in asked_for_help])
+        overrides = parser.parse_overrides([arg for arg in argv if arg not in asked_for_help])
         if asked_for_help:  # the values this command line would run, and where each comes from
-            print(C.help_text(overrides, rundir.resolve(dict(overrides, quiet=True))))
+            print(parser.help_text(overrides, config_file.resolve(dict(overrides, quiet=True))))
             return 0
-        config, hparams = rundir.resolve(overrides)
+        config, hparams = config_file.resolve(overrides)
     except C.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -31,7 +37,7 @@ def main(argv: list[str]) -> int:
         reason = ("demos available" if config.method == "td3fg" else
                   f"no demonstrations ship for env={config.env}; pass demos=FILE for TD3fG")
         print(f"[run] method=auto -> {config.method} ({reason})")
-    complete = rundir.complete_message(config)
+    complete = run_folder.complete_message(config)
     if complete:  # say so before anything is built or compiled
         print(complete)
         return 0

@@ -26,18 +26,21 @@ import hashlib
 import itertools
 import json
 import os
-import shlex
 import re
+import shlex
 import sys
 import time
 
 import jax
 from jax.experimental import multihost_utils
 
-from td3fg_jax import checkpoint, cli, config as C, envs, errors, generator, layout, program, rundir, trainer as train
+from td3fg_jax import cli, config as C, parser
 from td3fg_jax.config import ConfigError, setting as _field
-from td3fg_jax.files import atomic_write
-from td3fg_jax.rows import Rows
+from td3fg_jax.core import envs
+from td3fg_jax.core.rows import Rows
+from td3fg_jax.storage import checkpoint, layout
+from td3fg_jax.storage.files import atomic_write
+from td3fg_jax.training import config_file, errors, progress_log, records, resources, run_folder, trainer as train
 
 SWEEP_FIELDS = {
     "sweep_dir": _field("", "sweep folder; empty = runs/sweep_<env>_<method>_<time>", path=True),
@@ -64,16 +67,16 @@ def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
     fixed, axes, options = {}, [], {"sweep_dir": "", "memory_limit_gb": 0.0, "resume": False}
     for arg in argv:
         if "=" not in arg:
-            raise C.not_key_value_error(arg, {**C.ALL_KEYS, **SWEEP_FIELDS})
+            raise parser.not_key_value_error(arg, {**C.ALL_KEYS, **SWEEP_FIELDS})
         key, text = arg.split("=", 1)
         key, text = key.strip(), text.strip()
         if key in SWEEP_FIELDS:
-            options.update(C.parse_overrides([arg], SWEEP_FIELDS))
+            options.update(parser.parse_overrides([arg], SWEEP_FIELDS))
             continue
         if key == "run_dir":
             raise ConfigError("a sweep writes its runs under sweep_dir=...; run_dir is not a sweep key")
         if key == "resume":
-            options.update(C.parse_overrides([arg]))
+            options.update(parser.parse_overrides([arg]))
             continue
         spec = C.ALL_KEYS.get(key)
         separator = "/" if spec is not None and isinstance(spec.default, tuple) else ","
@@ -81,7 +84,7 @@ def parse(argv: list[str]) -> tuple[dict, list[tuple[str, list]], dict]:
         if len(alternatives) > 1 and not all(alt.strip() for alt in alternatives):
             raise ConfigError(f"{key}={text} has an empty value in its list; give values separated by "
                               f"'{separator}', like {key}=1{separator}2")
-        values = [C.parse_overrides([f"{key}={alt}"])[key] for alt in alternatives]
+        values = [parser.parse_overrides([f"{key}={alt}"])[key] for alt in alternatives]
         if len(values) == 1:
             fixed[key] = values[0]
         else:
@@ -121,7 +124,7 @@ def plan(fixed: dict, axes: list) -> list[Group]:
         if labels.count(labels[i]) > 1:  # values that differ only in characters the cleaner drops
             labels[i] += "_" + hashlib.sha256(repr(sorted(combo.items())).encode()).hexdigest()[:8]
     for name, combo in zip(labels, combos):
-        config, hparams = C.resolve({**fixed, **combo, "quiet": True})
+        config, hparams = parser.resolve({**fixed, **combo, "quiet": True})
         groups.setdefault(config, Group(config, [])).combos.append((name, combo, hparams))
     return list(groups.values())
 
@@ -169,7 +172,7 @@ def _barrier(name: str) -> None:
 def run(argv: list[str]) -> str:
     init_distributed()  # before anything starts JAX's backend, check_backend included
     errors.check_backend()
-    program.enable_compilation_cache()
+    resources.enable_compilation_cache()
     fixed, axes, options = parse(argv)
     groups = plan(fixed, axes)
     first = groups[0].config
@@ -177,32 +180,26 @@ def run(argv: list[str]) -> str:
         raise ConfigError("a sweep over several processes (jax.distributed) needs sweep_dir=: every process must "
                           "name the same folder, and a default one is made per process")
     # a default name holds the start time to the second: two sweeps started together get one each
-    sweep_dir = options["sweep_dir"] or rundir.claim_new_folder(os.path.join(
+    sweep_dir = options["sweep_dir"] or run_folder.claim_new_folder(os.path.join(
         "runs", f"sweep_{first.env}_{first.method}_{time.strftime('%Y%m%d-%H%M%S')}"))
     if os.path.exists(sweep_dir) and not os.path.isdir(sweep_dir):
         raise ConfigError(f"sweep_dir={sweep_dir} is a file, not a folder; choose another sweep_dir")
-    plan_path = layout.sweep_plan_path(sweep_dir)
-    record = {"format": C.FORMAT_VERSION, "argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
+    record = {"format": parser.FORMAT_VERSION, "argv": argv, "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
               "axes": [[k, [list(x) if isinstance(x, tuple) else x for x in v]] for k, v in axes],
               "groups": [[label for label, _, _ in g.combos] for g in groups]}
-    primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
     # One process of a job locks the folder; the others of the same job share it.
-    lock = rundir.FolderLock(sweep_dir) if primary else contextlib.nullcontext()
+    lock = run_folder.FolderLock(sweep_dir) if jax.process_index() == 0 else contextlib.nullcontext()
     resume_command = ("python -m td3fg_jax.sweep " + " ".join(shlex.quote(a) for a in argv
                                                                if not a.startswith(("resume=", "sweep_dir=")))
                       + f" {shlex.quote(f'sweep_dir={sweep_dir}')} resume=true")
-    try:
-        with lock:
-            _run_groups(sweep_dir, plan_path, record, groups, fixed, axes, options, primary)
-    except KeyboardInterrupt:
-        raise train.Interrupted(f"interrupted: finished groups are kept, and the running group continues from its last "
-                                f"checkpoint. Continue with: {resume_command}") from None
-    except OSError as err:
-        kept = (f"Finished groups and checkpoints under {sweep_dir} are kept; continue with: {resume_command}"
-                if os.path.isdir(sweep_dir) else  # under a file, or where it may not be made: nothing to resume
-                "The sweep folder does not exist, so nothing was written: choose a sweep_dir in a folder you can "
-                "write to.")
-        raise train.RunIOError(rundir.describe_os_error(err, kept)) from None
+    interrupted = lambda: ("interrupted: finished groups are kept, and the running group continues from its last "
+                           f"checkpoint. Continue with: {resume_command}")
+    kept = lambda: (f"Finished groups and checkpoints under {sweep_dir} are kept; continue with: {resume_command}"
+                    if os.path.isdir(sweep_dir) else  # under a file, or where it may not be made: nothing to resume
+                    "The sweep folder does not exist, so nothing was written: choose a sweep_dir in a folder you can "
+                    "write to.")
+    with train.stops_explained(interrupted, kept), lock:
+        _run_groups(sweep_dir, record, groups, fixed, axes, options)
     return sweep_dir
 
 
@@ -213,7 +210,7 @@ RESUME_MAY_CHANGE = ("quiet", "total_steps")
 def refuse_other_settings(sweep_dir: str, stored: dict, record: dict) -> None:
     """ConfigError naming every setting in which this command differs from the sweep stored in
     sweep_dir (its sweep.json), but for RESUME_MAY_CHANGE (a total_steps below what a group has done
-    is refused by rundir.refuse_shorter, from the groups' checkpoints)."""
+    is refused by run_folder.refuse_shorter, from the groups' checkpoints)."""
     differences = []
     old_fixed, new_fixed = stored["fixed"], record["fixed"]
     for key in sorted(set(old_fixed) | set(new_fixed)):
@@ -245,8 +242,9 @@ def as_first_planned(first_fixed: dict, fixed: dict, axes: list, groups: list) -
     return [Group(group.config.with_run(total_steps=total_steps), group.combos) for group in plan(first, axes)]
 
 
-def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixed: dict, axes: list,
-                options: dict, primary: bool) -> None:
+def _run_groups(sweep_dir: str, record: dict, groups: list, fixed: dict, axes: list, options: dict) -> None:
+    plan_path = layout.sweep_plan_path(sweep_dir)
+    primary = jax.process_index() == 0  # under jax.distributed, one process writes the shared files
     existed = os.path.exists(plan_path)
     foreign = not existed and os.path.isdir(sweep_dir) and [n for n in os.listdir(sweep_dir) if n != layout.LOCK]
     _barrier("sweep-plan-checked")  # every process has looked before the primary writes
@@ -261,7 +259,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                               "resumed without it: restore it from a backup, or start the sweep in a new sweep_dir; "
                               "nothing was changed") from None
         try:
-            C.stored_format(stored)
+            parser.stored_format(stored)
         except ConfigError as err:
             raise ConfigError(f"{plan_path}: {err}") from None
         refuse_other_settings(sweep_dir, stored, record)
@@ -272,7 +270,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
         done_steps = [checkpoint.latest_step(layout.checkpoints_dir(layout.group_home(sweep_dir, index)))
                       for index in range(len(groups))]
         for index, done in enumerate(done_steps):
-            rundir.refuse_shorter(groups[index].config.run.total_steps, done,
+            run_folder.refuse_shorter(groups[index].config.run.total_steps, done,
                                   f"group {index} of the sweep in {sweep_dir}")
         if primary and stored["fixed"] != record["fixed"]:  # runs further (total_steps) or is shown otherwise
             with atomic_write(plan_path) as f:
@@ -290,7 +288,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             json.dump(record, f, indent=2)
 
     _barrier("sweep-plan-written")
-    log, log_file = rundir.open_log(layout.log_path(sweep_dir, None if primary else jax.process_index()),
+    log, log_file = progress_log.open_log(layout.log_path(sweep_dir, None if primary else jax.process_index()),
                                     fixed.get("quiet", False))
     devices = len(jax.devices())
     try:
@@ -304,7 +302,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
             config = group.config.with_run(quiet=fixed.get("quiet", False))
             env = envs.make(config.env, config.backend)
             rows, owners, real = group_rows(group, devices)
-            estimate = program.check_memory(config, len(rows), env, options["memory_limit_gb"], f"group {index}")
+            estimate, generator = train.saved_inputs(config, rows, group_dir, env, options["memory_limit_gb"], log)
             log(f"[sweep] group {index}: {len(group.combos)} combinations x {config.seeds} seeds = {real} runs "
                 f"({len(rows)} rows on {devices} device(s)), state about {estimate / 2e9:.2f} GB")
             folders = []
@@ -312,16 +310,11 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
                 path = os.path.join(sweep_dir, name)
                 os.makedirs(path, exist_ok=True)
                 if primary:
-                    rundir.write_config(layout.config_path(path), config.with_run(run_dir=path),
-                                        hp)
+                    config_file.write_config(layout.config_path(path), config.with_run(run_dir=path), hp)
                 members = tuple(r for r in range(real) if owners[r] == combo_index)
-                folders.append(rundir.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
-            generator_params = None
-            if config.uses_generator:
-                generator_params = checkpoint.load_generator(group_dir, generator.generator_like(config, env, rows),
-                                                             layout.checkpoints_dir(group_dir), log)
-            train.run_group(config, rows, group_dir, folders, log, env=env, cacheable=True,
-                            generator=generator_params, meta={"sweep": record})
+                folders.append(records.OutputFolder(path, config, members, tuple(rows.seeds[r] for r in members)))
+            train.run_group(train.RunContext(config, rows, group_dir, tuple(folders), env, generator=generator,
+                                             meta={"sweep": record}, log=log))
             _barrier(f"sweep-group-{index}-trained")
             if primary:
                 with open(os.path.join(group_dir, "DONE"), "w") as f:
@@ -333,7 +326,7 @@ def _run_groups(sweep_dir: str, plan_path: str, record: dict, groups: list, fixe
 def main(argv: list[str]) -> int:
     if any(arg in ("help", "--help", "-h") for arg in argv):
         print(__doc__)
-        print("Sweep keys:\n" + "\n".join(C.fields_help(SWEEP_FIELDS)))
+        print("Sweep keys:\n" + "\n".join(parser.fields_help(SWEEP_FIELDS)))
         print("\nEvery `python -m td3fg_jax.run` key is accepted; give several values to sweep it.")
         return 0
     status, sweep_dir = cli.run_job(lambda: run(refuse_repeated_keys(argv)), check_backend=False)

@@ -15,13 +15,13 @@ sys.path.insert(0, os.path.dirname(__file__))
 # different programs (seed_group=1 against a single run), which tests/test_train.py checks in a
 # fresh process at the package's flags. The package itself
 # runs at XLA's defaults. Fresh processes that tests start inherit these flags. The per-flag figures:
-# benchmarks/suite_compile_flags.py.
+# benchmarks/suite_compile.py (its `flags` mode).
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
                   " --xla_llvm_disable_expensive_passes=true")
 if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
 
-from td3fg_jax.program import enable_compilation_cache  # noqa: E402
+from td3fg_jax.training.resources import enable_compilation_cache  # noqa: E402
 
 # The tests compile hundreds of small programs, each under the package's 0.5 s threshold for
 # caching: cached too, a second run of the suite loads them instead of compiling them again. The

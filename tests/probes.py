@@ -1,10 +1,11 @@
-"""Tiny known-answer environments (the env interface of td3fg_jax.envs), a small-config helper, a
+"""Tiny known-answer environments (the env interface of td3fg_jax.core.envs), a small-config helper, a
 few chunks of training, and bitwise comparison of pytrees."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import config as C, rundir
+from td3fg_jax import parser
+from td3fg_jax.training import config_file
 
 
 class ConstantReward:
@@ -72,12 +73,12 @@ SMALL = ("recipe=paper env=pointmass actor_hidden=16,16 critic_hidden=16,16 gene
 
 def small(*overrides: str, **kw):
     """A tiny config for tests; `overrides` are key=value strings applied after SMALL."""
-    return rundir.resolve(C.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
+    return config_file.resolve(parser.parse_overrides([*SMALL, *overrides, *(f"{k}={v}" for k, v in kw.items())], later_wins=True))
 
 
 def run_chunks(config, hparams, chunks, **kw):
     """A trainer built from the config (keyword arguments go to Trainer.build), after `chunks` chunks."""
-    from td3fg_jax import trainer as train
+    from td3fg_jax.training import trainer as train
 
     trainer = train.Trainer.build(config, hparams, **kw)
     for i in range(chunks):
@@ -92,13 +93,13 @@ def seed_slice(tree, i):
 
 def write_pointmass_demos(path: str) -> str:
     """12 episodes of 50 steps from a decent hand-made pointmass controller with action noise, saved at `path`."""
-    from td3fg_jax import demos as demo_io, envs
-    from td3fg_jax.make_demos import rollouts
+    from td3fg_jax.core import envs
+    from td3fg_jax.data import demos as demo_io, rollouts
 
     env = envs.make("pointmass")
     policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 12, 50, action_noise=0.3)
-    demo_io.save(path, demo_io.from_episodes(*arrays, metadata={"env": "pointmass"}))
+    arrays = rollouts.rollout(env, rollouts.Behaviour(policy, action_noise=0.3), jax.random.PRNGKey(0), 12, 50)
+    demo_io.save(path, demo_io.from_episodes(arrays, metadata={"env": "pointmass"}))
     return path
 
 
@@ -117,7 +118,7 @@ def straight_and_resumed(tmp_path, *common: str):
     """Train `common` straight to its end in tmp_path/straight, and again in tmp_path/interrupted,
     stopped after 3 chunks and resumed; returns (straight trainer, its history, resumed trainer,
     its history)."""
-    from td3fg_jax import trainer as train
+    from td3fg_jax.training import trainer as train
 
     config, hparams = small(*common, f"run_dir={tmp_path / 'straight'}")
     straight, rows = train.train(config, hparams)

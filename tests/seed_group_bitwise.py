@@ -13,11 +13,12 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 
 from probes import leaves, run_chunks, seed_slice, small  # noqa: E402
-from td3fg_jax import program  # noqa: E402
+
+from td3fg_jax.training import resources  # noqa: E402
 
 
 def main(demos: str, single_seed: int = 2) -> int:
-    program.enable_compilation_cache()
+    resources.enable_compilation_cache()
     common = ["method=td3fg_noise", f"demos={demos}", "seed_group=1", "quiet=true"]
     config, hparams = small("seeds=3", *common)
     quiet = lambda message: None

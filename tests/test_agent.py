@@ -3,11 +3,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import small
-from td3fg_jax import agent, buffer, envs, losses, networks
-from td3fg_jax.mapping import map_in_groups, run_if, vmap_rows
-from td3fg_jax.schedules import weights_at
+
+from td3fg_jax.core import agent, buffer, envs, losses, networks
+from td3fg_jax.core.mapping import map_in_groups, run_if, vmap_rows
+from td3fg_jax.core.schedules import weights_at
 
 
 def leaves_equal(a, b):

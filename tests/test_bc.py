@@ -2,18 +2,19 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from probes import small
-from td3fg_jax import bc, checkpoint, demos as demo_io, envs, generator
-from td3fg_jax.make_demos import rollouts
-from td3fg_jax.rows import Rows
+
+from td3fg_jax.core import bc, envs
+from td3fg_jax.core.rows import Rows
+from td3fg_jax.data import demos as demo_io, generator, rollouts
+from td3fg_jax.storage import checkpoint
 
 
 def make_demos():
     env = envs.make("pointmass")
     policy = lambda params, obs, key: jnp.clip(-2.0 * obs[:2] - obs[2:], -1, 1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(0), 8, 30)
-    return env, demo_io.from_episodes(*arrays, metadata={})
+    arrays = rollouts.rollout(env, rollouts.Behaviour(policy), jax.random.PRNGKey(0), 8, 30)
+    return env, demo_io.from_episodes(arrays, metadata={})
 
 
 def test_pretrainer_fits_and_round_trips(tmp_path):
@@ -35,8 +36,9 @@ def test_pretrainer_fits_and_round_trips(tmp_path):
 
 def test_unequal_subsets_pad_with_real_rows():
     env = envs.make("pointmass")
-    o, a, r, no, term, timeouts, _ = rollouts.rollout(env, lambda params, obs, key: jnp.zeros(2), jax.random.PRNGKey(0), 8, 30)
-    data = demo_io.from_episodes(o, a, r, no, term, timeouts, [30, 5, 17, 9, 30, 2, 11, 23], metadata={})
+    o, a, r, no, term, timeouts, _ = rollouts.rollout(env, rollouts.Behaviour(lambda params, obs, key: jnp.zeros(2)), jax.random.PRNGKey(0), 8,
+                                                    30)
+    data = demo_io.from_episodes((o, a, r, no, term, timeouts, [30, 5, 17, 9, 30, 2, 11, 23]), metadata={})
     config, _ = small("seeds=3", "gen_trajectories=2", "gen_transitions=0", "gen_select=random")
     obs, actions, counts = demo_io.generator_datasets(config, data)
     assert obs.shape[1] == max(counts) and len(set(counts.tolist())) > 1

@@ -7,6 +7,7 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from benchmarks import run as bench  # noqa: E402
+from td3fg_jax import parser  # noqa: E402
 
 
 def test_flop_count_by_hand():
@@ -146,8 +147,8 @@ def test_time_to_return_cell_commit_says_when_the_code_differs_from_head(tmp_pat
     def git(*args):
         subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
 
-    for name in ("td3fg_jax/trainer.py", "benchmarks/TIME_TO_RETURN.md", "tests/test_x.py"):
-        (tmp_path / name).parent.mkdir(exist_ok=True)
+    for name in ("td3fg_jax/training/trainer.py", "benchmarks/TIME_TO_RETURN.md", "tests/test_x.py"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text("x = 1\n")
     git("init", "-q")
     git("add", ".")
@@ -160,7 +161,7 @@ def test_time_to_return_cell_commit_says_when_the_code_differs_from_head(tmp_pat
     (tmp_path / "benchmarks/new_helper.py").write_text("y = 1\n")
     assert ttr.git_commit(str(tmp_path)) == head + "+dirty"
     (tmp_path / "benchmarks/new_helper.py").unlink()
-    (tmp_path / "td3fg_jax/trainer.py").write_text("x = 2\n")
+    (tmp_path / "td3fg_jax/training/trainer.py").write_text("x = 2\n")
     assert ttr.git_commit(str(tmp_path)) == head + "+dirty"
     assert ttr.git_commit(str(tmp_path / "not_a_repo")) == "unknown"
 
@@ -328,12 +329,11 @@ def test_the_many_env_gpu_cell_resolves_to_a_valid_run(envs_per_seed, quick):
     validation (envs divide the evaluation spacing, whole updates per iteration, the budget a
     multiple of it): the GPU machine must not be the first place its keys are checked."""
     from benchmarks import time_to_return as ttr
-    from td3fg_jax import config as C
 
     steps = 2000 if quick else ttr.MANY_BUDGET
     keys = ["env=halfcheetah", "method=td3fg", "recipe=fast", f"total_steps={steps}", f"checkpoint_every={steps}",
             *ttr.many_env_keys(envs_per_seed, quick)]
-    config, _ = C.resolve(C.parse_overrides(keys))
+    config, _ = parser.resolve(parser.parse_overrides(keys))
     assert config.num_envs == (8 if quick else envs_per_seed)
     assert config.updates_per_iter == ttr.MANY_UPDATES_PER_ITER
     assert config.run.total_steps % config.eval_every == 0
@@ -351,8 +351,8 @@ def test_our_fast_cell_trains_what_the_main_command_trains(env, tmp_path):
     from td3fg_jax import config as C
 
     keys = ttr.ours_keys(env, "ours_fast_td3fg", 0, str(tmp_path), ttr.BUDGET[env], quick=False)
-    cell, cell_hparams = C.resolve(C.parse_overrides(keys))
-    main, main_hparams = C.resolve(C.parse_overrides([f"env={env}", "quiet=true"]))
+    cell, cell_hparams = parser.resolve(parser.parse_overrides(keys))
+    main, main_hparams = parser.resolve(parser.parse_overrides([f"env={env}", "quiet=true"]))
     assert cell_hparams == main_hparams
     differ = {k for k, v in C.flat_settings(cell).items() if C.flat_settings(main)[k] != v}
     assert differ <= {"run_dir", "checkpoint_every"}  # where it writes, and how often it saves

@@ -1,4 +1,4 @@
-"""Every file the package reads goes through td3fg_jax/reader.py: forged headers, zip bombs, files past
+"""Every file the package reads goes through td3fg_jax/storage/reader.py: forged headers, zip bombs, files past
 their limit, non-finite and past-float32 values are one-line refusals, before anything is allocated."""
 import json
 import zipfile
@@ -7,10 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import small
-from td3fg_jax import checkpoint, config as C, networks, policy, reader, report, rundir, sweep, trainer as train
+
+from td3fg_jax import parser, policy, report, sweep
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import networks
+from td3fg_jax.storage import checkpoint, reader
+from td3fg_jax.training import config_file, trainer as train
 
 
 def forged_npz(path, name, shape, dtype="<f4"):
@@ -80,7 +83,7 @@ def test_json_records_past_their_limit_are_refused_before_they_are_read(tmp_path
     train.train(config, hparams)
     monkeypatch.setattr(reader, "MAX_JSON_BYTES", 100)
     with pytest.raises(Exception, match=r"config.json: \d[\d,]* bytes, past the 100-byte limit for a run's config.json"):
-        rundir.resolve(C.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true"]))
+        config_file.resolve(parser.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true"]))
     with pytest.raises(report.RunUnreadable, match="past the 100-byte limit"):
         report.load_run(str(tmp_path / "run"))
 

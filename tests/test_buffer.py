@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import buffer
+from td3fg_jax.core import buffer
 
 
 def batch(values, obs_size=1, action_size=1):

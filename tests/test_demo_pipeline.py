@@ -5,8 +5,9 @@ import signal
 import numpy as np
 import pytest
 
-from td3fg_jax import checkpoint, demos as demo_io
+from td3fg_jax.data import demos as demo_io
 from td3fg_jax.make_demos import pipeline as demo_pipeline
+from td3fg_jax.storage import checkpoint
 
 EXPERT = ("warmup_steps=100 eval_episodes=2 batch_size=32 buffer_size=1000 actor_lr=1e-3 critic_lr=1e-3 "
           "tau=0.01 T1=1e9")
@@ -100,7 +101,7 @@ def test_pipeline_with_a_ppo_expert_resumes_from_its_newest_snapshot(tmp_path, c
     first = os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160))
     assert demo_pipeline.main([*argv, "expert_steps=320", f"out={tmp_path / 'b.npz'}"]) == 0
     assert os.path.getmtime(demo_pipeline.snapshot_file(str(work), 160)) == first  # resumed, not retrained
-    from td3fg_jax import envs
+    from td3fg_jax.core import envs
     from td3fg_jax.make_demos import ppo_expert
 
     env = envs.make("pointmass")
@@ -137,7 +138,7 @@ def test_ppo_expert_errors_name_the_key(capsys):
     assert "must be a multiple of num_envs (8)" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("stop", [KeyboardInterrupt, lambda: demo_pipeline.train.Interrupted(
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, lambda: demo_pipeline.errors.Interrupted(
     "interrupted. Continue with: python -m td3fg_jax.run run_dir=... resume=true")])
 def test_an_interrupted_expert_says_the_make_demos_command_continues_it(tmp_path, monkeypatch, capsys, stop):
     """Ctrl-C or SIGTERM while the expert trains: exit 130 and one line naming what is kept and the

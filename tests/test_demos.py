@@ -5,16 +5,16 @@ import jax
 import numpy as np
 import pytest
 
-from td3fg_jax import demos as demo_io, envs
-from td3fg_jax.make_demos import rollouts
+from td3fg_jax.core import envs
+from td3fg_jax.data import demos as demo_io, rollouts
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     env = envs.make("pointmass")
     policy = lambda params, obs, key: jax.random.uniform(key, (2,), minval=-1, maxval=1)
-    arrays = rollouts.rollout(env, policy, jax.random.PRNGKey(3), 6, 40)
-    data = demo_io.from_episodes(*arrays, metadata={"env": "pointmass", "source": "random"})
+    arrays = rollouts.rollout(env, rollouts.Behaviour(policy), jax.random.PRNGKey(3), 6, 40)
+    data = demo_io.from_episodes(arrays, metadata={"env": "pointmass", "source": "random"})
     path = str(tmp_path_factory.mktemp("d") / "demos.npz")
     demo_io.save(path, data)
     return path, data
@@ -56,7 +56,8 @@ def test_demos_recorded_on_another_env_of_the_same_sizes_are_refused(dataset, tm
     """walker2d and halfcheetah share 17 observation and 6 action dims: only the metadata tells their
     demos apart. The trainer passes its env, so the refusal comes before any BC step or folder."""
     from probes import small
-    from td3fg_jax import trainer as train
+
+    from td3fg_jax.training import trainer as train
 
     path, data = dataset
     assert demo_io.load(path, 4, 2, "pointmass").num_episodes == 6

@@ -6,10 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import Counter, TwoStep, leaves, small
-from td3fg_jax import config as C, envs, trainer as train
+
+from td3fg_jax import config as C, parser
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import envs
+from td3fg_jax.training import trainer as train
 
 
 def run(env, steps, episode_length):
@@ -190,7 +192,7 @@ def test_playground_adapter_keeps_termination_and_truncation_apart():
 
 
 def test_playground_names_are_checked_and_the_extra_is_named():
-    assert C.parse_overrides(["env=playground:CheetahRun"])["env"] == "playground:CheetahRun"
+    assert parser.parse_overrides(["env=playground:CheetahRun"])["env"] == "playground:CheetahRun"
     try:
         import mujoco_playground  # noqa: F401
     except ImportError:

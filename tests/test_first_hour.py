@@ -4,13 +4,15 @@ import os
 
 import numpy as np
 import pytest
-
 from probes import small
-from td3fg_jax import config as C, envs, run, trainer as train
+
+from td3fg_jax import config as C, parser, run
+from td3fg_jax.core import envs
+from td3fg_jax.training import trainer as train
 
 
 def resolve(*args):
-    return C.resolve(C.parse_overrides(list(args)))
+    return parser.resolve(parser.parse_overrides(list(args)))
 
 
 def test_the_fast_recipe_sets_its_rates_and_scales_the_schedules_to_the_run():
@@ -105,20 +107,20 @@ def test_progress_is_plain_lines_off_a_terminal_and_the_first_eta_waits_for_a_st
 
     import numpy as np
 
-    from td3fg_jax import rundir
+    from td3fg_jax.training import progress_log
 
     stream = io.StringIO()
-    with rundir.progress_bar(1000, 0, quiet=False, stream=stream) as advance:
+    with progress_log.progress_bar(1000, 0, quiet=False, stream=stream) as advance:
         advance(500, 123.0)
     assert stream.getvalue() == ""  # no bar, no escape codes: the log lines alone
-    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
+    config, _ = parser.resolve(parser.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
     returns, metrics = np.zeros((1, 2)), {name: np.zeros(1) for name in ("critic_loss", "alpha", "beta", "gamma", "delta")}
-    first = rundir.progress_line(config, 5000, 1, [90.0], returns, metrics)
+    first = progress_log.progress_line(config, 5000, [90.0], returns, metrics)
     assert "ETA after the next chunk" in first and "(1 run)" in first
     assert "| eval 0.0 |" in first and "±" not in first  # one seed has no spread to show
-    spread = rundir.progress_line(config, 5000, 2, [90.0], np.array([[1.0, 3.0], [5.0, 7.0]]), metrics)
+    spread = progress_log.progress_line(config, 5000, [90.0], np.array([[1.0, 3.0], [5.0, 7.0]]), metrics)
     assert "| eval 4.0 (± 2.0 over seeds) |" in spread  # the spread of the seeds' means, labelled
-    later = rundir.progress_line(config, 10000, 2, [90.0, 10.0], returns, metrics)
+    later = progress_log.progress_line(config, 10000, [90.0, 10.0], np.zeros((2, 2)), metrics)
     assert "ETA 0m20s" in later  # two chunks left at the steady 10 s, the compiling 90 s left out
     assert "1,000 env-steps/s over 2 runs (500 each)" in later  # the total, and what one run gets
 
@@ -140,7 +142,7 @@ def test_the_generators_pretraining_first_says_what_it_learns_from(pointmass_dem
                             "gen_transitions=0")
     train.Trainer.build(config, hparams, log=lines.append)
     bc_lines = [line for line in lines if line.startswith("[bc]")]
-    from td3fg_jax import demos as demo_io
+    from td3fg_jax.data import demos as demo_io
     transitions = len(demo_io.load(pointmass_demos).observations)
     assert bc_lines[0] == (f"[bc] pretraining the generators (behaviour cloning, {config.bc_steps:,} steps of "
                            f"{config.bc_batch_size}) on {transitions:,} demo transitions per seed from "
@@ -154,23 +156,23 @@ def test_a_finished_run_ends_with_its_result_and_where_to_look():
     run that stopped before total_steps."""
     import numpy as np
 
-    from td3fg_jax import rundir
+    from td3fg_jax.training import records
 
-    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=10000", "run_dir=runs/x", "quiet=true"]))
+    config, _ = parser.resolve(parser.parse_overrides(["total_steps=20000", "eval_every=10000", "run_dir=runs/x", "quiet=true"]))
     entry = lambda steps, returns, wall, **extra: dict(env_steps=np.full(len(returns), steps),
                                                        eval_return=np.array(returns), wall_s=np.full(len(returns), wall),
                                                        **extra)
     one = [entry(0, [5.0], 0.0, generator_return=np.array([900.0])), entry(10000, [700.0], 90.0),
            entry(20000, [650.0], 30.0)]
-    first, where = rundir.closing_lines(config, one)
+    first, where = records.closing_lines(config, one)
     assert first == ("[run] finished 20,000 env steps in 2.0 training minutes: final evaluation 650 (best 700, "
                      "at 10,000 env steps); the generator scored 900")
     assert where == ("[run] curve: runs/x/curve.png; per-evaluation metrics: runs/x/metrics/seed_0.csv; watch the "
                      "policy: python -m td3fg_jax.render run_dir=runs/x out=episode.html")
-    assert rundir.closing_lines(config, one[:2]) == []
-    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=10000", "seeds=2", "quiet=true"]))
+    assert records.closing_lines(config, one[:2]) == []
+    config, _ = parser.resolve(parser.parse_overrides(["total_steps=20000", "eval_every=10000", "seeds=2", "quiet=true"]))
     two = [entry(0, [5.0, 6.0], 0.0), entry(10000, [700.0, 100.0], 60.0), entry(20000, [650.0, 300.0], 60.0)]
-    first, where = rundir.closing_lines(config, two)
+    first, where = records.closing_lines(config, two)
     assert "final evaluation 300 to 650 over 2 seeds (mean 475; best 300 to 700)" in first and "generator" not in first
     assert "seed_<n>.csv" in where
 
@@ -178,12 +180,12 @@ def test_a_finished_run_ends_with_its_result_and_where_to_look():
 def test_a_sweeps_progress_names_its_best_and_worst_combination_instead_of_averaging():
     import numpy as np
 
-    from td3fg_jax import rundir
+    from td3fg_jax.training import progress_log, records
 
-    config, _ = C.resolve(C.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
-    folders = [rundir.OutputFolder(f"/sweep/T1={t}", config, rows, rows) for t, rows in (("300", (0, 1)), ("900", (2, 3)))]
+    config, _ = parser.resolve(parser.parse_overrides(["total_steps=20000", "eval_every=5000", "quiet=true"]))
+    folders = [records.OutputFolder(f"/sweep/T1={t}", config, rows, rows) for t, rows in (("300", (0, 1)), ("900", (2, 3)))]
     returns = np.array([[10.0, 10.0], [20.0, 20.0], [300.0, 300.0], [500.0, 500.0]])
-    line = rundir.progress_line(config, 10000, 4, [90.0, 10.0], returns, {}, folders)
+    line = progress_log.progress_line(config, 10000, [90.0, 10.0], returns, {}, folders)
     assert "best T1=900 400.0, worst T1=300 15.0" in line and "2 combinations" in line
 
 

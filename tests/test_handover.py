@@ -1,14 +1,18 @@
 """The hand-over from the generator to the learner: the residual actor, the generator warm-up, the
 gated schedule clock, TD3+BC's normalised Q term and the generator-preferred share every generator
 method logs. Hand-computed where a formula is involved; resume and vmapped seeds for the new state."""
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import run_chunks, same, seed_slice, small, straight_and_resumed
-from td3fg_jax import policy, schedules, trainer as train
+
+from td3fg_jax import policy
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import schedules
+from td3fg_jax.training import trainer as train
 
 
 def batch_for(trainer, seed=0):
@@ -159,7 +163,7 @@ def test_the_hybrid_evaluation_plays_the_action_the_critic_prefers_and_is_export
     hybrid = policy.load(str(tmp_path / "run"), seed=1, which="hybrid")
     np.testing.assert_allclose(jax.vmap(hybrid)(obs), expected, rtol=1e-6, atol=1e-7)
     # a method without a generator has no hybrid; eval_hybrid=false leaves the column empty
-    from td3fg_jax import layout
+    from td3fg_jax.storage import layout
 
     train.train(*small("seeds=1", "method=td3", "total_steps=200", f"run_dir={tmp_path / 'td3'}"))
     train.train(*small("seeds=1", "method=td3fg", f"demos={pointmass_demos}", "total_steps=200", "eval_hybrid=false",
@@ -169,3 +173,13 @@ def test_the_hybrid_evaluation_plays_the_action_the_critic_prefers_and_is_export
         assert np.isnan(table["eval_return_hybrid"]).all() and np.isfinite(table["eval_return"]).all()
     with pytest.raises(policy.PolicyError, match="has no generator"):
         policy.load(str(tmp_path / "td3"), which="hybrid")
+    # the report gives the hybrid's final IQM beside the actor's, from the runs that evaluated it
+    from td3fg_jax import report
+
+    rows, _, _ = report.summarise(str(tmp_path), reps=50)
+    by_folder = {os.path.basename(row["run"]["folder"]): row for row in rows}
+    finals = np.array([float(history[-1]["eval_return_hybrid"][seed]) for seed in (0, 1)])
+    assert by_folder["run"]["hybrid"]["mean"][0] == pytest.approx(finals.mean(), rel=1e-5)
+    assert by_folder["td3"]["hybrid"] is None and by_folder["off"]["hybrid"] is None
+    text = open(report.write_report(str(tmp_path), reps=50)).read()
+    assert "hybrid final IQM" in text

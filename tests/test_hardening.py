@@ -11,10 +11,13 @@ import time
 
 import numpy as np
 import pytest
-
 from probes import damage_checkpoint, same, small
-from td3fg_jax import checkpoint, program, program_cache, report, rundir, sweep, trainer as train
+
+from td3fg_jax import report, sweep
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import program
+from td3fg_jax.storage import checkpoint, files, program_cache
+from td3fg_jax.training import errors, records, run_folder, trainer as train
 
 ENV = {**os.environ, "PYTHONPATH": os.getcwd()}
 CLI_SMALL = ("env=pointmass actor_hidden=16 critic_hidden=16 batch_size=32 episode_length=50 eval_every=200 "
@@ -102,7 +105,7 @@ def test_a_folder_with_data_but_no_config_is_refused_and_left_alone(tmp_path):
     (tmp_path / "metrics" / "seed_0.csv").write_text("precious\n")
     (tmp_path / "checkpoints").mkdir()
     config, hparams = small(f"run_dir={tmp_path}")
-    with pytest.raises(rundir.RunFolderError, match="holds no config.json"):
+    with pytest.raises(run_folder.RunFolderError, match="holds no config.json"):
         train.train(config, hparams)
     assert (tmp_path / "metrics" / "seed_0.csv").read_text() == "precious\n"
     assert sorted(os.listdir(tmp_path)) == ["checkpoints", "metrics"]
@@ -124,12 +127,12 @@ def test_a_failed_start_leaves_no_folder_and_a_folder_without_checkpoint_restart
     # a run that died before its first checkpoint: the same command starts it again
     config, hparams = small("total_steps=400", "checkpoint_every=400", f"run_dir={tmp_path / 'early'}")
     train.train(config, hparams, stop_after_chunks=1)
-    assert not rundir.has_checkpoint(str(tmp_path / "early"))
+    assert not run_folder.has_checkpoint(str(tmp_path / "early"))
     trainer, history = train.train(config, hparams)
     assert len(history) == 3 and int(trainer.state.env_steps[0]) == 400
     other, hp = small("total_steps=400", "checkpoint_every=400", "seeds=2", f"run_dir={tmp_path / 'early2'}")
     train.train(other, hp, stop_after_chunks=1)
-    with pytest.raises(rundir.RunFolderError, match="other settings"):
+    with pytest.raises(run_folder.RunFolderError, match="other settings"):
         train.train(*small("total_steps=400", "checkpoint_every=400", f"run_dir={tmp_path / 'early2'}"))
 
 
@@ -138,16 +141,16 @@ def test_a_failed_start_leaves_no_folder_and_a_folder_without_checkpoint_restart
 def test_a_folder_in_use_is_refused_with_the_holders_pid(tmp_path):
     config, hparams = small("total_steps=400", "checkpoint_every=200", f"run_dir={tmp_path}")
     train.train(config, hparams)
-    with rundir.FolderLock(str(tmp_path)):
-        with pytest.raises(rundir.RunFolderError, match=f"already in use by pid {os.getpid()}"):
+    with run_folder.FolderLock(str(tmp_path)):
+        with pytest.raises(run_folder.RunFolderError, match=f"already in use by pid {os.getpid()}"):
             train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, '.');"
-                               "from td3fg_jax import rundir; lock = rundir.FolderLock(sys.argv[1]).__enter__();"
+                               "from td3fg_jax.training import run_folder; lock = run_folder.FolderLock(sys.argv[1]).__enter__();"
                                "print('locked', flush=True); time.sleep(60)", str(tmp_path / "sweep")],
                               stdout=subprocess.PIPE, text=True, env=ENV)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        with pytest.raises(rundir.RunFolderError, match=f"already in use by pid {holder.pid}"):
+        with pytest.raises(run_folder.RunFolderError, match=f"already in use by pid {holder.pid}"):
             sweep.run([*CLI_SMALL, "total_steps=200", "checkpoint_every=200", f"sweep_dir={tmp_path / 'sweep'}"])
     finally:
         holder.kill()
@@ -159,14 +162,14 @@ def test_runs_started_in_the_same_second_without_run_dir_get_a_folder_each(tmp_p
     shell loop met in one folder: the second was refused as "in use by pid ..., then resume=true", or
     told to resume the first one's run. Each start now claims its own folder (-2, -3, ...)."""
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(rundir.time, "strftime", lambda fmt, *a: "20261223-180000")
+    monkeypatch.setattr(run_folder.time, "strftime", lambda fmt, *a: "20261223-180000")
     folders = []
     for seed in (0, 1):
         trainer, _ = train.train(*small("total_steps=200", f"seed={seed}"))
         folders.append(trainer.config.run.run_dir)
     assert [os.path.basename(f) for f in folders] == ["pointmass_td3_20261223-180000", "pointmass_td3_20261223-180000-2"]
     assert [json.load(open(os.path.join(f, "config.json")))["config"]["seed"] for f in folders] == [0, 1]
-    assert rundir.claim_new_folder(folders[0]) == folders[0] + "-3"  # os.mkdir: taken names are never reused
+    assert run_folder.claim_new_folder(folders[0]) == folders[0] + "-3"  # os.mkdir: taken names are never reused
     monkeypatch.setattr(sweep.time, "strftime", lambda fmt, *a: "20261223-180000")
     made = [sweep.run([*CLI_SMALL, "total_steps=200", "checkpoint_every=200", "T3=100,200"]) for _ in range(2)]
     assert made[1] == made[0] + "-2" and all(os.path.exists(os.path.join(m, "sweep.json")) for m in made)
@@ -255,13 +258,13 @@ def test_resume_refuses_to_lose_history_or_steps_and_records_commands(tmp_path):
     csv = tmp_path / "metrics" / "seed_0.csv"
     kept = csv.read_text()
     csv.unlink()
-    with pytest.raises(rundir.RunFolderError, match="seed_0.csv is missing"):
+    with pytest.raises(run_folder.RunFolderError, match="seed_0.csv is missing"):
         train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     csv.write_text(kept.splitlines()[0] + "\n")  # the header only: every row lost
-    with pytest.raises(rundir.RunFolderError, match="lacks the rows"):
+    with pytest.raises(run_folder.RunFolderError, match="lacks the rows"):
         train.train(*small("total_steps=600", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     csv.write_text(kept)
-    with pytest.raises(rundir.RunFolderError, match="below the 400 env steps"):
+    with pytest.raises(run_folder.RunFolderError, match="below the 400 env steps"):
         train.train(*small("total_steps=200", "checkpoint_every=200", f"run_dir={tmp_path}", "resume=true"))
     assert len(json.load(open(tmp_path / "config.json"))["commands"]) == 1  # failed resumes recorded nothing
     # a CSV written before a metric column existed (as ibrl_generator_share did not before 9c13b1b)
@@ -272,7 +275,7 @@ def test_resume_refuses_to_lose_history_or_steps_and_records_commands(tmp_path):
     stored = json.load(open(tmp_path / "config.json"))
     assert len(stored["commands"]) == 2 and stored["run"]["total_steps"] == 600
     resumed = np.genfromtxt(csv, delimiter=",", names=True)
-    assert list(resumed.dtype.names) == list(rundir.METRIC_COLUMNS)  # the column is back, nan where it was not kept
+    assert list(resumed.dtype.names) == list(records.METRIC_COLUMNS)  # the column is back, nan where it was not kept
     assert np.isnan(resumed["q_pi"][:3]).all() and np.isfinite(resumed["q_pi"][3])
     np.testing.assert_array_equal(resumed["eval_return"][:3], [float(x[header.index("eval_return")]) for x in rows])
 
@@ -367,7 +370,7 @@ def test_a_run_dir_under_a_file_is_one_line(tmp_path):
 
 def test_after_nan_a_resume_with_lower_rates_continues(tmp_path):
     config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "critic_lr=1e30", "actor_lr=1e30")
-    with pytest.raises(train.TrainingDiverged, match="resume with lower rates, e.g. resume=true actor_lr=1e"):
+    with pytest.raises(errors.TrainingDiverged, match="resume with lower rates, e.g. resume=true actor_lr=1e"):
         train.train(config, hparams)
     trainer, history = train.train(*small(f"run_dir={tmp_path}", "resume=true", "actor_lr=1e-3", "critic_lr=1e-3"))
     assert int(trainer.state.env_steps[0]) == 600 and np.all(np.isfinite(history[-1]["critic_loss"]))
@@ -459,7 +462,7 @@ def test_an_unwritable_checkpoint_folder_is_one_line_without_orbax_thread_traceb
 
     monkeypatch.setattr(os, "makedirs", refuse)
     capfd.readouterr()
-    with pytest.raises(train.RunIOError, match="could not write checkpoint .*400: Operation not permitted"):
+    with pytest.raises(files.RunIOError, match="could not write checkpoint .*400: Operation not permitted"):
         train.train(*small("total_steps=400", *common, "resume=true", "quiet=true"))
     _, err = capfd.readouterr()
     assert "Traceback" not in err and "ERROR:absl" not in err and "never awaited" not in err, err[-3000:]
@@ -528,11 +531,11 @@ def test_a_quiet_run_prints_nothing_at_all(tmp_path):
 def test_a_damaged_generator_record_is_written_again_not_a_traceback(tmp_path):
     """generator.json cut short (a run restarting from step 0 reads it back to merge the
     generator's returns) was a JSONDecodeError traceback at the step-0 evaluation."""
-    from td3fg_jax import rundir
+    from td3fg_jax.training import records
 
     record = tmp_path / "generator.json"
     for damaged in ('{"bc_mse_per_seed": [0.1', "[1, 2]"):
         record.write_text(damaged)
-        rundir.write_generator_returns(rundir.OutputFolder(str(tmp_path), None, (0,), (0,)), {0: (12.5, 1.5)})
+        records.write_generator_returns(records.OutputFolder(str(tmp_path), None, (0,), (0,)), {0: (12.5, 1.5)})
         stored = json.loads(record.read_text())
         assert stored["generator_return"] == 12.5 and stored["generator_return_per_seed"] == {"0": 12.5}

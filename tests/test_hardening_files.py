@@ -6,9 +6,11 @@ import os
 import shutil
 
 import pytest
-
 from probes import small
-from td3fg_jax import checkpoint, config as C, layout, policy, reader, rundir, trainer as train
+
+from td3fg_jax import config as C, parser, policy
+from td3fg_jax.storage import checkpoint, layout, reader
+from td3fg_jax.training import config_file, run_folder, trainer as train
 
 
 def test_a_checkpoint_copied_from_another_seed_is_refused(tmp_path):
@@ -49,7 +51,7 @@ def test_an_edited_or_damaged_stored_config_is_refused_with_the_file_and_the_key
     edit_config(finished_run, edit)
     before = (finished_run / "config.json").read_text()
     with pytest.raises(C.ConfigError, match=message) as err:
-        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
+        config_file.resolve(parser.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
     assert "config.json" in str(err.value)
     with pytest.raises(C.ConfigError, match=message) as err:
         policy.run_config(str(finished_run))  # what load_policy and render read
@@ -62,17 +64,17 @@ def test_a_stored_value_the_checks_refuse_is_blamed_on_the_file_and_a_given_one_
     names the file (the user typed no seeds=). A bad key on the command line is not blamed on it."""
     edit_config(finished_run, lambda b: b["config"].__setitem__("seeds", -1))
     with pytest.raises(C.ConfigError, match="(?s)config.json holds settings this version refuses.*seeds must be positive"):
-        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
+        config_file.resolve(parser.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=400"]))
     edit_config(finished_run, lambda b: b["config"].__setitem__("seeds", 1))
     with pytest.raises(C.ConfigError, match="total_steps must be positive") as err:
-        rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=-3"]))
+        config_file.resolve(parser.parse_overrides([f"run_dir={finished_run}", "resume=true", "total_steps=-3"]))
     assert "config.json" not in str(err.value)
 
 
 def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_policy(finished_run):
     (finished_run / "config.json").write_text("{")
     path = str(finished_run / "config.json")
-    for read, says in ((lambda: rundir.resolve(C.parse_overrides([f"run_dir={finished_run}", "resume=true"])),
+    for read, says in ((lambda: config_file.resolve(parser.parse_overrides([f"run_dir={finished_run}", "resume=true"])),
                         "cannot resume"),
                        (lambda: policy.run_config(str(finished_run)), "damaged or not a run's")):
         with pytest.raises(C.ConfigError, match=r"is unreadable \(not JSON: Expecting property name") as err:
@@ -84,7 +86,7 @@ def test_a_config_json_that_is_not_json_is_named_once_by_resume_and_by_load_poli
 def test_a_config_json_that_is_a_folder_is_one_line_for_resume_not_a_traceback(tmp_path):
     (tmp_path / "run" / "config.json").mkdir(parents=True)
     with pytest.raises(C.ConfigError, match="config.json is unreadable .*Is a directory.*cannot resume"):
-        rundir.resolve(C.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true"]))
+        config_file.resolve(parser.parse_overrides([f"run_dir={tmp_path / 'run'}", "resume=true"]))
 
 
 def test_symbolic_links_in_a_run_folder_are_refused_and_never_written_through(finished_run, tmp_path):
@@ -93,7 +95,7 @@ def test_symbolic_links_in_a_run_folder_are_refused_and_never_written_through(fi
     os.remove(finished_run / "log.txt")
     os.symlink(target, finished_run / "log.txt")
     config, hparams = small(f"run_dir={finished_run}", "resume=true", "total_steps=400")
-    with pytest.raises(rundir.RunFolderError, match="symbolic links where a run keeps plain files .log.txt"):
+    with pytest.raises(run_folder.RunFolderError, match="symbolic links where a run keeps plain files .log.txt"):
         train.train(config, hparams)
     assert target.read_text() == "keep me"
 
@@ -104,8 +106,8 @@ def test_a_planted_lock_link_is_not_followed(tmp_path):
     folder = tmp_path / "run"
     folder.mkdir()
     os.symlink(target, folder / layout.LOCK)
-    with pytest.raises(rundir.RunFolderError, match="symbolic link"):
-        with rundir.FolderLock(str(folder)):
+    with pytest.raises(run_folder.RunFolderError, match="symbolic link"):
+        with run_folder.FolderLock(str(folder)):
             pass
     assert target.read_text() == "keep me"
 
@@ -138,8 +140,8 @@ def test_run_resume_on_a_sweep_combination_says_to_resume_the_sweep(tmp_path):
     sweep.run([*SWEEP, "T1=300,900", f"sweep_dir={folder}"])
     combination = next(p for p in folder.iterdir() if p.name.startswith("T1"))
     csv = (combination / "metrics" / "seed_0.csv").read_text()
-    config, hparams = rundir.resolve(C.parse_overrides([f"run_dir={combination}", "resume=true", "total_steps=400"]))
-    with pytest.raises(rundir.RunFolderError, match="is a combination of the sweep.*td3fg_jax.sweep"):
+    config, hparams = config_file.resolve(parser.parse_overrides([f"run_dir={combination}", "resume=true", "total_steps=400"]))
+    with pytest.raises(run_folder.RunFolderError, match="is a combination of the sweep.*td3fg_jax.sweep"):
         train.train(config, hparams)
     assert (combination / "metrics" / "seed_0.csv").read_text() == csv
 
@@ -161,7 +163,7 @@ def demo_file(tmp_path, name="d.npz", metadata=None, **changes):
 def test_demo_values_are_validated_at_the_trainers_precision_and_type(tmp_path):
     import numpy as np
 
-    from td3fg_jax import demos as demo_io
+    from td3fg_jax.data import demos as demo_io
 
     demo_io.load(demo_file(tmp_path))  # the planted file is valid as written
     big = np.full((20, 4), 1e39)  # finite in float64, inf in float32
@@ -182,7 +184,7 @@ def test_a_demo_header_that_declares_more_than_the_file_or_the_limit_is_refused_
 
     import numpy as np
 
-    from td3fg_jax import demos as demo_io
+    from td3fg_jax.data import demos as demo_io
 
     def forged(name, shape, compress):
         header = io.BytesIO()
@@ -207,7 +209,7 @@ def test_bombs_and_files_larger_than_free_memory_are_refused_before_reading(tmp_
     import h5py
     import numpy as np
 
-    from td3fg_jax import demos as demo_io
+    from td3fg_jax.data import demos as demo_io
 
     bomb = tmp_path / "bomb.npz"
     zeros = np.zeros((25 * 2**20,), np.float32)  # 100 MiB

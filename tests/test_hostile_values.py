@@ -5,14 +5,17 @@ import shlex
 
 import pytest
 
-from td3fg_jax import config as C, program, envs
+from td3fg_jax import config as C, parser
+from td3fg_jax.core import envs
+from td3fg_jax.storage import files
+from td3fg_jax.training import resources
 
 FLOAT_KEYS = [name for name, spec in C.ALL_KEYS.items() if type(spec.default) is float]
 INT_KEYS = [name for name, spec in C.ALL_KEYS.items() if type(spec.default) is int]
 
 
 def resolve(*args):
-    return C.resolve(C.parse_overrides(list(args)))
+    return parser.resolve(parser.parse_overrides(list(args)))
 
 
 @pytest.mark.parametrize("value", ["inf", "-inf", "1e400", "nan", "9" * 10_000])
@@ -46,7 +49,7 @@ def test_a_negative_theta_and_a_seed_range_past_int32_are_refused():
 
 def test_a_control_character_in_run_dir_is_refused():
     with pytest.raises(C.ConfigError, match="control character"):
-        C.resolve({"run_dir": "runs/a\nb"})
+        parser.resolve({"run_dir": "runs/a\nb"})
 
 
 def test_bytes_that_are_not_utf8_in_a_value_are_refused_before_any_folder():
@@ -55,8 +58,8 @@ def test_bytes_that_are_not_utf8_in_a_value_are_refused_before_any_folder():
     undecodable = b"runs/r\xffx".decode("utf-8", "surrogateescape")
     for fields, key in ((None, "run_dir"), (None, "wandb_project"), (None, "demos")):
         with pytest.raises(C.ConfigError, match=f"{key}= holds bytes that are not UTF-8 text"):
-            C.parse_overrides([f"{key}={undecodable}"], fields)
-    assert C.parse_overrides(["run_dir=runs/é"])["run_dir"] == "runs/é"
+            parser.parse_overrides([f"{key}={undecodable}"], fields)
+    assert parser.parse_overrides(["run_dir=runs/é"])["run_dir"] == "runs/é"
 
 
 def test_evaluation_and_bc_memory_are_estimated_before_allocating():
@@ -64,19 +67,19 @@ def test_evaluation_and_bc_memory_are_estimated_before_allocating():
     for key, remedy in (("eval_episodes", "fewer eval_episodes"), ("bc_batch_size", "a smaller bc_batch_size")):
         config, _ = resolve("env=pointmass", "method=td3fg", f"{key}=100000000", "quiet=true")
         with pytest.raises(C.ConfigError, match=remedy):
-            program.check_memory(config, 1, env, limit_gb=1.0)
+            resources.check_memory(config, 1, env, limit_gb=1.0)
 
 
 def test_printed_resume_commands_are_shell_quoted(tmp_path):
-    from td3fg_jax import rundir
     from probes import small
-    from td3fg_jax import trainer as train
+
+    from td3fg_jax.training import run_folder, trainer as train
 
     folder = tmp_path / "a run"
     config, hparams = small(f"run_dir={folder}", "total_steps=200", "checkpoint_every=200")
     train.train(config, hparams)
     config, _ = small(f"run_dir={folder}", "total_steps=200", "resume=true")
-    message = rundir.complete_message(config)
+    message = run_folder.complete_message(config)
     command = message[message.index("python -m"):]
     assert shlex.split(command)[3] == f"run_dir={folder}"
 
@@ -132,7 +135,7 @@ def test_a_full_disk_inside_orbax_is_one_line_naming_the_checkpoint(tmp_path, mo
     import jax.numpy as jnp
     import orbax.checkpoint as ocp
 
-    from td3fg_jax import checkpoint, errors
+    from td3fg_jax.storage import checkpoint
 
     def full(self, *args, **kwargs):
         try:
@@ -141,7 +144,7 @@ def test_a_full_disk_inside_orbax_is_one_line_naming_the_checkpoint(tmp_path, mo
             raise ValueError("tensorstore write failed: a long TensorStore spec ...") from err
 
     monkeypatch.setattr(ocp.CheckpointManager, "save", full)
-    with pytest.raises(errors.RunIOError, match=r"could not write checkpoint .*/7: No space left on device"):
+    with pytest.raises(files.RunIOError, match=r"could not write checkpoint .*/7: No space left on device"):
         checkpoint.save(str(tmp_path / "ckpt"), 7, {"w": jnp.ones(3)}, {})
     assert checkpoint.os_reason(ValueError("x: Permission denied")) == "Permission denied"
     assert checkpoint.os_reason(ValueError("a plain bug")) is None
@@ -150,7 +153,8 @@ def test_a_full_disk_inside_orbax_is_one_line_naming_the_checkpoint(tmp_path, mo
 def test_after_an_interrupt_a_second_ctrl_c_is_ignored_while_the_process_exits():
     import signal
 
-    from td3fg_jax import cli, errors
+    from td3fg_jax import cli
+    from td3fg_jax.training import errors
 
     previous = signal.getsignal(signal.SIGINT)
     try:
@@ -168,7 +172,8 @@ def test_an_interrupt_lost_in_a_finalizer_still_stops_the_run_at_the_next_chunk(
     and lost (seen with matplotlib's TransformNode under SIGTERM); the request it leaves behind
     stops the chunk loop."""
     from probes import small
-    from td3fg_jax import errors, trainer as train
+
+    from td3fg_jax.training import errors, trainer as train
 
     config, hparams = small(f"run_dir={tmp_path / 'run'}", "total_steps=2000", "checkpoint_every=200")
     original = train.Trainer.run_chunk
@@ -235,8 +240,8 @@ def test_a_leading_tilde_in_a_path_key_is_the_home_folder_not_a_folder_named_til
                         (render.FIELDS, "run_dir"), (render.FIELDS, "demos"), (render.FIELDS, "out"),
                         (pipeline.FIELDS, "out"), (pipeline.FIELDS, "work_dir"),
                         (report.FIELDS, "folder"), (report.FIELDS, "out")):
-        assert C.parse_overrides([f"{key}=~/x"], fields)[key] == str(tmp_path / "x"), key
-    assert C.parse_overrides(["wandb_project=~x"])["wandb_project"] == "~x"
+        assert parser.parse_overrides([f"{key}=~/x"], fields)[key] == str(tmp_path / "x"), key
+    assert parser.parse_overrides(["wandb_project=~x"])["wandb_project"] == "~x"
     (tmp_path / "sweep").mkdir()
     monkeypatch.chdir(tmp_path / "sweep")  # a report of ~/sweep must find the folder, not ./~/sweep
     capsys.readouterr()

@@ -71,6 +71,41 @@ def test_imports_form_no_cycle_and_none_hides_in_a_function():
         visit(name, [name])
 
 
+# The package's layers, lowest first: each imports only from its own layer and the ones below it.
+LAYERS = ("core", "settings", "storage", "data", "training", "commands")
+
+
+def layer_of(module: str) -> str:
+    parts = module.split(".")
+    if len(parts) > 1 and parts[1] in ("core", "storage", "data", "training"):
+        return parts[1]
+    if len(parts) > 1 and parts[1] in ("config", "parser"):
+        return "settings"
+    return "commands"  # run, sweep, report, render, policy, cli, make_demos and the package's own API
+
+
+def test_each_layer_imports_only_from_the_layers_below_it_and_the_core_from_nothing_else():
+    found = modules()
+    assert {layer_of(name) for name in found} == set(LAYERS)
+    for name, tree in found.items():
+        for node in ast.walk(tree):
+            for dep in imported_modules(node, found):
+                assert LAYERS.index(layer_of(dep)) <= LAYERS.index(layer_of(name)), \
+                    f"{name} ({layer_of(name)}) imports {dep} ({layer_of(dep)}), a layer above it"
+
+
+def test_no_function_takes_more_than_six_parameters():
+    """Long argument lists are state in disguise: a run's pieces travel in small dataclasses
+    (training.context.RunContext, core.program's inputs), not as positional lists."""
+    for name, tree in modules().items():
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+                count -= bool(a.args) and a.args[0].arg in ("self", "cls")
+                assert count <= 6, f"{name}.{node.name} takes {count} parameters"
+
+
 def test_no_module_uses_another_modules_private_names():
     found = modules()
     for name, tree in found.items():
@@ -109,21 +144,21 @@ def test_no_module_reaches_into_another_objects_private_attributes():
                     assert ast.unparse(node.args[0]) in ("self", "cls"), f"{name}:{node.lineno} {ast.unparse(node)}"
 
 
-@pytest.mark.parametrize("module", ["td3fg_jax.trainer", "td3fg_jax.demos", "td3fg_jax.config"])
+@pytest.mark.parametrize("module", ["td3fg_jax.training.trainer", "td3fg_jax.data.demos", "td3fg_jax.config"])
 def test_the_hub_modules_stay_small_and_config_reads_no_files(module):
     tree = modules()[module]
-    if module == "td3fg_jax.trainer":  # the impure outer loop: the jitted maths lives in program, agent, losses
+    if module == "td3fg_jax.training.trainer":  # the impure outer loop: the jitted maths lives in program, agent, losses
         attributes = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
         assert not attributes & {"grad", "value_and_grad", "scan", "fori_loop", "while_loop"}
     calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
     if module == "td3fg_jax.config":
         assert "open" not in calls
-    if module == "td3fg_jax.demos":  # the format only: the rollouts live in make_demos
+    if module == "td3fg_jax.data.demos":  # the format only: the rollouts live in data.rollouts
         names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
         assert not names & {"rollout", "random_policy"}
 
 
-@pytest.mark.parametrize("module", ["td3fg_jax.agent", "td3fg_jax.losses"])
+@pytest.mark.parametrize("module", ["td3fg_jax.core.agent", "td3fg_jax.core.losses"])
 def test_the_maths_takes_few_arguments(module):
     """The update's maths lives in small methods of one object (agent.Algorithm, losses.Losses) that
     hold the static choices and apply functions, not in long positional signatures: at most six

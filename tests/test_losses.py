@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3fg_jax import agent, buffer, losses, networks
 from td3fg_jax.config import Hparams
-from td3fg_jax.schedules import weights_at
+from td3fg_jax.core import agent, buffer, losses, networks
+from td3fg_jax.core.schedules import weights_at
 
 OBS, ACT, B = 3, 2, 7
 

@@ -7,13 +7,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from probes import ActionReward, ConstantReward, NeverEnding, leaves, run_chunks, same, seed_slice, small, \
-    straight_and_resumed
-from td3fg_jax import agent, config as C, networks, rundir
-from td3fg_jax.config import ConfigError
-from td3fg_jax.trainer import Trainer
+from probes import (ActionReward, ConstantReward, NeverEnding, leaves, run_chunks, same, seed_slice, small,
+                    straight_and_resumed)
 from test_probes import FAST
+
+from td3fg_jax import parser
+from td3fg_jax.config import ConfigError
+from td3fg_jax.core import agent, networks
+from td3fg_jax.training import config_file
+from td3fg_jax.training.trainer import Trainer
 
 CROSSQ = ("batchrenorm=true", "adam_b1=0.5", "policy_delay=3")
 
@@ -153,7 +155,8 @@ def test_crossq_resume_equals_uninterrupted_run(tmp_path, pointmass_demos):
 
 
 def test_a_crossq_runs_policy_loads_with_its_running_statistics(tmp_path):
-    from td3fg_jax import policy, trainer as train
+    from td3fg_jax import policy
+    from td3fg_jax.training import trainer as train
 
     config, hparams = small("seeds=1", *CROSSQ, "method=td3", "total_steps=400", f"run_dir={tmp_path / 'run'}")
     trainer, _ = train.train(config, hparams)
@@ -205,7 +208,7 @@ def test_action_dependent_reward_is_solved(lever):
                                               ("ant", {"ou_theta": 1.0, "ou_sigma": 0.1, "T1": 1e9})])
 def test_recipe_crossq_is_fast_with_crossqs_critic_and_fasts_exploration_per_env(env, exploration):
     def resolved(*keys):
-        config, hparams = rundir.resolve(C.parse_overrides([f"env={env}", "method=td3fg", *keys], later_wins=True))
+        config, hparams = config_file.resolve(parser.parse_overrides([f"env={env}", "method=td3fg", *keys], later_wins=True))
         return {**dataclasses.asdict(config), **{k: float(v) for k, v in vars(hparams).items()}}
 
     crossq, fast = resolved("recipe=crossq"), resolved("recipe=fast")
@@ -250,25 +253,25 @@ def test_layernorm_and_residual_networks_have_their_layers():
 
 def test_stored_configs_of_format_1_take_the_keys_added_since_and_newer_formats_are_refused():
     config, hparams = small("seeds=1")
-    blob = C.to_json(config, hparams)
-    assert blob["format"] == C.FORMAT_VERSION
-    added = {k for keys in C.KEYS_ADDED_IN_FORMAT.values() for k in keys}
+    blob = parser.to_json(config, hparams)
+    assert blob["format"] == parser.FORMAT_VERSION
+    added = {k for keys in parser.KEYS_ADDED_IN_FORMAT.values() for k in keys}
     old = {**blob, "config": {k: v for k, v in blob["config"].items() if k not in added}}
     del old["format"]
-    restored, _ = C.from_json(old)  # a folder written before formats were recorded
+    restored, _ = parser.from_json(old)  # a folder written before formats were recorded
     assert restored == config
     # a format-2 folder lacks only what format 3 added
-    format2 = {**blob, "format": 2, "config": {k: v for k, v in blob["config"].items() if k not in C.KEYS_ADDED_IN_FORMAT[3]}}
-    assert C.from_json(format2)[0] == config
+    format2 = {**blob, "format": 2, "config": {k: v for k, v in blob["config"].items() if k not in parser.KEYS_ADDED_IN_FORMAT[3]}}
+    assert parser.from_json(format2)[0] == config
     with pytest.raises(ConfigError, match="lacks batchrenorm"):
-        C.from_json({**format2, "config": {k: v for k, v in format2["config"].items() if k != "batchrenorm"}})
+        parser.from_json({**format2, "config": {k: v for k, v in format2["config"].items() if k != "batchrenorm"}})
     damaged = {**blob, "config": {k: v for k, v in blob["config"].items() if k != "batchrenorm"}}
     with pytest.raises(ConfigError, match="lacks batchrenorm: it was edited or damaged"):
-        C.from_json(damaged)
+        parser.from_json(damaged)
     with pytest.raises(ConfigError, match=r"written by a newer td3fg_jax \(format 99"):
-        C.from_json({**blob, "format": 99})
+        parser.from_json({**blob, "format": 99})
     with pytest.raises(ConfigError, match="format='2'"):
-        C.from_json({**blob, "format": "2"})
+        parser.from_json({**blob, "format": "2"})
 
 
 def test_the_joint_target_takes_the_min_over_a_random_subset_of_a_larger_ensemble():

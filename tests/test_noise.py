@@ -3,7 +3,8 @@ import jax
 import numpy as np
 import pytest
 
-from td3fg_jax import config as C, noise
+from td3fg_jax import parser
+from td3fg_jax.core import noise
 
 
 def run_process(dt, steps=20000, envs=64):
@@ -37,6 +38,6 @@ def test_dt_one_is_the_dt_free_formula():
 def test_default_dt_follows_the_authors_code():
     """dt = 0.01 in the paper recipe and in fast's common values (fast on walker2d and ant uses
     dt = 1 with theta = 1: i.i.d. Gaussian noise, a per-env value of its own)."""
-    assert C.resolve({"recipe": "paper"})[1].ou_dt == 0.01
-    assert C.resolve({"env": "halfcheetah"})[1].ou_dt == 0.01
-    assert C.resolve({"ou_dt": 1.0})[1].ou_dt == 1.0
+    assert parser.resolve({"recipe": "paper"})[1].ou_dt == 0.01
+    assert parser.resolve({"env": "halfcheetah"})[1].ou_dt == 0.01
+    assert parser.resolve({"ou_dt": 1.0})[1].ou_dt == 1.0

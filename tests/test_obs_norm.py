@@ -3,10 +3,11 @@ in evaluation and in a loaded policy, kept raw for the generator, resumed bitwis
 import jax
 import jax.numpy as jnp
 import numpy as np
+from probes import same, small, straight_and_resumed
 
 import td3fg_jax
-from probes import same, small, straight_and_resumed
-from td3fg_jax import agent, trainer as train
+from td3fg_jax.core import agent
+from td3fg_jax.training import trainer as train
 
 
 def test_statistics_are_the_moments_of_every_observation_stored():

@@ -2,9 +2,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from probes import ActionReward, ConstantReward, NeverEnding, TwoStep, small
-from td3fg_jax.trainer import Trainer
+
+from td3fg_jax.training.trainer import Trainer
 
 FAST = ["actor_hidden=32,32", "critic_hidden=32,32", "actor_lr=1e-3", "critic_lr=1e-3", "tau=0.05",
         "warmup_steps=100", "eval_every=500", "checkpoint_every=500", "total_steps=3000", "episode_length=5", "target_noise=0.1",
@@ -53,7 +53,7 @@ def test_truncation_bootstraps_to_infinite_horizon_value():
 
 def perfect_generator(hidden, action):
     """A generator whose output is `action` everywhere: zero last kernel, bias arctanh(action)."""
-    from td3fg_jax import networks
+    from td3fg_jax.core import networks
 
     params = networks.init_actor(jax.random.PRNGKey(0), hidden, 1, len(action))
     last = sorted(params, key=lambda n: int(n.split("_")[1]))[-1]

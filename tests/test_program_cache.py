@@ -6,9 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import same, small, straight_and_resumed
-from td3fg_jax import program, program_cache, trainer as train
+
+from td3fg_jax.core import program
+from td3fg_jax.storage import program_cache
+from td3fg_jax.training import resources, trainer as train
 
 
 @pytest.fixture
@@ -154,10 +156,16 @@ def test_the_xla_cache_takes_jaxs_own_minimum_compile_time_where_set(monkeypatch
     folder, minimum = jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs
     try:
         monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", raising=False)
-        program.enable_compilation_cache(folder)
+        resources.enable_compilation_cache(folder)
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.5
         monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2")
-        program.enable_compilation_cache(folder)
+        resources.enable_compilation_cache(folder)
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 2.0
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", minimum)
+
+
+def test_the_code_digest_reads_every_subpackage_so_any_code_change_invalidates_stored_programs():
+    sources = {os.path.relpath(path, program_cache.PACKAGE_ROOT) for path in program_cache.package_sources()}
+    for module in ("core/losses.py", "core/agent.py", "core/program.py", "training/trainer.py", "config.py"):
+        assert module.replace("/", os.sep) in sources

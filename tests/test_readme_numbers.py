@@ -34,7 +34,7 @@ def results_rows() -> dict:
 def test_the_readme_comparison_table_quotes_the_results_file():
     with open(os.path.join(ROOT, "README.md")) as f:
         readme = f.read()
-    section = readme.split("## Does it learn faster from poor demos?")[1].split("**The first study")[0]
+    section = readme.split("\n## Results\n")[1].split("\n## ")[0]
     header = next(line for line in section.splitlines() if line.startswith("| method |"))
     envs = [re.match(r"\w+", c.strip()).group(0) for c in header.strip().strip("|").split("|")[1:]]
     rows, quoted = results_rows(), 0

@@ -10,11 +10,12 @@ import time
 
 import numpy as np
 import pytest
-
 from probes import damage_checkpoint, small
-from td3fg_jax import report, trainer as train
+
+from td3fg_jax import report
 from td3fg_jax.config import ConfigError
 from td3fg_jax.make_demos import pipeline
+from td3fg_jax.training import trainer as train
 
 CROSSQ_CLI = ["env=pointmass", "recipe=paper", "method=td3", "actor_hidden=16,16", "critic_hidden=16,16",
               "batch_size=32", "episode_length=50", "eval_every=200", "eval_episodes=2", "warmup_steps=100",
@@ -99,7 +100,8 @@ def test_a_sweep_over_the_hand_over_keys_with_crossq_resumes_as_if_uninterrupted
     """A new traced key (residual_scale) swept in one program, with BatchRenorm statistics and the
     gate in every row's state: a sweep stopped at 200 and run on to 400 equals one that ran to 400
     at once."""
-    from td3fg_jax import layout, sweep
+    from td3fg_jax import sweep
+    from td3fg_jax.storage import layout
 
     common = [a for a in CROSSQ_CLI[:-2] if a not in ("method=td3", "seeds=2")] + [
         "method=td3fg", f"demos={pointmass_demos}", "residual_actor=true", "handover_gate=true", "seeds=1",

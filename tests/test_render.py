@@ -6,8 +6,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from probes import small
+
 from td3fg_jax import render, run
 
 # Heavy: its run fixture (a training run to draw) takes most of a minute, so it starts first.

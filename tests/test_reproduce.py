@@ -7,8 +7,7 @@ import os
 
 import pytest
 
-from td3fg_jax import config as C
-from td3fg_jax import sweep
+from td3fg_jax import parser, sweep
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
@@ -25,7 +24,7 @@ def resolved(cell):
     fixed, axes, _ = sweep.parse(cell["args"])
     assert not axes
     fixed.pop("seeds", None)
-    return C.resolve(fixed)
+    return parser.resolve(fixed)
 
 
 def test_recipe_cells_share_recipe_warmup_and_exploration(reproduce):

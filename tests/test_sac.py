@@ -8,12 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-
 from probes import ActionReward, ConstantReward, small
-from td3fg_jax import agent, buffer, config as C, demos as demo_io, losses, networks
+
+from td3fg_jax import parser
 from td3fg_jax.config import ConfigError, Hparams
-from td3fg_jax.schedules import weights_at
-from td3fg_jax.trainer import Trainer
+from td3fg_jax.core import agent, buffer, losses, networks
+from td3fg_jax.core.schedules import weights_at
+from td3fg_jax.data import demos as demo_io
+from td3fg_jax.training.trainer import Trainer
 
 
 def test_tanh_gaussian_log_prob_is_the_change_of_variables_density():
@@ -156,7 +158,7 @@ def test_exact_sampling_draws_exactly_half_from_demos():
 
 def test_layernorm_and_ensemble_switches():
     plain = networks.init_critic(jax.random.PRNGKey(0), (8, 8), 3, 2)
-    normed = networks.init_critic(jax.random.PRNGKey(0), (8, 8), 3, 2, size=10, layernorm=True)
+    normed = networks.init_critic(jax.random.PRNGKey(0), (8, 8), 3, 2, size=10, body=networks.Body(layernorm=True))
     assert "LayerNorm_0" not in plain["VmapCritic_0"] and "LayerNorm_1" in normed["VmapCritic_0"]
     assert normed["VmapCritic_0"]["Dense_0"]["kernel"].shape == (10, 5, 8)
     q = networks.critic_apply((8, 8), 10, True)(normed, jnp.ones((4, 3)), jnp.zeros((4, 2)))
@@ -164,7 +166,7 @@ def test_layernorm_and_ensemble_switches():
 
 
 def test_rlpd_preset_is_the_published_configuration():
-    config, hparams = C.resolve(C.parse_overrides(["method=rlpd", "env=halfcheetah"]))
+    config, hparams = parser.resolve(parser.parse_overrides(["method=rlpd", "env=halfcheetah"]))
     assert (config.learner, config.critic_ensemble, config.critic_target_subset, config.critic_layernorm) == \
         ("sac", 10, 2, True)
     assert (config.updates_per_step, config.policy_delay, config.warmup_steps, config.batch_size) == (20, 20, 5000, 256)
@@ -172,9 +174,9 @@ def test_rlpd_preset_is_the_published_configuration():
     assert (hparams.demo_ratio, hparams.actor_lr, hparams.critic_lr, hparams.temperature_lr, hparams.tau) == \
         (0.5, 3e-4, 3e-4, 3e-4, 0.005)
     assert (hparams.weight_decay, hparams.init_temperature, hparams.target_entropy_per_dim) == (0.0, 1.0, -0.5)
-    cpu, _ = C.resolve(C.parse_overrides(["method=rlpd_cpu", "env=halfcheetah", "critic_lr=1e-3"]))
+    cpu, _ = parser.resolve(parser.parse_overrides(["method=rlpd_cpu", "env=halfcheetah", "critic_lr=1e-3"]))
     assert (cpu.critic_ensemble, cpu.updates_per_step) == (2, 2)
-    assert C.resolve(C.parse_overrides(["method=rlpd_cpu", "env=halfcheetah", "critic_lr=1e-3"]))[1].critic_lr == 1e-3
+    assert parser.resolve(parser.parse_overrides(["method=rlpd_cpu", "env=halfcheetah", "critic_lr=1e-3"]))[1].critic_lr == 1e-3
 
 
 @pytest.mark.parametrize("bad, message", [
@@ -184,7 +186,7 @@ def test_rlpd_preset_is_the_published_configuration():
 ])
 def test_bad_rlpd_combinations_are_refused(bad, message):
     with pytest.raises(ConfigError, match=message):
-        C.resolve(C.parse_overrides(["env=pointmass", *bad]))
+        parser.resolve(parser.parse_overrides(["env=pointmass", *bad]))
 
 
 PROBE = ["actor_hidden=32,32", "critic_hidden=32,32", "actor_lr=1e-3", "critic_lr=1e-3", "tau=0.05",
@@ -224,7 +226,7 @@ def random_action_demos(env, count: int, seed: int = 0) -> demo_io.Demos:
     rewards = np.asarray(jax.vmap(lambda a: env.step(None, a)[2])(jnp.asarray(actions[:, 0])))[:, None]
     zeros = np.zeros((count, 1, 1), np.float32)
     ones = np.ones((count, 1), bool)
-    return demo_io.from_episodes(zeros, actions, rewards, zeros, ones, ~ones, [1] * count, {})
+    return demo_io.from_episodes((zeros, actions, rewards, zeros, ones, ~ones, [1] * count), {})
 
 
 def test_rlpd_learns_values_and_action_on_probes_with_half_demo_batches():

@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3fg_jax.config import Hparams
-from td3fg_jax.schedules import linear_decay, weights_at
+from td3fg_jax.core.schedules import linear_decay, weights_at
 
 
 def test_linear_decay_boundaries():

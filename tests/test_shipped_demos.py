@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from td3fg_jax import demos as demo_io
+from td3fg_jax.data import demos as demo_io
 
 DATA = os.path.join(os.path.dirname(__file__), "..", "td3fg_jax", "data")
 SIZES = {"ant": (27, 8), "walker2d": (17, 6), "halfcheetah": (17, 6)}  # Brax observation/action sizes

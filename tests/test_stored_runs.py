@@ -8,10 +8,11 @@ import os
 import shutil
 
 import pytest
-
 from probes import small
-from td3fg_jax import config as C, trainer as train
+
+from td3fg_jax import parser
 from td3fg_jax.config import ConfigError
+from td3fg_jax.training import trainer as train
 
 FIXTURES = os.path.join(os.path.dirname(__file__), "fixtures")
 FORMAT1 = os.path.join(FIXTURES, "format1_td3_pointmass")
@@ -40,15 +41,15 @@ def test_a_format_1_run_resumes_with_the_rows_the_code_that_wrote_it_would_write
         for want, have in zip(expected, got):  # every column the old code wrote but the clock
             assert {k: v for k, v in want.items() if k != "wall_s"} == \
                    {k: have[k] for k in want if k != "wall_s"}, f"seed {seed}, env step {want['env_steps']}"
-    assert json.loads((run_dir / "config.json").read_text())["format"] == C.FORMAT_VERSION  # rewritten on resume
+    assert json.loads((run_dir / "config.json").read_text())["format"] == parser.FORMAT_VERSION  # rewritten on resume
 
 
 def test_a_folder_of_a_newer_format_is_refused_and_left_as_it_was(tmp_path):
     run_dir = copy_of(FORMAT1, tmp_path)
     blob = json.load(open(run_dir / "config.json"))
-    blob["format"] = C.FORMAT_VERSION + 1
+    blob["format"] = parser.FORMAT_VERSION + 1
     (run_dir / "config.json").write_text(json.dumps(blob))
     before = (run_dir / "config.json").read_bytes()
-    with pytest.raises(ConfigError, match=rf"written by a newer td3fg_jax \(format {C.FORMAT_VERSION + 1};"):
+    with pytest.raises(ConfigError, match=rf"written by a newer td3fg_jax \(format {parser.FORMAT_VERSION + 1};"):
         small(*KEYS, f"run_dir={run_dir}", "resume=true")
     assert (run_dir / "config.json").read_bytes() == before

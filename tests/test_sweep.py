@@ -6,10 +6,12 @@ import sys
 
 import numpy as np
 import pytest
-
 from probes import SMALL, small
-from td3fg_jax import program, report, sweep, trainer as train
+
+from td3fg_jax import report, sweep
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import program
+from td3fg_jax.training import trainer as train
 
 BASE = [a for a in SMALL if not a.startswith(("quiet", "total_steps", "checkpoint_every"))] + [
     "total_steps=400", "checkpoint_every=200", "quiet=true"]
@@ -121,7 +123,7 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
     assert "already finished; skipped" not in log.split("total_steps=600")[-1]
     # a damaged sweep.json was a JSONDecodeError or KeyError traceback, on a resume and on loading a combination
     from td3fg_jax import policy
-    from td3fg_jax.rundir import RunFolderError
+    from td3fg_jax.training.run_folder import RunFolderError
 
     plan = tmp_path / "extended" / "sweep.json"
     for damaged, problem in (('{"argv": [', "not JSON"), ('{"argv": []}', "no valid fixed, axes, groups"),
@@ -136,7 +138,8 @@ def test_a_finished_sweep_runs_further_on_a_resume_as_if_uninterrupted_and_names
 def test_a_sweep_combinations_generator_with_the_groups_record_damaged_is_one_policy_error(tmp_path, pointmass_demos):
     """The group's generator.json says how many generators it saved; damaged, loading a
     combination's generator was a JSONDecodeError traceback from policy_of_run."""
-    from td3fg_jax import layout, policy
+    from td3fg_jax import policy
+    from td3fg_jax.storage import layout
 
     argv = [a for a in BASE if not a.startswith(("total_steps", "method"))]
     sweep.run([*argv, "method=td3fg", f"demos={pointmass_demos}", "total_steps=200", "seeds=2", "T1=300,900", f"sweep_dir={tmp_path}"])

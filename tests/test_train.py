@@ -10,10 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from probes import leaves, run_chunks, same, seed_slice, small, straight_and_resumed
-from td3fg_jax import checkpoint, config as C, demos as demo_io, program, run, rundir, trainer as train
+
+from td3fg_jax import parser, run
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import program
+from td3fg_jax.data import demos as demo_io
+from td3fg_jax.storage import checkpoint
+from td3fg_jax.training import config_file, errors, progress_log, trainer as train
 
 find_spec = importlib.util.find_spec
 
@@ -219,7 +223,7 @@ def test_checkpoint_without_newer_hyperparameters_resumes_with_config_values(tmp
 
 def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
     config, hparams = small(f"run_dir={tmp_path}", "total_steps=600", "critic_lr=1e30", "actor_lr=1e30")
-    with pytest.raises(train.TrainingDiverged, match="last checkpoint"):
+    with pytest.raises(errors.TrainingDiverged, match="last checkpoint"):
         train.train(config, hparams)
     assert checkpoint.latest_step(str(tmp_path / "checkpoints")) in (None, 200, 400)
 
@@ -281,8 +285,8 @@ def test_reset_pool_draws_every_auto_reset_from_the_pool_and_resumes(tmp_path):
                                               ("td3fg_noise", ("alpha", "beta", "gamma", "delta")),
                                               ("generator_noise", ("alpha", "beta")), ("rlpd", ())])
 def test_progress_line_shows_only_the_weights_that_act(method, expected):
-    config, _ = C.resolve(C.parse_overrides([f"method={method}"]))
-    assert rundir.active_weights(config) == expected
+    config, _ = parser.resolve(parser.parse_overrides([f"method={method}"]))
+    assert progress_log.active_weights(config) == expected
 
 
 @pytest.mark.parametrize("overrides", [(), ("seeds=2",), ("method=ddpgfd", "num_envs=2")])
@@ -322,7 +326,7 @@ def test_step_zero_row_and_the_generators_return_on_the_actors_episodes(tmp_path
     messages = []
     common = ["seeds=2", "total_steps=400", "checkpoint_every=400", f"demos={pointmass_demos}"]
     config, hparams = small("method=bc_finetune", *common, f"run_dir={tmp_path / 'bc'}")
-    monkeypatch.setattr(rundir, "open_log", lambda path, quiet: (messages.append, open(os.devnull, "w")))
+    monkeypatch.setattr(config_file, "open_log", lambda path, quiet: (messages.append, open(os.devnull, "w")))
     train.train(config, hparams)
     for seed in (0, 1):
         rows = np.genfromtxt(tmp_path / "bc" / "metrics" / f"seed_{seed}.csv", delimiter=",", names=True)

@@ -3,8 +3,8 @@ import warnings
 
 import pytest
 
-from td3fg_jax import envs, versions
 from td3fg_jax.config import ConfigError
+from td3fg_jax.core import envs, versions
 
 
 @pytest.fixture

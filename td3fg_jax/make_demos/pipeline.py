@@ -26,11 +26,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import config as C
-from td3fg_jax import demos as demo_io
-from td3fg_jax import checkpoint, cli, envs, layout, networks, policy, program, program_cache, rundir, trainer as train
-from td3fg_jax.make_demos import ppo_expert, rollouts
+from td3fg_jax import cli, config as C, parser, policy
 from td3fg_jax.config import ConfigError, setting as _field
+from td3fg_jax.core import envs, networks
+from td3fg_jax.data import demos as demo_io, rollouts
+from td3fg_jax.make_demos import ppo_expert
+from td3fg_jax.storage import checkpoint, layout, program_cache
+from td3fg_jax.training import config_file, errors, resources, trainer as train
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +71,7 @@ def expert_args(config: DemoConfig) -> str:
 
 
 def parse(argv: list[str]) -> DemoConfig:
-    values = C.parse_overrides(argv, FIELDS)
+    values = parser.parse_overrides(argv, FIELDS)
     config = DemoConfig(**values)
     if len(config.mix) != 3 or sum(config.mix) != 100:
         raise ConfigError(f"mix={config.mix} must be three percentages summing to 100")
@@ -101,7 +103,7 @@ def parse(argv: list[str]) -> DemoConfig:
 
 
 def program_memory_limit() -> float:
-    return 0.9 * program.available_memory_bytes()
+    return 0.9 * resources.available_memory_bytes()
 
 
 def noise_levels(config: DemoConfig) -> list[float]:
@@ -141,9 +143,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
         ppo_config = ppo_expert.parse(expert_args(config), config.snapshot_every)
         if not os.path.exists(initial):
             checkpoint.save_actor_file(initial, ppo_expert.init_params(ppo_config, env, config.seed))
-        ppo_expert.train(ppo_config, env, config.seed, config.episode_length, config.expert_steps,
-                         config.snapshot_every, snapshot_path, checkpoint.save_actor_file, checkpoint.load_actor_file,
-                         log)
+        ppo_expert.train(ppo_config, env, config, snapshot_path, log)
         return [(steps, snapshot_path(steps)) for steps in range(0, config.expert_steps + 1, config.snapshot_every)]
     if not os.path.exists(initial):
         params = networks.init_actor(jax.random.PRNGKey(config.seed), config.expert_hidden, env.observation_size,
@@ -155,7 +155,7 @@ def train_expert(config: DemoConfig, log=print) -> list[tuple[int, str]]:
         path = snapshot_path(steps)
         if not os.path.exists(path):
             resume = os.path.exists(layout.config_path(run_dir))
-            cfg, hp = rundir.resolve(C.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
+            cfg, hp = config_file.resolve(parser.parse_overrides(expert_overrides(config, steps, run_dir, resume), later_wins=True))
             started = time.time()
             train.train(cfg, hp)
             params, _ = policy.load_actor(run_dir, 0)
@@ -192,9 +192,8 @@ def stack(tree, count: int):
 
 
 def deterministic_returns(env, actor_fn, params, key, episodes: int, episode_length: int) -> np.ndarray:
-    o, a, r, no, term, timeouts, lengths = rollouts.rollout(env, actor_policy(actor_fn), key, episodes,
-                                                           episode_length, params=stack(params, episodes))
-    return np.array([r[e, :lengths[e]].sum() for e in range(episodes)])
+    behaviour = rollouts.Behaviour(actor_policy(actor_fn), params=stack(params, episodes))
+    return rollouts.rollout(env, behaviour, key, episodes, episode_length).returns()
 
 
 def choose_tiers(scores: dict[int, float]) -> dict[str, list[int]]:
@@ -219,8 +218,8 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
                             ["python -m td3fg_jax.make_demos", *argv]), "versions": package_versions()}
     labels = []
     if config.source == "random":
-        arrays = rollouts.rollout(env, rollouts.random_policy(env.action_size), key, config.episodes,
-                                 config.episode_length)
+        arrays = rollouts.rollout(env, rollouts.Behaviour(rollouts.random_policy(env.action_size)), key,
+                                  config.episodes, config.episode_length)
         labels += [{"tier": "random", "snapshot_steps": None, "noise": None}] * config.episodes
     elif config.source == "expert" or os.path.isdir(config.source):
         if config.source == "expert":
@@ -255,12 +254,12 @@ def make_dataset(config: DemoConfig, argv: list[str], log=print) -> demo_io.Demo
                 noises.append(noise)
                 labels.append({"tier": tier, "snapshot_steps": int(chosen[-1]), "noise": noise})
         per_episode = jax.tree.map(lambda *x: jnp.stack(x), *[actors[s] for s in chosen])
-        arrays = rollouts.rollout(env, actor_policy(actor_fn), key, config.episodes, config.episode_length,
-                                 action_noise=np.array(noises), params=per_episode)
+        behaviour = rollouts.Behaviour(actor_policy(actor_fn), params=per_episode, action_noise=np.array(noises))
+        arrays = rollouts.rollout(env, behaviour, key, config.episodes, config.episode_length)
     else:
         raise ConfigError(f"source={config.source!r}: use expert, random, or an existing run folder")
     provenance["trajectories"] = labels
-    demos = demo_io.from_episodes(*arrays, metadata=provenance)
+    demos = demo_io.from_episodes(arrays, metadata=provenance)
     provenance["trajectory_returns"] = demos.episode_returns.tolist()
     provenance["trajectory_lengths"] = demos.episode_lengths.tolist()
     return demos
@@ -281,12 +280,12 @@ def make(argv: list[str]) -> None:
     log = (lambda m: None) if config.quiet else (lambda m: print(m, flush=True))
     try:
         demos = make_dataset(config, argv, log)
-    except (train.Interrupted, KeyboardInterrupt):
+    except (errors.Interrupted, KeyboardInterrupt):
         work = expert_folder(config)
         if config.source != "expert" or not os.path.isdir(work):
             raise  # nothing kept: run_job says to run the same command again
         # the trainer's own message names its run folder, but what continues this is make_demos
-        raise train.Interrupted(f"interrupted. The expert's snapshots and checkpoint are kept in {work}; the same "
+        raise errors.Interrupted(f"interrupted. The expert's snapshots and checkpoint are kept in {work}; the same "
                                 f"command continues from them: python -m td3fg_jax.make_demos "
                                 f"{shlex.join(argv)}") from None
     out = config.out or f"demos_{config.env}.npz"
@@ -304,6 +303,6 @@ def main(argv: list[str]) -> int:
     """Exit status: 0 done, 2 a clear error on stderr, 130 interrupted (Ctrl-C or SIGTERM; what was
     kept and the command that continues are on stderr)."""
     if any(arg in ("help", "--help", "-h") for arg in argv):
-        print("Usage: python -m td3fg_jax.make_demos key=value ...\n\n" + "\n".join(C.fields_help(FIELDS)))
+        print("Usage: python -m td3fg_jax.make_demos key=value ...\n\n" + "\n".join(parser.fields_help(FIELDS)))
         return 0
     return cli.run_job(lambda: make(argv))[0]

@@ -22,8 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3fg_jax import config as C
+from td3fg_jax import parser
 from td3fg_jax.config import ConfigError, setting as _field
+from td3fg_jax.storage import checkpoint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +56,7 @@ FIELDS = {f.name: f for f in dataclasses.fields(PPOConfig)}
 
 def parse(expert_args: str, snapshot_every: int | None = None) -> PPOConfig:
     try:
-        config = PPOConfig(**C.parse_overrides(expert_args.split(), FIELDS))
+        config = PPOConfig(**parser.parse_overrides(expert_args.split(), FIELDS))
     except ConfigError as err:
         raise ConfigError(f"expert_args for expert_learner=ppo: {err} PPO keys: {', '.join(FIELDS)}") from None
     if (config.batch_size * config.num_minibatches) % config.num_envs:
@@ -160,26 +161,28 @@ def as_brax_env(env):
     return Facade()
 
 
-def train(config: PPOConfig, env, seed: int, episode_length: int, expert_steps: int, snapshot_every: int,
-          snapshot_path, save, load, log=print) -> None:
-    """Train until every snapshot up to expert_steps exists; `snapshot_path(steps)`, `save(path, params)` and
-    `load(path, like)` are the pipeline's. Resumes from the newest existing snapshot."""
+def train(config: PPOConfig, env, demo_config, snapshot_path, log=print) -> None:
+    """Train until every snapshot up to demo_config.expert_steps exists, one every
+    demo_config.snapshot_every env steps at `snapshot_path(steps)` (the pipeline's DemoConfig also
+    gives the seed and the episode length). Resumes from the newest existing snapshot."""
     from brax.training.agents.ppo import train as brax_ppo
 
+    seed, episode_length = demo_config.seed, demo_config.episode_length
+    expert_steps, snapshot_every = demo_config.expert_steps, demo_config.snapshot_every
     done = 0
     for steps in range(snapshot_every, expert_steps + 1, snapshot_every):
         if os.path.exists(snapshot_path(steps)):
             done = steps
     if done >= expert_steps:
         return
-    restore = load(snapshot_path(done), init_params(config, env, seed)) if done else None
+    restore = checkpoint.load_actor_file(snapshot_path(done), init_params(config, env, seed)) if done else None
     started = time.time()
 
     def on_snapshot(current_step, make_policy, params):
         if current_step == 0:
             return
         steps = done + int(current_step)
-        save(snapshot_path(steps), jax.tree.map(np.asarray, params))
+        checkpoint.save_actor_file(snapshot_path(steps), jax.tree.map(np.asarray, params))
         log(f"[expert] ppo snapshot at {steps:,} env steps ({time.time() - started:.0f}s since start)")
 
     remaining = expert_steps - done
