@@ -143,10 +143,18 @@ declare -A variant=(
   # updates (804 at 10k, 383 at 15k), before the critic has seen the generator's own data. All four:
   # 20k env steps of the generator acting while the critic learns and the actor stays on it first
   [ant_td3fg_residual_genwarm]="env=ant $rejax_rate $(gauss 0.1) residual_actor=true handover_gate=true normalize_q=true generator_warmup=20000 $long"
+  # The warm-up, the lever that helped most on ant, on CrossQ's critic (which ranks the generator's actions
+  # with no target network to lag behind): alone, and with the other three hand-over mechanisms
+  [ant_td3fg_crossq_genwarm]="env=ant $crossq $(gauss 0.1) generator_warmup=20000 $long"
+  [ant_td3fg_crossq_residual_genwarm]="env=ant $crossq $(gauss 0.1) residual_actor=true handover_gate=true normalize_q=true generator_warmup=20000 $long"
+  # BC + fine-tune, which starts as the generator's copy, with the critic warmed up under the generator
+  # first (the simplest test of the warm-up: the actor is already the generator); a plain-MLP copy, so
+  # on the 2018 critic (batchrenorm needs layers the copy lacks)
+  [ant_bc_finetune_genwarm]="env=ant method=bc_finetune $rejax_rate $(gauss 0.1) generator_warmup=20000 $long"
   # SimBa's residual critic (2 blocks of width 256, LayerNorm) at recipe=fast's walker2d values
   [walker2d_td3_simba]="env=walker2d method=td3 $rejax_rate $(gauss 0.3) critic_residual=true $long"
 )
-order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac walker2d_td3_ln walker2d_td3_crossq ant_td3_crossq halfcheetah_td3_crossq walker2d_td3fg_crossq ant_td3fg_crossq halfcheetah_td3fg_crossq walker2d_td3_simba ant_td3fg_residual ant_td3fg_gate ant_td3fg_genwarm ant_td3fg_residual_crossq ant_td3fg_normq ant_td3fg_gate_normq ant_td3fg_residual_gate_normq ant_td3fg_residual_genwarm)
+order=(base norm norm_envs20_utd0.25 norm_lr1e-3 norm_lr1e-3_envs20_utd0.25 norm_lr1e-3_td3 norm_lr1e-3_c_bc30 norm_c_bc30 norm_td3 lr1e-3 envs20_utd0.25 c_bc30 td3 envs10 batch128 c_bc_sweep ant_fast_c_bc_sweep ant_lr3e-4_c_bc30 walker2d_lr3e-4 ant_fast_c_bc300 walker2d_td3_rejax walker2d_td3_fast_gauss ant_td3_rejax ant_td3_fast_gauss ant_td3fg_rejax walker2d_td3fg_rejax halfcheetah_td3fg_rejax ant_td3fg_rejax_noise0.1 ant_td3fg_gen_init ant_bc_finetune_rejax norm_lr1e-3_tau0.001 norm_lr1e-3_l2 norm_lr1e-3_nets256-512-256 norm_lr1e-3_batch512 walker2d_sac walker2d_td3fg_sac walker2d_td3_ln walker2d_td3_crossq ant_td3_crossq halfcheetah_td3_crossq walker2d_td3fg_crossq ant_td3fg_crossq halfcheetah_td3fg_crossq walker2d_td3_simba ant_td3fg_residual ant_td3fg_gate ant_td3fg_genwarm ant_td3fg_residual_crossq ant_td3fg_normq ant_td3fg_gate_normq ant_td3fg_residual_gate_normq ant_td3fg_residual_genwarm ant_td3fg_crossq_genwarm ant_td3fg_crossq_residual_genwarm ant_bc_finetune_genwarm)
 if [ "${1-}" = "--keys" ]; then  # every variant's keys, expanded, in order (what recipe_search.py reports)
   printf '_common\t%s\n' "$common"
   for name in "${order[@]}"; do printf '%s\t%s\n' "$name" "${variant[$name]}"; done
