@@ -117,14 +117,18 @@ def test_vmapped_seed_statistics_equal_a_single_runs():
     config_single, _ = small("seeds=1", "seed=1", *CROSSQ, "method=td3")
     single = run_chunks(config_single, hparams, 2)
     # to float tolerance (test_train.py's test_vmapped_seed_equals_single_run says why): running
-    # statistics of activations carry the batched matmuls' rounding through 500 updates (up to 0.4%
-    # here); another seed's differ by tens of percent
+    # statistics of activations carry the batched matmuls' rounding through 500 updates. Compared as
+    # whole vectors, not entry by entry: a statistic near zero (a mean of about 1e-5) is rounding alone,
+    # and which rounding a CPU's XLA build gives differs between machines. Seed 1 of the vmapped run is
+    # within 0.1% of the single run's seed 1 (0.015% on a 2-core AMD EPYC), another seed's statistics
+    # hundreds of times further away.
+    floats = lambda tree: np.concatenate([np.ravel(x) for x in leaves(tree) if x.dtype == np.float32])
     for field in ("critic_stats", "actor_stats"):
         mine, single_run = getattr(batched.state, field), getattr(single.state, field)
-        for x, y, other in zip(leaves(seed_slice(mine, 1)), leaves(seed_slice(single_run, 0)), leaves(seed_slice(mine, 0))):
-            np.testing.assert_allclose(x, y, rtol=1e-2, atol=1e-4)
-        means = lambda tree: np.concatenate([np.ravel(x) for x in leaves(tree) if x.dtype == np.float32])
-        assert np.max(np.abs(means(seed_slice(mine, 0)) - means(seed_slice(single_run, 0)))) > 1e-2
+        vmapped_1, single_1, vmapped_0 = floats(seed_slice(mine, 1)), floats(seed_slice(single_run, 0)), floats(seed_slice(mine, 0))
+        rounding = np.linalg.norm(vmapped_1 - single_1)
+        assert rounding <= 1e-3 * np.linalg.norm(single_1), (field, rounding, np.linalg.norm(single_1))
+        assert np.linalg.norm(vmapped_0 - single_1) > 100 * rounding, field
 
 
 def test_evaluation_reads_the_running_statistics_in_inference_mode_and_changes_nothing():
