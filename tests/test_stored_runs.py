@@ -24,6 +24,20 @@ def rows(path):
         return list(csv.DictReader(f))
 
 
+def assert_same_cell(want: str, have: str, where: str) -> None:
+    """Counters exactly; real numbers to float32 rounding. The expected rows were written on another
+    machine, and another CPU's XLA build rounds a float32 matmul differently in its last bits (q_mean
+    -0.969263136 there, -0.969263077 on a 2-core AMD EPYC): bitwise equality holds on one machine
+    (tests/test_train.py), not across machines. A resume that went wrong (another state, another
+    schedule step) moves these by far more than 1e-5."""
+    if want.lstrip("-").isdigit():
+        assert have == want, where
+    elif want == "nan":
+        assert have == "nan", where
+    else:
+        assert abs(float(have) - float(want)) <= 1e-5 * max(1.0, abs(float(want))), (where, want, have)
+
+
 def copy_of(fixture, tmp_path):
     shutil.copytree(os.path.join(fixture, "run"), tmp_path / "run")
     return tmp_path / "run"
@@ -39,8 +53,10 @@ def test_a_format_1_run_resumes_with_the_rows_the_code_that_wrote_it_would_write
         got = rows(run_dir / "metrics" / f"seed_{seed}.csv")
         assert [r["env_steps"] for r in got] == ["0", "200", "400", "600"]
         for want, have in zip(expected, got):  # every column the old code wrote but the clock
-            assert {k: v for k, v in want.items() if k != "wall_s"} == \
-                   {k: have[k] for k in want if k != "wall_s"}, f"seed {seed}, env step {want['env_steps']}"
+            where = f"seed {seed}, env step {want['env_steps']}"
+            assert set(want) <= set(have), where
+            for key in set(want) - {"wall_s"}:
+                assert_same_cell(want[key], have[key], f"{where}, {key}")
     assert json.loads((run_dir / "config.json").read_text())["format"] == parser.FORMAT_VERSION  # rewritten on resume
 
 
