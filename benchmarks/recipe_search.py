@@ -211,8 +211,13 @@ def report(out: str) -> None:
         if t_info and name in COST_AS:
             per_k += f" (as {COST_AS[name]})"
 
+        # the minutes model adds the baseline's BC seconds: only from timings on the baseline's machine
+        same_machine = t_info and t_info.get("machine") == timing.get("base", {}).get("machine")
+        if t_info and not same_machine:
+            per_k += " (other machine: see the cost table)"
+
         def minutes(steps):
-            if steps is None or not t_info or (uses_bc and bc_s is None):
+            if steps is None or not t_info or not same_machine or (uses_bc and bc_s is None):
                 return "-"
             total = (bc_s if uses_bc else 0.0) + t_info["first_chunk_s"] + \
                 max(steps - 5000, 0) * t_info["s_per_step"]
@@ -226,7 +231,16 @@ def report(out: str) -> None:
         lines += ["", f"BC pretraining of the generator (20k steps, 1 seed, timed alone): {bc_s:.0f} s."]
     machines = sorted({t["machine"] for n, t in timing.items() if not n.startswith("_")})
     if machines:
-        lines += ["", f"Timing machine: {'; '.join(machines)}."]
+        lines += ["", f"Timing machines: {'; '.join(machines)}."]
+        lines += ["", "### Cost per env step, each variant timed alone (one seed, fresh process, quiet machine)", "",
+                  "Compare within one machine only: the machines differ by up to 2x.", "",
+                  "| variant | machine | date | ms per env step | first chunk s (compile + warm-up) | load at start/end |",
+                  "|---|---|---|---|---|---|"]
+        for name, t in sorted(timing.items(), key=lambda item: (item[1].get("machine", ""), item[0])):
+            if not name.startswith("_"):
+                lines.append(f"| {name} | {t.get('machine', '-')} | {t.get('date', '-')} | {t['s_per_step'] * 1000:.2f} | "
+                             f"{t['first_chunk_s']:.0f} | {t.get('load_start', float('nan')):.1f} / "
+                             f"{t.get('load_end', float('nan')):.1f} |")
     lines += ["", "![curves](recipe_search_halfcheetah.png)", ""]
     if others:
         lines += ["## The levers on other envs", "",
