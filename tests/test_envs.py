@@ -138,11 +138,11 @@ def test_every_brax_env_is_made_by_name_with_its_sizes(name):
     assert env.observation_size > 0 and env.action_size > 0
 
 
-@pytest.mark.heavy
-def test_a_short_training_chunk_on_a_newly_supported_brax_env():
+def test_a_short_training_chunk_on_a_newly_supported_brax_env():  # not heavy: it runs after test_render's run
     """One chunk of TD3 on inverted_pendulum (the cheapest of the new MJX envs to compile), with
     its terminations: the same auto-reset and evaluation as the three main envs."""
-    config, hparams = small("env=inverted_pendulum", "episode_length=100", "eval_every=200", "total_steps=200",
+    # test_render.py's run, so that whichever runs second loads these programs from the compilation cache
+    config, hparams = small("env=inverted_pendulum", "episode_length=60", "eval_every=200", "total_steps=200",
                             "checkpoint_every=200", "warmup_steps=100", "eval_episodes=1")
     trainer = train.Trainer.build(config, hparams)
     metrics = trainer.run_chunk(0)

@@ -37,6 +37,7 @@ from td3fg_jax.training.run_folder import last_checkpoint_text
 
 STARTING = {FolderState.NEW: "new run", FolderState.RESUMABLE: "resuming",
             FolderState.NO_CHECKPOINT: "restarting: no checkpoint yet"}
+PLOT_EVERY_S = 30.0  # curve.png lags the metric CSVs by at most this much while a run goes on
 
 
 @dataclasses.dataclass
@@ -143,7 +144,7 @@ def run_chunks(trainer: Trainer, context: RunContext, start_chunk: int = 0, hist
         trainer.set_gate(history[0]["eval_return"][:, None], generator_return)
     total_chunks = config.run.total_steps // config.eval_every
     chunks_per_checkpoint = config.run.checkpoint_every // config.eval_every
-    chunk_times = []
+    chunk_times, plotted_at = [], -float("inf")
     with records.dashboards(config, context.folders, trainer.rows, start_chunk) as boards, \
             progress_log.progress_bar(config.run.total_steps, start_chunk * config.eval_every, config.run.quiet) as advance:
         if start_chunk == 0:
@@ -172,9 +173,14 @@ def run_chunks(trainer: Trainer, context: RunContext, start_chunk: int = 0, hist
             log(progress_log.progress_line(config, step, chunk_times, returns, {**metrics, **entry}, context.folders))
             advance(step, config.eval_every * len(trainer.rows) / float(np.median(chunk_times[1:] or chunk_times)))
             if jax.process_index() == 0:  # under jax.distributed, one process writes the outputs
+                last = chunk_index + 1 == total_chunks or chunk_index + 1 - start_chunk == stop_after_chunks
+                # a curve costs about half a second to draw: redrawn at most every PLOT_EVERY_S, and after the last chunk
+                plot = last or time.time() - plotted_at >= PLOT_EVERY_S
                 for folder in context.folders:
                     records.write_metrics(folder, history)
-                    records.plot_curve(folder, history)
+                    if plot:
+                        records.plot_curve(folder, history)
+                plotted_at = time.time() if plot else plotted_at
                 for board in boards:
                     board.write(entry)
             if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
