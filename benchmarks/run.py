@@ -238,7 +238,8 @@ def make_update_loop(hidden, batch: int, updates: int, obs: int = 17, act: int =
     return many, state, td3fg_update_flops(obs, act, hidden, batch, config.policy_delay)
 
 
-def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.float32) -> dict:
+def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.float32,
+                     flops_per_call: float = 2e9) -> dict:
     """Per layer shape of the update's networks, a jitted matmul loop, its arguments and its FLOPs.
 
     Each layer (in -> out) is a chain y <- (y @ W) @ W^T, which runs its forward shape
@@ -255,7 +256,7 @@ def ceiling_programs(hidden, batch: int, obs: int = 17, act: int = 6, dtype=jnp.
         w = jnp.linalg.qr(jax.random.normal(jax.random.PRNGKey(0), (side, side)))[0][:k_, :n]
         y = jax.random.normal(jax.random.PRNGKey(1), (batch, k_)).astype(dtype)
         flops_per_iteration = 2 * (2 * batch * k_ * n)
-        reps = max(1, int(2e9 / flops_per_iteration))  # about 2 GFLOP per timed call
+        reps = max(1, int(flops_per_call / flops_per_iteration))  # about 2 GFLOP per timed call by default
         product = lambda a, b: jnp.matmul(a, b, preferred_element_type=jnp.float32).astype(dtype)
         fn = jax.jit(lambda y, w, w_t, reps=reps: jax.lax.fori_loop(0, reps, lambda i, y: product(product(y, w), w_t),
                                                                      y))
@@ -286,11 +287,12 @@ def next_chunk(trainer, first: int = 0):
     return lambda: trainer.run_chunk(next(index))
 
 
-def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6) -> dict:
+def update_against_ceiling(hidden, batch: int, updates: int, repeats: int, obs: int = 17, act: int = 6,
+                           ceiling_flops: float = 2e9) -> dict:
     """The update loop and the matmul ceiling, timed alternately (update, every shape, update, ...),
     so that drift on a shared machine moves both. The ratio is taken within each round."""
     many, state, flops = make_update_loop(hidden, batch, updates, obs, act)
-    programs = ceiling_programs(hidden, batch, obs, act)
+    programs = ceiling_programs(hidden, batch, obs, act, flops_per_call=ceiling_flops)
     calls = {"update": (lambda: many(state), flops * updates / 1e9),
              **{name: (lambda p=p: p[0](*p[1]), p[2] / 1e9) for name, p in programs.items()}}
     rates = alternating_rates(calls, repeats)  # GFLOP/s per round
@@ -408,7 +410,7 @@ def main(argv):
     for hidden in ([(32, 32)] if quick else [(256, 512, 256), (256, 256)]):
         key = "-".join(map(str, hidden))
         results["updates"][key] = update_against_ceiling(hidden, 256 if not quick else 32, 10 if quick else 200,
-                                                         repeats + 2)
+                                                         repeats + 2, ceiling_flops=2e7 if quick else 2e9)
         print(key, results["updates"][key], flush=True)
     # seed_group 0 (the default) vmaps all seeds together; 1 runs them one at a time inside the program
     results["end_to_end"] = seed_scaling("pointmass" if quick else "ant",
