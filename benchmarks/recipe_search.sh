@@ -144,13 +144,16 @@ declare -A variant=(
   # 20k env steps of the generator acting while the critic learns and the actor stays on it first
   [ant_td3fg_residual_genwarm]="env=ant $rejax_rate $(gauss 0.1) residual_actor=true handover_gate=true normalize_q=true generator_warmup=20000 $long"
   # The warm-up, the lever that helped most on ant, on CrossQ's critic (which ranks the generator's actions
-  # with no target network to lag behind): alone, and with the other three hand-over mechanisms
-  [ant_td3fg_crossq_genwarm]="env=ant $crossq $(gauss 0.1) generator_warmup=20000 $long"
-  [ant_td3fg_crossq_residual_genwarm]="env=ant $crossq $(gauss 0.1) residual_actor=true handover_gate=true normalize_q=true generator_warmup=20000 $long"
+  # with no target network to lag behind): alone, and with the other three hand-over mechanisms.
+  # These three evaluate on 50 episodes, not 5: ant's generator itself has a per-episode spread of about
+  # 0.6 of its mean, so the lowest of twenty 5-episode evaluations of the generator is near half its mean
+  # and the target "never below 80%" could not be judged (experiments/results/evaluation_spread_ant.md)
+  [ant_td3fg_crossq_genwarm]="env=ant $crossq $(gauss 0.1) generator_warmup=20000 $long eval_episodes=50"
+  [ant_td3fg_crossq_residual_genwarm]="env=ant $crossq $(gauss 0.1) residual_actor=true handover_gate=true normalize_q=true generator_warmup=20000 $long eval_episodes=50"
   # BC + fine-tune, which starts as the generator's copy, with the critic warmed up under the generator
   # first (the simplest test of the warm-up: the actor is already the generator); a plain-MLP copy, so
   # on the 2018 critic (batchrenorm needs layers the copy lacks)
-  [ant_bc_finetune_genwarm]="env=ant method=bc_finetune $rejax_rate $(gauss 0.1) generator_warmup=20000 $long"
+  [ant_bc_finetune_genwarm]="env=ant method=bc_finetune $rejax_rate $(gauss 0.1) generator_warmup=20000 $long eval_episodes=50"
   # SimBa's residual critic (2 blocks of width 256, LayerNorm) at recipe=fast's walker2d values
   [walker2d_td3_simba]="env=walker2d method=td3 $rejax_rate $(gauss 0.3) critic_residual=true $long"
 )

@@ -40,9 +40,9 @@ VARIANTS = {
             ("ant_td3fg_residual_genwarm", "all four: residual, gate, normalised Q, 20k of generator warm-up"),
             ("ant_td3fg_crossq", "TD3fG on CrossQ's learner (no hand-over mechanism)"),
             ("ant_td3fg_residual_crossq", "residual actor on CrossQ's learner"),
-            ("ant_td3fg_crossq_genwarm", "20k of generator warm-up on CrossQ's learner"),
-            ("ant_td3fg_crossq_residual_genwarm", "all four mechanisms on CrossQ's learner"),
-            ("ant_bc_finetune_genwarm", "BC + fine-tune after 20k of generator warm-up")],
+            ("ant_td3fg_crossq_genwarm", "20k of generator warm-up on CrossQ's learner (50-episode evaluations)"),
+            ("ant_td3fg_crossq_residual_genwarm", "all four mechanisms on CrossQ's learner (50-episode evaluations)"),
+            ("ant_bc_finetune_genwarm", "BC + fine-tune after 20k of generator warm-up (50-episode evaluations)")],
 }
 AT = (10_000, 50_000, 100_000)
 
