@@ -26,7 +26,7 @@ from benchmarks.results_file import rewrite_keeping_tail  # noqa: E402  (the pac
 
 STORE = os.path.join(ROOT, "benchmarks", "recipe_search")
 OUT = os.path.join(ROOT, "experiments", "results", "handover.md")
-# (variant, what it is), per env; the first of each env is recipe=fast's TD3fG there
+# (variant, what it is), per env; the first of ant's and halfcheetah's is recipe=fast's TD3fG there
 VARIANTS = {
     "ant": [("ant_td3fg_rejax_noise0.1", "TD3fG at recipe=fast (the baseline)"),
             ("ant_bc_finetune_rejax", "BC + fine-tune at the same settings"),
@@ -43,8 +43,13 @@ VARIANTS = {
             ("ant_td3fg_crossq_genwarm", "20k of generator warm-up on CrossQ's learner (50-episode evaluations)"),
             ("ant_td3fg_crossq_residual_genwarm", "all four mechanisms on CrossQ's learner (50-episode evaluations)"),
             ("ant_bc_finetune_genwarm", "BC + fine-tune after 20k of generator warm-up (50-episode evaluations)")],
+    # walker2d's recipe=fast TD3fG was never run in the recipe search: its baseline is TIME_TO_RETURN.md's (3 seeds)
+    "walker2d": [("walker2d_td3fg_crossq", "TD3fG on CrossQ's learner (no hand-over mechanism)")],
+    "halfcheetah": [("norm_lr1e-3", "TD3fG at recipe=fast (the baseline; run to 50k env steps only)"),
+                    ("halfcheetah_td3fg_crossq", "TD3fG on CrossQ's learner (no hand-over mechanism)")],
 }
 AT = (10_000, 50_000, 100_000)
+LATE = 10_000
 
 
 def read(variant: str) -> list[dict[str, np.ndarray]] | None:
@@ -67,11 +72,13 @@ def first_at_or_above(steps, values, threshold) -> float:
 
 def summary(seeds: list[dict]) -> dict:
     generator = np.array([s["generator_return"][0] for s in seeds])
-    lowest_share, best, final, auc, reach, minutes = [], [], [], [], [], []
+    lowest_share, lowest_late, best, final, auc, reach, minutes = [], [], [], [], [], [], []
     for s, g in zip(seeds, generator):
         steps, returns = s["env_steps"], s["eval_return"]
         after = returns[steps > 0]
         lowest_share.append(after.min() / g if g > 0 else float("nan"))
+        late = returns[steps > LATE]  # walker2d's and halfcheetah's target: never below it after the first 10k
+        lowest_late.append(late.min() / g if g > 0 and late.size else float("nan"))
         best.append(after.max())
         final.append(returns[-1])
         auc.append(np.trapezoid(returns, steps) / steps[-1])
@@ -83,7 +90,8 @@ def summary(seeds: list[dict]) -> dict:
     for name in ("generator_preferred", "bc_mse", "eval_return_hybrid"):
         at[name] = [np.nanmean([s[name][list(s["env_steps"]).index(t)] if name in s and t in s["env_steps"]
                                 else np.nan for s in seeds]) for t in AT]
-    return dict(generator=generator, lowest_share=np.array(lowest_share), best=np.array(best),
+    return dict(generator=generator, lowest_share=np.array(lowest_share), lowest_late=np.array(lowest_late),
+                best=np.array(best),
                 final=np.array(final), auc=np.array(auc), reach=reach, minutes=minutes, at=at)
 
 
@@ -113,6 +121,7 @@ def plot(env: str, curves: list) -> str:
     ax.axhline(generator, color="k", linestyle="--", label=f"generator (mean {generator:,.0f})")
     ax.set_xlabel("env steps (thousands)")
     ax.set_ylabel("evaluation return, mean of 2 seeds")
+    ax.set_xlim(0, 100)
     ax.set_title(f"{env}: the hand-over, actor alone")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -134,9 +143,9 @@ def main() -> int:
              "evaluation of the Q-chosen mix of the two (columns the runs before 2026-12-24 do not have: `-`).", ""]
     for env, variants in VARIANTS.items():
         curves = [(v, seeds) for v in variants if (seeds := read(v[0])) is not None]
-        lines += [f"## {env}", "", "| variant | what | generator | lowest / generator | best | final | AUC | "
+        lines += [f"## {env}", "", "| variant | what | generator | lowest / generator | lowest after 10k / generator | best | final | AUC | "
                   "env steps to the generator | minutes to it | G-preferred at 10k/50k/100k | BC MSE at 10k/50k/100k | "
-                  "hybrid at 10k/50k/100k |", "|" + "---|" * 12]
+                  "hybrid at 10k/50k/100k |", "|" + "---|" * 13]
         for (variant, what), seeds in curves:
             s = summary(seeds)
             stopped = os.path.join(STORE, variant, "stopped")
@@ -144,7 +153,7 @@ def main() -> int:
                 with open(stopped) as f:
                     what = f"{what}; **{f.read().strip()}**, so final is its last evaluation"
             at = lambda name, digits: " / ".join(f"{v:.{digits}f}" if np.isfinite(v) else "-" for v in s["at"][name])
-            lines.append(f"| {variant} | {what} | {cell(s['generator'])} | {cell(s['lowest_share'], 2)} | "
+            lines.append(f"| {variant} | {what} | {cell(s['generator'])} | {cell(s['lowest_share'], 2)} | {cell(s['lowest_late'], 2)} | "
                          f"{cell(s['best'])} | {cell(s['final'])} | {cell(s['auc'])} | {steps_cell(s['reach'])} | "
                          f"{', '.join(f'{m:.0f}' if np.isfinite(m) else '-' for m in s['minutes'])} | "
                          f"{at('generator_preferred', 2)} | {at('bc_mse', 3)} | {at('eval_return_hybrid', 0)} |")
