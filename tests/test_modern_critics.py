@@ -181,17 +181,24 @@ LEVERS = {"crossq": CROSSQ, "simba": ("critic_residual=true", "actor_residual=tr
           "layernorm": ("critic_layernorm=true", "actor_layernorm=true")}
 
 
+# chunks of 500 updates for the never-ending and the constant-reward probe: SimBa's critic is within 0.05
+# of both answers after 1,000 and 500 updates (measured 2026-12-25), CrossQ's swings about them (5.36 after
+# 1,500) and settles by 2,000; with the time limit taken for a termination SimBa ends at 2.78 after 1,500, not 5
+PROBE_CHUNKS = {"crossq": (6, 4), "simba": (3, 2)}
+
+
 @pytest.mark.parametrize("lever", ["crossq", "simba"])
 def test_constant_reward_and_truncation_probes(lever):
     # reward 1 forever, cut every 5 steps: Q = 1 / (1 - 0.8) = 5, as with the plain critic
+    never_ending_chunks, constant_chunks = PROBE_CHUNKS[lever]
     config, hparams = small(*FAST, *LEVERS[lever], "discount=0.8")
     trainer = Trainer.build(config, hparams, env=NeverEnding())
-    for i in range(6):
+    for i in range(never_ending_chunks):
         trainer.run_chunk(i)
     np.testing.assert_allclose(bound_q(trainer, [[0.0]]), [5.0], atol=0.35)
     config, hparams = small(*FAST, *LEVERS[lever])
     trainer = Trainer.build(config, hparams, env=ConstantReward())
-    for i in range(4):
+    for i in range(constant_chunks):
         trainer.run_chunk(i)
     np.testing.assert_allclose(bound_q(trainer, [[0.0]]), [1.0], atol=0.05)
 
