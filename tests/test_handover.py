@@ -183,3 +183,31 @@ def test_the_hybrid_evaluation_plays_the_action_the_critic_prefers_and_is_export
     assert by_folder["td3"]["hybrid"] is None and by_folder["off"]["hybrid"] is None
     text = open(report.write_report(str(tmp_path), reps=50)).read()
     assert "hybrid final IQM" in text
+
+
+def test_the_fixed_correction_of_experiments_correction_size_is_sigma_per_dimension():
+    """experiments/correction_size.py's fixed correction: the generator's action plus sigma times a
+    direction of root mean square 1 at every state (so BC MSE sigma^2 before the clip), one compiled
+    policy for every sigma."""
+    import importlib.util
+    import sys
+
+    folder = os.path.join(os.path.dirname(__file__), "..", "experiments")
+    sys.path.insert(0, folder)
+    try:
+        spec = importlib.util.spec_from_file_location("correction_size", os.path.join(folder, "correction_size.py"))
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(folder)
+    actor_fn = lambda params, obs: jnp.zeros(3)  # a generator that always answers 0: the change alone
+    corrected = module.corrected_policy(actor_fn)
+    assert module.corrected_policy(actor_fn) is corrected
+    w = jax.random.normal(jax.random.PRNGKey(0), (5, 3))
+    for obs in (jnp.arange(5.0), jnp.array([3.0, -1.0, 0.5, 2.0, 7.0])):
+        for sigma in (0.01, 0.1):
+            action = np.asarray(corrected((None, w, sigma), obs, None))
+            np.testing.assert_allclose(np.sqrt(np.mean(action ** 2)), sigma, rtol=1e-5)
+            direction = np.asarray(obs @ w)
+            np.testing.assert_allclose(action, sigma * direction / np.sqrt(np.mean(direction ** 2)), rtol=1e-5)
+    assert np.all(np.asarray(corrected((None, w, 5.0), jnp.arange(5.0), None)) <= 1.0)  # clipped to the action box
