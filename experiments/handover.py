@@ -42,7 +42,8 @@ VARIANTS = {
             ("ant_td3fg_residual_crossq", "residual actor on CrossQ's learner"),
             ("ant_td3fg_crossq_genwarm", "20k of generator warm-up on CrossQ's learner (50-episode evaluations)"),
             ("ant_td3fg_crossq_residual_genwarm", "all four mechanisms on CrossQ's learner (50-episode evaluations)"),
-            ("ant_bc_finetune_genwarm", "BC + fine-tune after 20k of generator warm-up (50-episode evaluations)")],
+            ("ant_bc_finetune_genwarm", "BC + fine-tune after 20k of generator warm-up (50-episode evaluations)"),
+            ("ant_td3fg_residual_genwarm_scale0.03", "all four, the residual bounded at 0.03 (50-episode evaluations)")],
     # walker2d's recipe=fast TD3fG was never run in the recipe search: its baseline is TIME_TO_RETURN.md's (3 seeds)
     "walker2d": [("walker2d_td3fg_crossq", "TD3fG on CrossQ's learner (no hand-over mechanism)")],
     "halfcheetah": [("norm_lr1e-3", "TD3fG at recipe=fast (the baseline; run to 50k env steps only)"),
