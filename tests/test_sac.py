@@ -233,19 +233,20 @@ def test_rlpd_learns_values_and_action_on_probes_with_half_demo_batches():
     # an ensemble of 4 with a random pair in the target, UTD 2: every RLPD code path, at probe size
     ensemble = ["critic_ensemble=4", "critic_target_subset=2", "replay_demo_transitions=200"]
     config, hparams = small(*PROBE, "method=rlpd_cpu", *ensemble)
+    # chunks of 500 env steps at UTD 2: measured 2026-12-25, Q is within 0.004 of 1 after one; the action
+    # is 0.127, 0.098, 0.081 from the best after one, three, four (the checks below: 0.15 and 0.97)
     trainer = Trainer.build(config, hparams, env=ConstantReward(), demos=random_action_demos(ConstantReward(), 200))
-    for i in range(2):
-        trainer.run_chunk(i)
+    trainer.run_chunk(0)
     critic = jax.tree.map(lambda x: x[0], trainer.state.critic)
     q = np.asarray(trainer.algorithm.nets.critic(critic, jnp.zeros((3, 1)), jnp.array([[-0.9], [0.0], [0.9]])))
     np.testing.assert_allclose(q, np.ones_like(q), atol=0.05)  # every member, every action: Q = 1
     trainer = Trainer.build(config, hparams, env=ActionReward(), demos=random_action_demos(ActionReward(), 200))
-    for i in range(6):
+    for i in range(4):
         metrics = trainer.run_chunk(i)
     assert math.isfinite(float(np.asarray(metrics["temperature"])[0]))
     np.testing.assert_allclose(critic_argmax(trainer), ActionReward.best, atol=0.05)
     np.testing.assert_allclose(deterministic_action(trainer), ActionReward.best, atol=0.15)
-    assert np.all(trainer.eval_returns(5) > 0.97)
+    assert np.all(trainer.eval_returns(3) > 0.97)
 
 
 def test_rlpd_switches_work_for_td3_on_a_probe():
