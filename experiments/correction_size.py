@@ -26,14 +26,11 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "benchmarks"), os.path.dirname(os.path.abspath(__file__))]
 
-from evaluation_spread import main_command_generators  # noqa: E402
+from evaluation_spread import main_command_generators, write_result  # noqa: E402
 from machine import description  # noqa: E402  (benchmarks/machine.py)
 from td3fg_jax.core import networks  # noqa: E402
 from td3fg_jax.data import rollouts  # noqa: E402
 from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
-
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-
 
 def corrected_policy(actor_fn):
     """One function for every size (sigma rides in the params), so the rollout compiles once."""
@@ -90,11 +87,7 @@ def main(argv) -> int:
              "action dimension (BC MSE sigma squared, before the clip to [-1, 1]) in a random direction, drawn anew "
              "per episode; noise is Gaussian, drawn anew per step (experiments/correction_size.py says how).", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header), *table, ""]
-    os.makedirs(RESULTS, exist_ok=True)
-    out = os.path.join(RESULTS, f"correction_size_{env_name}.md")
-    with open(out, "w") as f:
-        f.write("\n".join(lines))
-    print("\n".join(lines))
+    write_result(f"correction_size_{env_name}.md", lines)
     return 0
 
 

@@ -30,6 +30,7 @@ sys.path[:0] = [ROOT, os.path.join(ROOT, "benchmarks")]
 
 from machine import description  # noqa: E402  (benchmarks/machine.py)
 from td3fg_jax.data import demos as demo_io, generator
+from td3fg_jax.storage.files import atomic_write  # noqa: E402
 from td3fg_jax.core import envs, networks
 from td3fg_jax.training import config_file  # noqa: E402
 from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
@@ -106,12 +107,16 @@ def main(argv) -> int:
              f"A policy equal to its generator has the 'lowest of {evaluations}' share above as its lowest evaluation "
              "after step 0, measured against its true mean; against a step-0 evaluation that happened to be high "
              "(the last column), lower still.", ""]
+    write_result(f"evaluation_spread_{env_name}.md", lines)
+    return 0
+
+
+def write_result(name: str, lines: list[str]) -> None:
+    """experiments/results/<name>, written whole or not at all; and the same text on stdout."""
     os.makedirs(RESULTS, exist_ok=True)
-    out = os.path.join(RESULTS, f"evaluation_spread_{env_name}.md")
-    with open(out, "w") as f:
+    with atomic_write(os.path.join(RESULTS, name)) as f:
         f.write("\n".join(lines))
     print("\n".join(lines))
-    return 0
 
 
 if __name__ == "__main__":
