@@ -136,7 +136,8 @@ def main() -> int:
     lines = ["# The hand-over: does TD3fG keep its generator?", "",
              "Written by `python experiments/handover.py` from the recipe search's stored runs "
              "(`benchmarks/recipe_search/<variant>/`, made by `bash benchmarks/recipe_search.sh VARIANT`): two vmapped "
-             "seeds (0 and 1) per variant, 100k env steps, 5 deterministic evaluation episodes every 5k. Cells are the "
+             "seeds (0 and 1) per variant, 100k env steps, 5 deterministic evaluation episodes every 5k (50 where the "
+             "variant says so). Cells are the "
              "mean over seeds (then each seed). `lowest / generator` is the lowest evaluation after step 0 over the "
              "generator's step-0 return; `minutes` are the run's training minutes from its CSV (two seeds at once, "
              "on a 2-core machine shared with other runs: an upper bound on one seed's). `G-preferred` is the share "
