@@ -32,6 +32,7 @@ from td3fg_jax.core import networks  # noqa: E402
 from td3fg_jax.data import rollouts  # noqa: E402
 from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
 
+
 def corrected_policy(actor_fn):
     """One function for every size (sigma rides in the params), so the rollout compiles once."""
     def policy(params, obs, key):

@@ -30,8 +30,8 @@ sys.path[:0] = [ROOT, os.path.join(ROOT, "benchmarks")]
 
 from machine import description  # noqa: E402  (benchmarks/machine.py)
 from td3fg_jax.data import demos as demo_io, generator
-from td3fg_jax.storage.files import atomic_write  # noqa: E402
 from td3fg_jax.core import envs, networks
+from td3fg_jax.storage.files import atomic_write  # noqa: E402
 from td3fg_jax.training import config_file  # noqa: E402
 from td3fg_jax.make_demos import pipeline as demo_pipeline  # noqa: E402
 from td3fg_jax.data import rollouts  # noqa: E402

@@ -180,7 +180,8 @@ def run_chunks(trainer: Trainer, context: RunContext, start_chunk: int = 0, hist
                     records.write_metrics(folder, history)
                     if plot:
                         records.plot_curve(folder, history)
-                plotted_at = time.time() if plot else plotted_at
+                if plot:
+                    plotted_at = time.time()
                 for board in boards:
                     board.write(entry)
             if (chunk_index + 1) % chunks_per_checkpoint == 0 or chunk_index + 1 == total_chunks:
